@@ -1,0 +1,1 @@
+//! Environments over the simulator: commands, observations, rewards, batched stepping.

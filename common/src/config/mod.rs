@@ -1,0 +1,252 @@
+//! The run configuration: one TOML file per run, typed sections per role.
+//!
+//! Every section is a serde struct with `deny_unknown_fields`, so a misspelt key is an error
+//! that names the key; every field has a documented default, and the commented file
+//! `config/default.toml` at the workspace root is tested to equal [`RunConfig::default`].
+//! Single keys can be overridden from the command line as `section.key=value` (TOML syntax
+//! for the value), see [`RunConfig::apply_override`].
+
+mod bus;
+mod network;
+mod ppo;
+mod reward;
+mod sim;
+
+pub use bus::{BusConfig, BusMode};
+pub use network::NetworkConfig;
+pub use ppo::PpoConfig;
+pub use reward::RewardConfig;
+pub use sim::{ActuatorModel, SimConfig, TerrainPreset};
+
+use serde::{Deserialize, Serialize};
+use std::path::Path;
+
+/// The default configuration file, shipped in the repository and embedded in the binaries.
+pub const DEFAULT_CONFIG_TOML: &str = include_str!("../../../config/default.toml");
+
+/// Errors from reading or overriding a configuration.
+#[derive(Debug, thiserror::Error)]
+pub enum ConfigError {
+    /// The file could not be read.
+    #[error("cannot read config file {path}: {source}")]
+    Io {
+        /// The file that was asked for.
+        path: String,
+        /// What the OS said.
+        source: std::io::Error,
+    },
+    /// The TOML did not parse or did not fit the typed sections (unknown key, wrong type).
+    #[error("invalid config{origin}: {message}")]
+    Invalid {
+        /// Where the text came from (` in <path>`, or empty).
+        origin: String,
+        /// The parser's message, which names the offending key.
+        message: String,
+    },
+    /// A command-line override was not of the form `section.key=value`.
+    #[error("override `{0}` is not of the form section.key=value")]
+    MalformedOverride(String),
+    /// A command-line override names a key that does not exist.
+    #[error("unknown config key `{0}`")]
+    UnknownKey(String),
+    /// A value is out of its documented range.
+    #[error("config key `{key}`: {reason}")]
+    OutOfRange {
+        /// The dotted key.
+        key: String,
+        /// What is wrong with it.
+        reason: String,
+    },
+}
+
+/// Run identity and bookkeeping.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct RunSection {
+    /// Run name: the Zenoh key prefix `ppl/<name>/…` and the output folder `runs/<name>/`.
+    /// Default `"local"`.
+    pub name: String,
+    /// Master seed; workers derive theirs from it and their worker index. Default 1.
+    pub seed: u64,
+    /// Folder under which `runs/<name>/` is created. Default `"runs"`.
+    pub output_dir: String,
+}
+
+impl Default for RunSection {
+    fn default() -> Self {
+        Self { name: "local".to_owned(), seed: 1, output_dir: "runs".to_owned() }
+    }
+}
+
+/// Everything one training run is configured by.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, Default)]
+#[serde(deny_unknown_fields, default)]
+pub struct RunConfig {
+    /// Run identity.
+    pub run: RunSection,
+    /// Simulation, terrain and environment settings (rollout workers).
+    pub sim: SimConfig,
+    /// Reward weights and parameters (rollout workers), Table I and eq. 8–10.
+    pub reward: RewardConfig,
+    /// Network sizes (all roles), SPEC §4.
+    pub network: NetworkConfig,
+    /// PPO and estimator-loss hyperparameters (learner), SPEC §4.
+    pub ppo: PpoConfig,
+    /// The Zenoh bus and the distributed-training settings, SPEC §6.
+    pub bus: BusConfig,
+}
+
+impl RunConfig {
+    /// Parses a TOML document; `origin` names it in errors (a path, or empty).
+    ///
+    /// # Errors
+    /// [`ConfigError::Invalid`] on a syntax error, an unknown key or a wrong type; the message
+    /// names the key.
+    pub fn from_toml_str(text: &str, origin: &str) -> Result<Self, ConfigError> {
+        let config: Self = toml::from_str(text).map_err(|e| ConfigError::Invalid {
+            origin: if origin.is_empty() { String::new() } else { format!(" in {origin}") },
+            message: e.to_string(),
+        })?;
+        config.validate()?;
+        Ok(config)
+    }
+
+    /// Reads and parses a TOML file.
+    ///
+    /// # Errors
+    /// [`ConfigError::Io`] when the file cannot be read, else as [`RunConfig::from_toml_str`].
+    pub fn load(path: &Path) -> Result<Self, ConfigError> {
+        let text = std::fs::read_to_string(path).map_err(|source| ConfigError::Io {
+            path: path.display().to_string(),
+            source,
+        })?;
+        Self::from_toml_str(&text, &path.display().to_string())
+    }
+
+    /// Serialises to TOML (used to record the resolved config of a run beside its outputs).
+    ///
+    /// # Errors
+    /// Never for the types here; the error type is TOML's.
+    pub fn to_toml_string(&self) -> Result<String, toml::ser::Error> {
+        toml::to_string_pretty(self)
+    }
+
+    /// Applies one `section.key=value` override (the value in TOML syntax; a bare word is
+    /// taken as a string). Only keys that exist may be set.
+    ///
+    /// # Errors
+    /// [`ConfigError::MalformedOverride`], [`ConfigError::UnknownKey`], or
+    /// [`ConfigError::Invalid`] when the value has the wrong type.
+    pub fn apply_override(&mut self, assignment: &str) -> Result<(), ConfigError> {
+        let (key, raw_value) = assignment
+            .split_once('=')
+            .ok_or_else(|| ConfigError::MalformedOverride(assignment.to_owned()))?;
+        let key = key.trim();
+        let raw_value = raw_value.trim();
+        if key.is_empty() {
+            return Err(ConfigError::MalformedOverride(assignment.to_owned()));
+        }
+        let value = parse_override_value(raw_value);
+        let mut tree = toml::Value::try_from(&*self).map_err(|e| ConfigError::Invalid {
+            origin: String::new(),
+            message: e.to_string(),
+        })?;
+        let mut node = &mut tree;
+        for part in key.split('.') {
+            node = node
+                .as_table_mut()
+                .and_then(|table| table.get_mut(part))
+                .ok_or_else(|| ConfigError::UnknownKey(key.to_owned()))?;
+        }
+        if node.is_table() {
+            return Err(ConfigError::UnknownKey(key.to_owned()));
+        }
+        *node = value;
+        let updated: Self = tree.try_into().map_err(|e: toml::de::Error| ConfigError::Invalid {
+            origin: format!(" in override `{assignment}`"),
+            message: e.to_string(),
+        })?;
+        updated.validate()?;
+        *self = updated;
+        Ok(())
+    }
+
+    /// Checks ranges that types alone cannot express.
+    ///
+    /// # Errors
+    /// [`ConfigError::OutOfRange`] naming the first offending key.
+    pub fn validate(&self) -> Result<(), ConfigError> {
+        let bad = |key: &str, reason: &str| {
+            Err(ConfigError::OutOfRange { key: key.to_owned(), reason: reason.to_owned() })
+        };
+        if self.run.name.is_empty()
+            || !self.run.name.chars().all(|c| c.is_ascii_alphanumeric() || c == '-' || c == '_')
+        {
+            return bad("run.name", "must be non-empty and use only A-Z a-z 0-9 - _");
+        }
+        self.sim.validate()?;
+        self.ppo.validate()?;
+        self.bus.validate()?;
+        Ok(())
+    }
+}
+
+/// TOML value of an override: a TOML literal if it parses as one, else a plain string.
+fn parse_override_value(raw: &str) -> toml::Value {
+    let document = format!("value = {raw}");
+    match toml::from_str::<toml::Table>(&document) {
+        Ok(mut table) => table.remove("value").unwrap_or(toml::Value::String(raw.to_owned())),
+        Err(_) => toml::Value::String(raw.to_owned()),
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn shipped_default_file_equals_default() {
+        let parsed = RunConfig::from_toml_str(DEFAULT_CONFIG_TOML, "config/default.toml")
+            .expect("shipped default config parses");
+        assert_eq!(parsed, RunConfig::default());
+    }
+
+    #[test]
+    fn unknown_key_is_an_error_naming_the_key() {
+        let err = RunConfig::from_toml_str("[ppo]\nlearning_rat = 1e-3\n", "")
+            .expect_err("misspelt key must be refused");
+        assert!(err.to_string().contains("learning_rat"), "{err}");
+        let err = RunConfig::from_toml_str("[nonsense]\nx = 1\n", "").expect_err("section");
+        assert!(err.to_string().contains("nonsense"), "{err}");
+    }
+
+    #[test]
+    fn wrong_type_is_an_error() {
+        let err = RunConfig::from_toml_str("[run]\nseed = \"one\"\n", "").expect_err("type");
+        assert!(err.to_string().contains("seed"), "{err}");
+    }
+
+    #[test]
+    fn overrides_set_single_keys_and_refuse_unknown_ones() {
+        let mut config = RunConfig::default();
+        config.apply_override("run.seed=7").expect("seed override");
+        assert_eq!(config.run.seed, 7);
+        config.apply_override("run.name=flat-walk").expect("bare string");
+        assert_eq!(config.run.name, "flat-walk");
+        assert!(matches!(
+            config.apply_override("run.sead=7"),
+            Err(ConfigError::UnknownKey(key)) if key == "run.sead"
+        ));
+        assert!(matches!(config.apply_override("run"), Err(ConfigError::MalformedOverride(_))));
+        assert!(matches!(config.apply_override("run=1"), Err(ConfigError::UnknownKey(_))));
+        assert!(config.apply_override("run.seed=\"x\"").is_err());
+        assert_eq!(config.run.seed, 7, "a refused override changes nothing");
+        assert!(matches!(config.apply_override("run.name=a/b"), Err(ConfigError::OutOfRange { .. })));
+    }
+
+    #[test]
+    fn missing_file_is_a_clear_error() {
+        let err = RunConfig::load(Path::new("/nonexistent/ppl.toml")).expect_err("missing");
+        assert!(err.to_string().contains("/nonexistent/ppl.toml"));
+    }
+}

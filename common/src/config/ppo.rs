@@ -1,0 +1,110 @@
+//! PPO and estimator-loss hyperparameters (SPEC §4, rsl_rl defaults).
+
+use super::ConfigError;
+use serde::{Deserialize, Serialize};
+
+/// How the feature encoder learns (SPEC §4: the paper is silent).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum FeatureEncoderTraining {
+    /// L_z reaches both ẑ and z_l (the default).
+    Joint,
+    /// z_l is detached in L_z: the feature encoder learns through the critic only.
+    DetachTarget,
+}
+
+/// PPO hyperparameters and the estimator loss (eq. 7) settings.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct PpoConfig {
+    /// Policy steps per environment per iteration. Default 24.
+    pub steps_per_env: usize,
+    /// Passes over each batch. Default 5.
+    pub epochs: usize,
+    /// Minibatches per epoch. Default 4.
+    pub minibatches: usize,
+    /// Surrogate and value clip ε. Default 0.2.
+    pub clip: f32,
+    /// Discount γ. Default 0.99.
+    pub gamma: f32,
+    /// GAE λ. Default 0.95.
+    pub lambda: f32,
+    /// Entropy bonus coefficient. Default 0.01.
+    pub entropy_coef: f32,
+    /// Value-loss coefficient. Default 1.0.
+    pub value_coef: f32,
+    /// Use the clipped value loss. Default true.
+    pub clip_value_loss: bool,
+    /// Gradient-norm clip. Default 1.0.
+    pub max_grad_norm: f32,
+    /// Initial Adam learning rate. Default 1e-3.
+    pub learning_rate: f32,
+    /// Adaptive-KL target; the learning rate is divided (multiplied) by 1.5 when the KL is
+    /// above 2× (below ½×) this. 0 disables the schedule. Default 0.01.
+    pub desired_kl: f32,
+    /// Learning-rate bounds of the adaptive schedule. Defaults 1e-5 and 1e-2.
+    pub min_learning_rate: f32,
+    /// Upper bound of the adaptive learning rate.
+    pub max_learning_rate: f32,
+    /// Initial action standard deviation. Default 1.0.
+    pub initial_action_std: f32,
+    /// Normalise advantages per minibatch. Default true.
+    pub normalize_advantages: bool,
+    /// Weight of the estimator loss (eq. 7) added to the PPO loss. Default 1.0.
+    pub estimator_loss_coef: f32,
+    /// How the feature encoder learns. Default `joint`.
+    pub feature_encoder_training: FeatureEncoderTraining,
+    /// Running mean/std normalisation of the network inputs. Default false.
+    pub observation_normalizer: bool,
+}
+
+impl Default for PpoConfig {
+    fn default() -> Self {
+        Self {
+            steps_per_env: 24,
+            epochs: 5,
+            minibatches: 4,
+            clip: 0.2,
+            gamma: 0.99,
+            lambda: 0.95,
+            entropy_coef: 0.01,
+            value_coef: 1.0,
+            clip_value_loss: true,
+            max_grad_norm: 1.0,
+            learning_rate: 1e-3,
+            desired_kl: 0.01,
+            min_learning_rate: 1e-5,
+            max_learning_rate: 1e-2,
+            initial_action_std: 1.0,
+            normalize_advantages: true,
+            estimator_loss_coef: 1.0,
+            feature_encoder_training: FeatureEncoderTraining::Joint,
+            observation_normalizer: false,
+        }
+    }
+}
+
+impl PpoConfig {
+    /// Range checks.
+    ///
+    /// # Errors
+    /// [`ConfigError::OutOfRange`] naming the key.
+    pub fn validate(&self) -> Result<(), ConfigError> {
+        let bad = |key: &str, reason: &str| {
+            Err(ConfigError::OutOfRange { key: format!("ppo.{key}"), reason: reason.to_owned() })
+        };
+        if self.steps_per_env == 0 {
+            return bad("steps_per_env", "must be at least 1");
+        }
+        if self.epochs == 0 || self.minibatches == 0 {
+            return bad("minibatches", "epochs and minibatches must be at least 1");
+        }
+        if !(0.0..=1.0).contains(&self.gamma) || !(0.0..=1.0).contains(&self.lambda) {
+            return bad("gamma", "gamma and lambda must lie in [0, 1]");
+        }
+        if !(self.learning_rate > 0.0) || !(self.initial_action_std > 0.0) {
+            return bad("learning_rate", "learning rate and initial std must be positive");
+        }
+        Ok(())
+    }
+}

@@ -1,0 +1,13 @@
+//! What the PPL-rs processes share, and nothing else: the observation and action layout,
+//! network inference, the run configuration, the wire messages and the Zenoh key space.
+//!
+//! `common` does no I/O of its own (no sockets, no threads) but for [`bus`], behind the `bus`
+//! feature, which opens a Zenoh session from the config; the role crates do the rest.
+
+#[cfg(feature = "bus")]
+pub mod bus;
+pub mod config;
+pub mod layout;
+pub mod nn;
+pub mod keys;
+pub mod wire;

@@ -1,0 +1,711 @@
+//! The wire protocol between workers, learner and deploy (SPEC §6): one versioned envelope
+//! and one `encode`/`decode` pair, so the codec can change in this file alone.
+//!
+//! # Envelope (44 bytes, little-endian)
+//!
+//! | offset | size | field            |
+//! |-------:|-----:|------------------|
+//! | 0      | 4    | magic `PPLW`     |
+//! | 4      | 2    | format version   |
+//! | 6      | 1    | message kind     |
+//! | 7      | 1    | reserved (0)     |
+//! | 8      | 8    | run id           |
+//! | 16     | 4    | sender id        |
+//! | 20     | 8    | policy version   |
+//! | 28     | 8    | sequence number  |
+//! | 36     | 4    | payload length   |
+//! | 40     | 4    | payload CRC-32   |
+//!
+//! The payload follows. Small messages (metrics, control) are JSON; a trajectory chunk is a
+//! length-prefixed JSON description (shapes, finished episodes) followed by its arrays as
+//! length-prefixed little-endian `f32`/`u8` runs in a fixed order; weights are a safetensors
+//! file (see [`crate::nn`]). Decoding untrusted bytes never panics: every defect is a
+//! [`WireError`].
+
+use crate::layout::{COMMAND_DIM, HISTORY_DIM, NUM_JOINTS, PRIVILEGED_DIM, PROPRIO_DIM};
+use serde::{Deserialize, Serialize};
+use std::collections::BTreeMap;
+
+#[cfg(target_endian = "big")]
+compile_error!("the wire format casts f32 slices as little-endian bytes");
+
+/// First four bytes of every message.
+pub const MAGIC: [u8; 4] = *b"PPLW";
+/// Version of the envelope and payload layouts; bumped on any change.
+pub const FORMAT_VERSION: u16 = 1;
+/// Envelope length in bytes.
+pub const HEADER_LEN: usize = 44;
+/// Largest payload accepted (256 MiB): a bound on what a malformed length can make us hold.
+pub const MAX_PAYLOAD_BYTES: usize = 256 << 20;
+
+/// Why bytes were refused.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum WireError {
+    /// Fewer bytes than the envelope or the declared payload.
+    #[error("truncated message: {needed} bytes needed, {got} present")]
+    Truncated {
+        /// Bytes the header or a length field asks for.
+        needed: usize,
+        /// Bytes present.
+        got: usize,
+    },
+    /// Not a PPL-rs message.
+    #[error("bad magic bytes {0:?}")]
+    BadMagic([u8; 4]),
+    /// Written by another version of the protocol.
+    #[error("wire format version {got}, this build speaks {expected}")]
+    WrongVersion {
+        /// Our version.
+        expected: u16,
+        /// Theirs.
+        got: u16,
+    },
+    /// Unknown message kind byte.
+    #[error("unknown message kind {0}")]
+    UnknownKind(u8),
+    /// The payload does not match its checksum.
+    #[error("payload checksum mismatch: header says {expected:#010x}, payload has {got:#010x}")]
+    ChecksumMismatch {
+        /// CRC-32 in the header.
+        expected: u32,
+        /// CRC-32 of the bytes received.
+        got: u32,
+    },
+    /// Bytes after the declared payload.
+    #[error("{0} trailing bytes after the payload")]
+    TrailingBytes(usize),
+    /// From a different training run.
+    #[error("message of run {got:#018x}, this process belongs to run {expected:#018x}")]
+    ForeignRun {
+        /// Our run id.
+        expected: u64,
+        /// The message's.
+        got: u64,
+    },
+    /// The payload parsed but its content is inconsistent (shapes, NaN, lengths).
+    #[error("malformed {kind} payload: {reason}")]
+    Malformed {
+        /// Message kind.
+        kind: &'static str,
+        /// What is wrong.
+        reason: String,
+    },
+}
+
+/// Envelope fields other than the kind and payload bookkeeping.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub struct Header {
+    /// Random id of the training run, fixed at its start and kept across resumes.
+    pub run_id: u64,
+    /// Who sent it: a worker id, or 0 for the learner.
+    pub sender_id: u32,
+    /// Policy version the content was produced with (weights: the version carried).
+    pub policy_version: u64,
+    /// Per-sender sequence number, to reveal loss and reordering.
+    pub sequence: u64,
+}
+
+impl Header {
+    /// Refuses a message from another run.
+    ///
+    /// # Errors
+    /// [`WireError::ForeignRun`].
+    pub fn expect_run(&self, run_id: u64) -> Result<(), WireError> {
+        if self.run_id == run_id {
+            Ok(())
+        } else {
+            Err(WireError::ForeignRun { expected: run_id, got: self.run_id })
+        }
+    }
+}
+
+/// One finished episode as the worker saw it, for the learner's statistics.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, Default)]
+pub struct EpisodeSummary {
+    /// Policy steps in the episode.
+    pub length_steps: u32,
+    /// Ended by time-out (true) or termination (false).
+    pub timed_out: bool,
+    /// Mean over the episode's steps of exp(−4‖v_xy − v_cmd‖²) (unweighted).
+    pub tracking_lin_vel: f32,
+    /// Sum of the total (weighted, dt-scaled) reward.
+    pub total_reward: f32,
+    /// Per-term sums of the weighted, dt-scaled reward, by term name.
+    pub reward_terms: BTreeMap<String, f32>,
+    /// Terrain kind name.
+    pub terrain: String,
+    /// Curriculum level at the episode's start.
+    pub terrain_level: u32,
+}
+
+/// T policy steps of N environments from one worker.
+///
+/// Observation arrays hold T + 1 frames (frame t is what the policy saw before action t;
+/// frame T bootstraps the value), step arrays hold T rows; rows are env-major inside a frame
+/// (`[t][env][feature]`, flattened). After a done at step t, frame t + 1 already belongs to
+/// the new episode and `next_proprio[t]` holds the final o_p of the old one.
+#[derive(Debug, Clone, PartialEq, Default)]
+pub struct TrajectoryChunk {
+    /// N.
+    pub num_envs: u32,
+    /// T.
+    pub num_steps: u32,
+    /// Rays per scan half: 0 when no scans are taken, else 720.
+    pub scan_dim: u32,
+    /// o_H, (T+1)×N×210, scaled as [`crate::layout::PROPRIO_SEGMENTS`].
+    pub history: Vec<f32>,
+    /// Commands, (T+1)×N×3, scaled.
+    pub command: Vec<f32>,
+    /// Privileged state, (T+1)×N×28, physical units per [`crate::layout::PRIVILEGED_SEGMENTS`].
+    pub privileged: Vec<f32>,
+    /// Ground half of the polar scan, (T+1)×N×scan_dim (m).
+    pub ground_scan: Vec<f32>,
+    /// Space half of the polar scan, (T+1)×N×scan_dim (m).
+    pub space_scan: Vec<f32>,
+    /// o_{t+1} (decoder target), T×N×42, scaled.
+    pub next_proprio: Vec<f32>,
+    /// Sampled actions, T×N×12.
+    pub actions: Vec<f32>,
+    /// Action means of the acting policy, T×N×12.
+    pub action_mean: Vec<f32>,
+    /// Action standard deviation of the acting policy, 12.
+    pub action_std: Vec<f32>,
+    /// log π(a|s) of the acting policy, T×N.
+    pub log_prob: Vec<f32>,
+    /// Rewards (weighted, dt-scaled), T×N.
+    pub rewards: Vec<f32>,
+    /// 1 where the episode ended at this step (termination or time-out), T×N.
+    pub dones: Vec<u8>,
+    /// 1 where it ended by time-out (bootstrapped), T×N.
+    pub timeouts: Vec<u8>,
+    /// Episodes that finished inside the chunk.
+    pub episodes: Vec<EpisodeSummary>,
+}
+
+#[derive(Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct ChunkDescription {
+    num_envs: u32,
+    num_steps: u32,
+    scan_dim: u32,
+    episodes: Vec<EpisodeSummary>,
+}
+
+impl TrajectoryChunk {
+    /// Checks every array's length against the shapes and every value for finiteness.
+    ///
+    /// # Errors
+    /// [`WireError::Malformed`] naming the first bad field.
+    pub fn validate(&self) -> Result<(), WireError> {
+        let bad = |reason: String| Err(WireError::Malformed { kind: "trajectory", reason });
+        let n = self.num_envs as usize;
+        let t = self.num_steps as usize;
+        if n == 0 || t == 0 {
+            return bad(format!("empty chunk ({t} steps × {n} envs)"));
+        }
+        if self.scan_dim != 0 && self.scan_dim as usize != crate::layout::SCAN_HALF_DIM {
+            return bad(format!("scan_dim {} is neither 0 nor 720", self.scan_dim));
+        }
+        let frames = (t + 1) * n;
+        let steps = t * n;
+        let scan = self.scan_dim as usize;
+        let floats: [(&str, &[f32], usize); 11] = [
+            ("history", &self.history, frames * HISTORY_DIM),
+            ("command", &self.command, frames * COMMAND_DIM),
+            ("privileged", &self.privileged, frames * PRIVILEGED_DIM),
+            ("ground_scan", &self.ground_scan, frames * scan),
+            ("space_scan", &self.space_scan, frames * scan),
+            ("next_proprio", &self.next_proprio, steps * PROPRIO_DIM),
+            ("actions", &self.actions, steps * NUM_JOINTS),
+            ("action_mean", &self.action_mean, steps * NUM_JOINTS),
+            ("action_std", &self.action_std, NUM_JOINTS),
+            ("log_prob", &self.log_prob, steps),
+            ("rewards", &self.rewards, steps),
+        ];
+        for (name, values, expected) in floats {
+            if values.len() != expected {
+                return bad(format!("{name} has {} values, shape needs {expected}", values.len()));
+            }
+            if let Some(index) = values.iter().position(|v| !v.is_finite()) {
+                return bad(format!("{name}[{index}] is not finite ({})", values[index]));
+            }
+        }
+        if self.action_std.iter().any(|&s| s <= 0.0) {
+            return bad("action_std has a non-positive entry".to_owned());
+        }
+        for (name, flags) in [("dones", &self.dones), ("timeouts", &self.timeouts)] {
+            if flags.len() != steps {
+                return bad(format!("{name} has {} values, shape needs {steps}", flags.len()));
+            }
+            if flags.iter().any(|&f| f > 1) {
+                return bad(format!("{name} holds a value other than 0 or 1"));
+            }
+        }
+        if self.timeouts.iter().zip(&self.dones).any(|(&timeout, &done)| timeout > done) {
+            return bad("a time-out without a done".to_owned());
+        }
+        Ok(())
+    }
+}
+
+/// Policy weights as a safetensors file (the layout of [`crate::nn`]).
+#[derive(Debug, Clone, PartialEq, Default)]
+pub struct WeightsMessage {
+    /// The safetensors bytes.
+    pub safetensors: Vec<u8>,
+}
+
+/// Metrics of one learner iteration.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, Default)]
+#[serde(deny_unknown_fields)]
+pub struct MetricsMessage {
+    /// Learner iteration.
+    pub iteration: u64,
+    /// Metric values by namespaced name (`losses/value_loss`, `charts/tracking_lin_vel`, …).
+    pub values: BTreeMap<String, f64>,
+}
+
+/// Run control from the learner.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, tag = "command", rename_all = "snake_case")]
+pub enum ControlMessage {
+    /// Workers finish their current step and exit cleanly.
+    Stop {
+        /// Why (logged by the receivers).
+        reason: String,
+    },
+}
+
+/// Every message of the protocol.
+#[derive(Debug, Clone, PartialEq)]
+pub enum Message {
+    /// Worker → learner.
+    Trajectory(TrajectoryChunk),
+    /// Learner → workers, deploy.
+    Weights(WeightsMessage),
+    /// Learner → anyone listening.
+    Metrics(MetricsMessage),
+    /// Learner → workers.
+    Control(ControlMessage),
+}
+
+impl Message {
+    fn kind_byte(&self) -> u8 {
+        match self {
+            Message::Trajectory(_) => 1,
+            Message::Weights(_) => 2,
+            Message::Metrics(_) => 3,
+            Message::Control(_) => 4,
+        }
+    }
+
+    /// Name of the message kind, for logs and counters.
+    pub fn kind_name(&self) -> &'static str {
+        match self {
+            Message::Trajectory(_) => "trajectory",
+            Message::Weights(_) => "weights",
+            Message::Metrics(_) => "metrics",
+            Message::Control(_) => "control",
+        }
+    }
+}
+
+/// Encodes a message with its envelope.
+pub fn encode(header: &Header, message: &Message) -> Vec<u8> {
+    let payload = match message {
+        Message::Trajectory(chunk) => encode_chunk(chunk),
+        Message::Weights(weights) => weights.safetensors.clone(),
+        Message::Metrics(metrics) => json_bytes(metrics),
+        Message::Control(control) => json_bytes(control),
+    };
+    seal(header, message.kind_byte(), &payload)
+}
+
+/// Encodes a trajectory chunk without moving it into a [`Message`] (the worker keeps its
+/// buffers); the bytes equal `encode(header, &Message::Trajectory(chunk.clone()))`.
+pub fn encode_trajectory(header: &Header, chunk: &TrajectoryChunk) -> Vec<u8> {
+    seal(header, 1, &encode_chunk(chunk))
+}
+
+/// Prefixes a payload with its envelope.
+fn seal(header: &Header, kind: u8, payload: &[u8]) -> Vec<u8> {
+    let mut out = Vec::with_capacity(HEADER_LEN + payload.len());
+    out.extend_from_slice(&MAGIC);
+    out.extend_from_slice(&FORMAT_VERSION.to_le_bytes());
+    out.push(kind);
+    out.push(0);
+    out.extend_from_slice(&header.run_id.to_le_bytes());
+    out.extend_from_slice(&header.sender_id.to_le_bytes());
+    out.extend_from_slice(&header.policy_version.to_le_bytes());
+    out.extend_from_slice(&header.sequence.to_le_bytes());
+    // Payloads are bounded far below 4 GiB by construction (a chunk is tens of MB).
+    out.extend_from_slice(&(payload.len() as u32).to_le_bytes());
+    out.extend_from_slice(&crc32fast::hash(payload).to_le_bytes());
+    out.extend_from_slice(payload);
+    out
+}
+
+/// Decodes and checks a message: magic, version, kind, length, checksum, then the payload's
+/// own consistency (a trajectory is [validated](TrajectoryChunk::validate)).
+///
+/// # Errors
+/// A [`WireError`] for every defect; never panics on any input.
+pub fn decode(bytes: &[u8]) -> Result<(Header, Message), WireError> {
+    let mut reader = Reader::new(bytes);
+    let magic: [u8; 4] = reader.array()?;
+    if magic != MAGIC {
+        return Err(WireError::BadMagic(magic));
+    }
+    let version = u16::from_le_bytes(reader.array()?);
+    if version != FORMAT_VERSION {
+        return Err(WireError::WrongVersion { expected: FORMAT_VERSION, got: version });
+    }
+    let [kind, _reserved] = reader.array()?;
+    let header = Header {
+        run_id: u64::from_le_bytes(reader.array()?),
+        sender_id: u32::from_le_bytes(reader.array()?),
+        policy_version: u64::from_le_bytes(reader.array()?),
+        sequence: u64::from_le_bytes(reader.array()?),
+    };
+    let payload_len = u32::from_le_bytes(reader.array()?) as usize;
+    let expected_crc = u32::from_le_bytes(reader.array()?);
+    if payload_len > MAX_PAYLOAD_BYTES {
+        return Err(WireError::Malformed {
+            kind: "envelope",
+            reason: format!("payload of {payload_len} bytes exceeds {MAX_PAYLOAD_BYTES}"),
+        });
+    }
+    let payload = reader.take(payload_len)?;
+    if !reader.rest().is_empty() {
+        return Err(WireError::TrailingBytes(reader.rest().len()));
+    }
+    let crc = crc32fast::hash(payload);
+    if crc != expected_crc {
+        return Err(WireError::ChecksumMismatch { expected: expected_crc, got: crc });
+    }
+    let message = match kind {
+        1 => Message::Trajectory(decode_chunk(payload)?),
+        2 => Message::Weights(WeightsMessage { safetensors: payload.to_vec() }),
+        3 => Message::Metrics(json_value(payload, "metrics")?),
+        4 => Message::Control(json_value(payload, "control")?),
+        other => return Err(WireError::UnknownKind(other)),
+    };
+    Ok((header, message))
+}
+
+fn json_bytes<T: Serialize>(value: &T) -> Vec<u8> {
+    // Serialising these plain structs (strings, numbers, maps with string keys) cannot fail.
+    serde_json::to_vec(value).unwrap_or_default()
+}
+
+fn json_value<T: for<'de> Deserialize<'de>>(
+    bytes: &[u8],
+    kind: &'static str,
+) -> Result<T, WireError> {
+    serde_json::from_slice(bytes)
+        .map_err(|e| WireError::Malformed { kind, reason: format!("invalid JSON: {e}") })
+}
+
+fn put_f32s(out: &mut Vec<u8>, values: &[f32]) {
+    out.extend_from_slice(&(values.len() as u32).to_le_bytes());
+    out.extend_from_slice(bytemuck::cast_slice(values));
+}
+
+fn put_u8s(out: &mut Vec<u8>, values: &[u8]) {
+    out.extend_from_slice(&(values.len() as u32).to_le_bytes());
+    out.extend_from_slice(values);
+}
+
+fn encode_chunk(chunk: &TrajectoryChunk) -> Vec<u8> {
+    let description = json_bytes(&ChunkDescription {
+        num_envs: chunk.num_envs,
+        num_steps: chunk.num_steps,
+        scan_dim: chunk.scan_dim,
+        episodes: chunk.episodes.clone(),
+    });
+    let floats = chunk.history.len()
+        + chunk.command.len()
+        + chunk.privileged.len()
+        + chunk.ground_scan.len()
+        + chunk.space_scan.len()
+        + chunk.next_proprio.len()
+        + chunk.actions.len()
+        + chunk.action_mean.len()
+        + chunk.action_std.len()
+        + chunk.log_prob.len()
+        + chunk.rewards.len();
+    let mut out = Vec::with_capacity(4 + description.len() + 4 * floats + 2 * chunk.dones.len() + 64);
+    put_u8s(&mut out, &description);
+    for values in chunk_float_fields(chunk) {
+        put_f32s(&mut out, values);
+    }
+    put_u8s(&mut out, &chunk.dones);
+    put_u8s(&mut out, &chunk.timeouts);
+    out
+}
+
+/// The float arrays of a chunk in wire order.
+fn chunk_float_fields(chunk: &TrajectoryChunk) -> [&[f32]; 11] {
+    [
+        &chunk.history,
+        &chunk.command,
+        &chunk.privileged,
+        &chunk.ground_scan,
+        &chunk.space_scan,
+        &chunk.next_proprio,
+        &chunk.actions,
+        &chunk.action_mean,
+        &chunk.action_std,
+        &chunk.log_prob,
+        &chunk.rewards,
+    ]
+}
+
+fn decode_chunk(payload: &[u8]) -> Result<TrajectoryChunk, WireError> {
+    let mut reader = Reader::new(payload);
+    let description_len = reader.u32_len()?;
+    let description: ChunkDescription = json_value(reader.take(description_len)?, "trajectory")?;
+    let mut chunk = TrajectoryChunk {
+        num_envs: description.num_envs,
+        num_steps: description.num_steps,
+        scan_dim: description.scan_dim,
+        episodes: description.episodes,
+        ..TrajectoryChunk::default()
+    };
+    let mut floats = Vec::with_capacity(11);
+    for _ in 0..11 {
+        let count = reader.u32_len()?;
+        let bytes = reader.take(count.checked_mul(4).ok_or(WireError::Truncated {
+            needed: usize::MAX,
+            got: payload.len(),
+        })?)?;
+        floats.push(bytemuck::pod_collect_to_vec::<u8, f32>(bytes));
+    }
+    let mut floats = floats.into_iter();
+    let mut next = || floats.next().unwrap_or_default();
+    chunk.history = next();
+    chunk.command = next();
+    chunk.privileged = next();
+    chunk.ground_scan = next();
+    chunk.space_scan = next();
+    chunk.next_proprio = next();
+    chunk.actions = next();
+    chunk.action_mean = next();
+    chunk.action_std = next();
+    chunk.log_prob = next();
+    chunk.rewards = next();
+    let dones_len = reader.u32_len()?;
+    chunk.dones = reader.take(dones_len)?.to_vec();
+    let timeouts_len = reader.u32_len()?;
+    chunk.timeouts = reader.take(timeouts_len)?.to_vec();
+    if !reader.rest().is_empty() {
+        return Err(WireError::TrailingBytes(reader.rest().len()));
+    }
+    chunk.validate()?;
+    Ok(chunk)
+}
+
+/// A bounds-checked cursor over untrusted bytes.
+struct Reader<'a> {
+    bytes: &'a [u8],
+    position: usize,
+}
+
+impl<'a> Reader<'a> {
+    fn new(bytes: &'a [u8]) -> Self {
+        Self { bytes, position: 0 }
+    }
+
+    fn take(&mut self, len: usize) -> Result<&'a [u8], WireError> {
+        let end = self.position.checked_add(len).filter(|&end| end <= self.bytes.len()).ok_or(
+            WireError::Truncated {
+                needed: self.position.saturating_add(len),
+                got: self.bytes.len(),
+            },
+        )?;
+        let slice = &self.bytes[self.position..end];
+        self.position = end;
+        Ok(slice)
+    }
+
+    fn array<const N: usize>(&mut self) -> Result<[u8; N], WireError> {
+        let mut out = [0u8; N];
+        out.copy_from_slice(self.take(N)?);
+        Ok(out)
+    }
+
+    fn u32_len(&mut self) -> Result<usize, WireError> {
+        Ok(u32::from_le_bytes(self.array()?) as usize)
+    }
+
+    fn rest(&self) -> &'a [u8] {
+        &self.bytes[self.position..]
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use proptest::prelude::*;
+
+    fn small_chunk(num_envs: u32, num_steps: u32, scan_dim: u32, fill: f32) -> TrajectoryChunk {
+        let n = num_envs as usize;
+        let t = num_steps as usize;
+        let frames = (t + 1) * n;
+        let steps = t * n;
+        let scan = scan_dim as usize;
+        let ramp = |len: usize| (0..len).map(|i| fill + i as f32 * 0.001).collect::<Vec<f32>>();
+        let mut dones = vec![0u8; steps];
+        let mut timeouts = vec![0u8; steps];
+        dones[steps - 1] = 1;
+        timeouts[steps - 1] = 1;
+        TrajectoryChunk {
+            num_envs,
+            num_steps,
+            scan_dim,
+            history: ramp(frames * HISTORY_DIM),
+            command: ramp(frames * COMMAND_DIM),
+            privileged: ramp(frames * PRIVILEGED_DIM),
+            ground_scan: ramp(frames * scan),
+            space_scan: ramp(frames * scan),
+            next_proprio: ramp(steps * PROPRIO_DIM),
+            actions: ramp(steps * NUM_JOINTS),
+            action_mean: ramp(steps * NUM_JOINTS),
+            action_std: vec![1.0; NUM_JOINTS],
+            log_prob: ramp(steps),
+            rewards: ramp(steps),
+            dones,
+            timeouts,
+            episodes: vec![EpisodeSummary {
+                length_steps: 1000,
+                timed_out: true,
+                tracking_lin_vel: 0.5,
+                total_reward: 3.0,
+                reward_terms: BTreeMap::from([("tracking_lin_vel".to_owned(), 2.5)]),
+                terrain: "flat".to_owned(),
+                terrain_level: 0,
+            }],
+        }
+    }
+
+    fn header() -> Header {
+        Header { run_id: 0x0123_4567_89ab_cdef, sender_id: 7, policy_version: 42, sequence: 9 }
+    }
+
+    #[test]
+    fn control_message_golden_bytes() {
+        let message = Message::Control(ControlMessage::Stop { reason: "done".to_owned() });
+        let bytes = encode(&header(), &message);
+        let payload = br#"{"command":"stop","reason":"done"}"#;
+        let mut expected = Vec::new();
+        expected.extend_from_slice(b"PPLW");
+        expected.extend_from_slice(&[1, 0, 4, 0]);
+        expected.extend_from_slice(&[0xef, 0xcd, 0xab, 0x89, 0x67, 0x45, 0x23, 0x01]);
+        expected.extend_from_slice(&[7, 0, 0, 0]);
+        expected.extend_from_slice(&[42, 0, 0, 0, 0, 0, 0, 0]);
+        expected.extend_from_slice(&[9, 0, 0, 0, 0, 0, 0, 0]);
+        expected.extend_from_slice(&(payload.len() as u32).to_le_bytes());
+        expected.extend_from_slice(&crc32fast::hash(payload).to_le_bytes());
+        expected.extend_from_slice(payload);
+        assert_eq!(bytes, expected);
+        // CRC-32 (IEEE) of the payload, computed independently with Python's zlib.crc32.
+        assert_eq!(&bytes[40..44], &0x39b5_5157u32.to_le_bytes());
+        assert_eq!(decode(&bytes), Ok((header(), message)));
+    }
+
+    #[test]
+    fn trajectory_round_trip_with_and_without_scans() {
+        for scan_dim in [0, 720] {
+            let chunk = small_chunk(3, 2, scan_dim, 0.5);
+            let bytes = encode_trajectory(&header(), &chunk);
+            let message = Message::Trajectory(chunk);
+            assert_eq!(bytes, encode(&header(), &message));
+            assert_eq!(decode(&bytes), Ok((header(), message)));
+        }
+    }
+
+    #[test]
+    fn every_truncation_is_an_error() {
+        let bytes = encode(&header(), &Message::Trajectory(small_chunk(2, 1, 0, 0.0)));
+        for len in (0..bytes.len()).step_by(97).chain([HEADER_LEN - 1, bytes.len() - 1]) {
+            assert!(decode(&bytes[..len]).is_err(), "prefix of {len} bytes was accepted");
+        }
+    }
+
+    #[test]
+    fn defects_are_named() {
+        let good = encode(&header(), &Message::Trajectory(small_chunk(2, 1, 0, 0.0)));
+        let mut bad_magic = good.clone();
+        bad_magic[0] = b'X';
+        assert!(matches!(decode(&bad_magic), Err(WireError::BadMagic(_))));
+        let mut bad_version = good.clone();
+        bad_version[4] = 9;
+        assert!(matches!(decode(&bad_version), Err(WireError::WrongVersion { got: 9, .. })));
+        let mut bad_kind = good.clone();
+        bad_kind[6] = 77;
+        assert!(decode(&bad_kind).is_err());
+        let mut flipped = good.clone();
+        let last = flipped.len() - 1;
+        flipped[last] ^= 1;
+        assert!(matches!(decode(&flipped), Err(WireError::ChecksumMismatch { .. })));
+        let mut trailing = good.clone();
+        trailing.push(0);
+        assert!(matches!(decode(&trailing), Err(WireError::TrailingBytes(1))));
+        let (decoded, _) = decode(&good).expect("good message");
+        assert!(matches!(decoded.expect_run(1), Err(WireError::ForeignRun { .. })));
+        assert!(decoded.expect_run(header().run_id).is_ok());
+    }
+
+    #[test]
+    fn non_finite_values_are_refused() {
+        let mut chunk = small_chunk(2, 1, 0, 0.0);
+        chunk.rewards[1] = f32::NAN;
+        let bytes = encode(&header(), &Message::Trajectory(chunk));
+        match decode(&bytes) {
+            Err(WireError::Malformed { reason, .. }) => assert!(reason.contains("rewards[1]")),
+            other => panic!("NaN accepted: {other:?}"),
+        }
+    }
+
+    #[test]
+    fn inconsistent_shapes_are_refused() {
+        let mut chunk = small_chunk(2, 1, 0, 0.0);
+        chunk.actions.pop();
+        assert!(chunk.validate().is_err());
+        let mut chunk = small_chunk(2, 1, 0, 0.0);
+        chunk.timeouts[0] = 1;
+        assert!(chunk.validate().is_err(), "time-out without done");
+    }
+
+    proptest! {
+        #[test]
+        fn metrics_round_trip(iteration in any::<u64>(), value in -1e12f64..1e12, sequence in any::<u64>()) {
+            let message = Message::Metrics(MetricsMessage {
+                iteration,
+                values: BTreeMap::from([("losses/value_loss".to_owned(), value)]),
+            });
+            let header = Header { sequence, ..header() };
+            let decoded = decode(&encode(&header, &message));
+            prop_assert_eq!(decoded, Ok((header, message)));
+        }
+
+        #[test]
+        fn chunk_round_trip(num_envs in 1u32..4, num_steps in 1u32..4, fill in -10f32..10.0) {
+            let message = Message::Trajectory(small_chunk(num_envs, num_steps, 0, fill));
+            prop_assert_eq!(decode(&encode(&header(), &message)), Ok((header(), message)));
+        }
+
+        #[test]
+        fn random_bytes_never_panic(bytes in proptest::collection::vec(any::<u8>(), 0..200)) {
+            let _ = decode(&bytes);
+        }
+
+        #[test]
+        fn corrupted_messages_never_panic(position in 0usize..4000, value in any::<u8>()) {
+            let mut bytes = encode(&header(), &Message::Trajectory(small_chunk(2, 1, 0, 0.0)));
+            let index = position % bytes.len();
+            bytes[index] = value;
+            let _ = decode(&bytes);
+        }
+    }
+}
