@@ -1,5 +1,14 @@
 //! The PPL-rs rollout worker: rapier Go2 worlds, observations, rewards, batched environments,
 //! and the link to the learner over Zenoh.
+//!
+//! - [`sim`]: robot description, rapier world, PD actuators.
+//! - [`env`]: commands, observations, rewards, batched environments.
+//! - [`worker`]: the worker process loop; [`link`]: its Zenoh entities.
+//! - [`cli`]: the `actor_worker` command line; [`bench`]: its benchmark.
 
+pub mod bench;
+pub mod cli;
 pub mod env;
+pub mod link;
 pub mod sim;
+pub mod worker;

@@ -94,8 +94,9 @@ pub const ESTIMATE_DIM: usize = 29;
 pub const ACTOR_INPUT_DIM: usize = PROPRIO_DIM + COMMAND_DIM + ESTIMATE_DIM;
 
 /// Privileged state the worker measures for the critic and the estimator targets (28 values,
-/// SPEC §3 eq. 3, without o_p, the point-cloud encodings and the command), in order.
-/// Values are physical (no scale) except where the name says otherwise.
+/// SPEC §3 eq. 3, without o_p, the point-cloud encodings and the command), in order. The
+/// worker applies each segment's scale before the state leaves it; the names give the
+/// physical unit before scaling.
 pub const PRIVILEGED_SEGMENTS: [Segment; 6] = [
     Segment { name: "base_lin_vel_m_s", start: 0, len: 3, scale: 2.0 },
     Segment { name: "collision_states", start: 3, len: COLLISION_DIM, scale: 1.0 },

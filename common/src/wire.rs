@@ -119,23 +119,48 @@ impl Header {
     }
 }
 
-/// One finished episode as the worker saw it, for the learner's statistics.
+/// Statistics of the episodes that finished inside one chunk, summed (the learner averages
+/// over a window of chunks).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize, Default)]
-pub struct EpisodeSummary {
-    /// Policy steps in the episode.
-    pub length_steps: u32,
-    /// Ended by time-out (true) or termination (false).
-    pub timed_out: bool,
-    /// Mean over the episode's steps of exp(−4‖v_xy − v_cmd‖²) (unweighted).
-    pub tracking_lin_vel: f32,
-    /// Sum of the total (weighted, dt-scaled) reward.
-    pub total_reward: f32,
-    /// Per-term sums of the weighted, dt-scaled reward, by term name.
-    pub reward_terms: BTreeMap<String, f32>,
-    /// Terrain kind name.
-    pub terrain: String,
-    /// Curriculum level at the episode's start.
-    pub terrain_level: u32,
+#[serde(deny_unknown_fields)]
+pub struct EpisodeStatistics {
+    /// Episodes that finished.
+    pub episodes: u32,
+    /// Of which ended by time-out.
+    pub timeouts: u32,
+    /// Sum of their lengths (policy steps).
+    pub length_steps_sum: u64,
+    /// Sum of their returns (weighted, dt-scaled rewards).
+    pub return_sum: f64,
+    /// Sum over episodes of the per-step mean of exp(−4‖v_xy − v_cmd‖²) (unweighted).
+    pub tracking_lin_vel_sum: f64,
+    /// Per reward term, the sum over episodes of the term's episode total divided by the
+    /// episode duration (weighted, per second), by term name.
+    pub reward_term_rate_sums: BTreeMap<String, f64>,
+    /// Episodes per way of ending (`time_out`, `tilt`, `trunk_contact`, …).
+    pub end_counts: BTreeMap<String, u32>,
+    /// Episodes per terrain kind and curriculum level (`"<terrain>/<level>"`), when known.
+    pub terrain_levels: BTreeMap<String, u32>,
+}
+
+impl EpisodeStatistics {
+    /// Adds `other` into `self`.
+    pub fn merge(&mut self, other: &EpisodeStatistics) {
+        self.episodes += other.episodes;
+        self.timeouts += other.timeouts;
+        self.length_steps_sum += other.length_steps_sum;
+        self.return_sum += other.return_sum;
+        self.tracking_lin_vel_sum += other.tracking_lin_vel_sum;
+        for (name, value) in &other.reward_term_rate_sums {
+            *self.reward_term_rate_sums.entry(name.clone()).or_default() += value;
+        }
+        for (name, count) in &other.end_counts {
+            *self.end_counts.entry(name.clone()).or_default() += count;
+        }
+        for (name, count) in &other.terrain_levels {
+            *self.terrain_levels.entry(name.clone()).or_default() += count;
+        }
+    }
 }
 
 /// T policy steps of N environments from one worker.
@@ -156,7 +181,7 @@ pub struct TrajectoryChunk {
     pub history: Vec<f32>,
     /// Commands, (T+1)×N×3, scaled.
     pub command: Vec<f32>,
-    /// Privileged state, (T+1)×N×28, physical units per [`crate::layout::PRIVILEGED_SEGMENTS`].
+    /// Privileged state, (T+1)×N×28, scaled per [`crate::layout::PRIVILEGED_SEGMENTS`].
     pub privileged: Vec<f32>,
     /// Ground half of the polar scan, (T+1)×N×scan_dim (m).
     pub ground_scan: Vec<f32>,
@@ -179,7 +204,7 @@ pub struct TrajectoryChunk {
     /// 1 where it ended by time-out (bootstrapped), T×N.
     pub timeouts: Vec<u8>,
     /// Episodes that finished inside the chunk.
-    pub episodes: Vec<EpisodeSummary>,
+    pub episodes: EpisodeStatistics,
 }
 
 #[derive(Serialize, Deserialize)]
@@ -188,7 +213,7 @@ struct ChunkDescription {
     num_envs: u32,
     num_steps: u32,
     scan_dim: u32,
-    episodes: Vec<EpisodeSummary>,
+    episodes: EpisodeStatistics,
 }
 
 impl TrajectoryChunk {
@@ -279,8 +304,8 @@ pub enum ControlMessage {
 /// Every message of the protocol.
 #[derive(Debug, Clone, PartialEq)]
 pub enum Message {
-    /// Worker → learner.
-    Trajectory(TrajectoryChunk),
+    /// Worker → learner (boxed: a chunk is far larger than the other messages).
+    Trajectory(Box<TrajectoryChunk>),
     /// Learner → workers, deploy.
     Weights(WeightsMessage),
     /// Learner → anyone listening.
@@ -322,7 +347,7 @@ pub fn encode(header: &Header, message: &Message) -> Vec<u8> {
 }
 
 /// Encodes a trajectory chunk without moving it into a [`Message`] (the worker keeps its
-/// buffers); the bytes equal `encode(header, &Message::Trajectory(chunk.clone()))`.
+/// buffers); the bytes equal those of `encode` with the chunk in a [`Message::Trajectory`].
 pub fn encode_trajectory(header: &Header, chunk: &TrajectoryChunk) -> Vec<u8> {
     seal(header, 1, &encode_chunk(chunk))
 }
@@ -384,7 +409,7 @@ pub fn decode(bytes: &[u8]) -> Result<(Header, Message), WireError> {
         return Err(WireError::ChecksumMismatch { expected: expected_crc, got: crc });
     }
     let message = match kind {
-        1 => Message::Trajectory(decode_chunk(payload)?),
+        1 => Message::Trajectory(Box::new(decode_chunk(payload)?)),
         2 => Message::Weights(WeightsMessage { safetensors: payload.to_vec() }),
         3 => Message::Metrics(json_value(payload, "metrics")?),
         4 => Message::Control(json_value(payload, "control")?),
@@ -576,15 +601,16 @@ mod tests {
             rewards: ramp(steps),
             dones,
             timeouts,
-            episodes: vec![EpisodeSummary {
-                length_steps: 1000,
-                timed_out: true,
-                tracking_lin_vel: 0.5,
-                total_reward: 3.0,
-                reward_terms: BTreeMap::from([("tracking_lin_vel".to_owned(), 2.5)]),
-                terrain: "flat".to_owned(),
-                terrain_level: 0,
-            }],
+            episodes: EpisodeStatistics {
+                episodes: 2,
+                timeouts: 1,
+                length_steps_sum: 1500,
+                return_sum: 3.0,
+                tracking_lin_vel_sum: 0.5,
+                reward_term_rate_sums: BTreeMap::from([("tracking_lin_vel".to_owned(), 2.5)]),
+                end_counts: BTreeMap::from([("time_out".to_owned(), 1), ("tilt".to_owned(), 1)]),
+                terrain_levels: BTreeMap::from([("flat/0".to_owned(), 2)]),
+            },
         }
     }
 
@@ -618,7 +644,7 @@ mod tests {
         for scan_dim in [0, 720] {
             let chunk = small_chunk(3, 2, scan_dim, 0.5);
             let bytes = encode_trajectory(&header(), &chunk);
-            let message = Message::Trajectory(chunk);
+            let message = Message::Trajectory(Box::new(chunk));
             assert_eq!(bytes, encode(&header(), &message));
             assert_eq!(decode(&bytes), Ok((header(), message)));
         }
@@ -626,7 +652,7 @@ mod tests {
 
     #[test]
     fn every_truncation_is_an_error() {
-        let bytes = encode(&header(), &Message::Trajectory(small_chunk(2, 1, 0, 0.0)));
+        let bytes = encode(&header(), &Message::Trajectory(Box::new(small_chunk(2, 1, 0, 0.0))));
         for len in (0..bytes.len()).step_by(97).chain([HEADER_LEN - 1, bytes.len() - 1]) {
             assert!(decode(&bytes[..len]).is_err(), "prefix of {len} bytes was accepted");
         }
@@ -634,7 +660,7 @@ mod tests {
 
     #[test]
     fn defects_are_named() {
-        let good = encode(&header(), &Message::Trajectory(small_chunk(2, 1, 0, 0.0)));
+        let good = encode(&header(), &Message::Trajectory(Box::new(small_chunk(2, 1, 0, 0.0))));
         let mut bad_magic = good.clone();
         bad_magic[0] = b'X';
         assert!(matches!(decode(&bad_magic), Err(WireError::BadMagic(_))));
@@ -660,7 +686,7 @@ mod tests {
     fn non_finite_values_are_refused() {
         let mut chunk = small_chunk(2, 1, 0, 0.0);
         chunk.rewards[1] = f32::NAN;
-        let bytes = encode(&header(), &Message::Trajectory(chunk));
+        let bytes = encode(&header(), &Message::Trajectory(Box::new(chunk)));
         match decode(&bytes) {
             Err(WireError::Malformed { reason, .. }) => assert!(reason.contains("rewards[1]")),
             other => panic!("NaN accepted: {other:?}"),
@@ -691,7 +717,7 @@ mod tests {
 
         #[test]
         fn chunk_round_trip(num_envs in 1u32..4, num_steps in 1u32..4, fill in -10f32..10.0) {
-            let message = Message::Trajectory(small_chunk(num_envs, num_steps, 0, fill));
+            let message = Message::Trajectory(Box::new(small_chunk(num_envs, num_steps, 0, fill)));
             prop_assert_eq!(decode(&encode(&header(), &message)), Ok((header(), message)));
         }
 
@@ -702,7 +728,7 @@ mod tests {
 
         #[test]
         fn corrupted_messages_never_panic(position in 0usize..4000, value in any::<u8>()) {
-            let mut bytes = encode(&header(), &Message::Trajectory(small_chunk(2, 1, 0, 0.0)));
+            let mut bytes = encode(&header(), &Message::Trajectory(Box::new(small_chunk(2, 1, 0, 0.0))));
             let index = position % bytes.len();
             bytes[index] = value;
             let _ = decode(&bytes);

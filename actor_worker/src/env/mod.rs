@@ -1,1 +1,62 @@
 //! Environments over the simulator: commands, observations, rewards, batched stepping.
+//!
+//! - [`BatchedEnv`]: N worlds stepped with an N × 12 action matrix into preallocated
+//!   buffers ([`StepOutput`]), auto-reset, time-outs flagged apart from terminations.
+//! - [`observe`](write_proprioception): o_p, o_H and the privileged state, per
+//!   [`common::layout`].
+//! - [`reward`]: every term of Table I and eq. 8–10, one function each, weights from
+//!   [`common::config::RewardConfig`].
+//! - [`CommandSampler`]: velocity commands, resampled within episodes.
+//! - [`EpisodeSummary`]: per-term episode statistics for the trainer's logs.
+//! - [`env_steps_per_s`]: the single-thread environment benchmark.
+
+mod batch;
+mod bench;
+mod command;
+mod episode;
+mod observe;
+pub mod reward;
+
+pub use batch::{standing_base_height_m, BatchedEnv, StepOutput, ACTION_CLIP, RESET_DROP_HEIGHT_M};
+pub use bench::env_steps_per_s;
+pub use command::{Command, CommandSampler};
+pub use episode::{EpisodeEnd, EpisodeSummary, FinishedEpisode};
+pub use observe::{write_privileged, write_proprioception, BaseFrameMotion, ProprioHistory};
+pub use reward::{RewardInputs, RewardTerm, RewardTracker, TermValues, NUM_REWARD_TERMS};
+
+use crate::sim::SimError;
+use common::config::ConfigError;
+
+/// Why a batch of environments could not be built or stepped.
+#[derive(Debug, thiserror::Error)]
+pub enum EnvError {
+    /// A batch needs at least one environment.
+    #[error("a batch needs at least one environment")]
+    NoEnvironments,
+    /// The configuration is out of range.
+    #[error(transparent)]
+    Config(#[from] ConfigError),
+    /// The simulator could not build a world.
+    #[error(transparent)]
+    Sim(#[from] SimError),
+    /// The terrain preset's generators are not available.
+    #[error("terrain preset `{0}` is not available yet (its generators come with issue 6)")]
+    TerrainUnavailable(&'static str),
+    /// The worker thread pool could not be started.
+    #[error("cannot start the environment thread pool: {0}")]
+    ThreadPool(String),
+    /// The action matrix has the wrong length.
+    #[error("actions: expected {expected} values (N × 12), got {actual}")]
+    ActionShape {
+        /// N × 12.
+        expected: usize,
+        /// What was passed.
+        actual: usize,
+    },
+    /// An action is NaN or infinite.
+    #[error("non-finite action for environment {env}")]
+    NonFiniteAction {
+        /// The first environment with a non-finite action.
+        env: usize,
+    },
+}

@@ -31,7 +31,7 @@ pub struct BusConfig {
     pub zenoh_config_file: String,
     /// Rollout worker processes started by `train --local`. Default 1.
     pub local_workers: usize,
-    /// Environments per worker. Default 64.
+    /// Environments per worker. Default 256 (a chunk of 256 × 24 steps per update).
     pub envs_per_worker: usize,
     /// Trajectory data produced with a policy more than this many versions behind the
     /// learner is dropped and counted. Default 1.
@@ -49,7 +49,7 @@ impl Default for BusConfig {
             multicast_scouting: false,
             zenoh_config_file: String::new(),
             local_workers: 1,
-            envs_per_worker: 64,
+            envs_per_worker: 256,
             max_policy_lag: 1,
             checkpoint_every: 50,
         }

@@ -14,7 +14,7 @@ mod sim;
 
 pub use bus::{BusConfig, BusMode};
 pub use network::NetworkConfig;
-pub use ppo::PpoConfig;
+pub use ppo::{FeatureEncoderTraining, PpoConfig};
 pub use reward::RewardConfig;
 pub use sim::{ActuatorModel, SimConfig, TerrainPreset};
 
@@ -185,6 +185,7 @@ impl RunConfig {
             return bad("run.name", "must be non-empty and use only A-Z a-z 0-9 - _");
         }
         self.sim.validate()?;
+        self.reward.validate()?;
         self.ppo.validate()?;
         self.bus.validate()?;
         Ok(())

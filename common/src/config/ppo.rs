@@ -17,8 +17,11 @@ pub enum FeatureEncoderTraining {
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct PpoConfig {
-    /// Policy steps per environment per iteration. Default 24.
+    /// Policy steps per environment per iteration: the length of a worker's chunk. Default 24.
     pub steps_per_env: usize,
+    /// Environment steps gathered (in whole chunks, from any workers) before each update.
+    /// Default 6144: one local worker × 256 envs × 24 steps.
+    pub batch_env_steps: usize,
     /// Passes over each batch. Default 5.
     pub epochs: usize,
     /// Minibatches per epoch. Default 4.
@@ -62,6 +65,7 @@ impl Default for PpoConfig {
     fn default() -> Self {
         Self {
             steps_per_env: 24,
+            batch_env_steps: 6144,
             epochs: 5,
             minibatches: 4,
             clip: 0.2,
@@ -96,13 +100,20 @@ impl PpoConfig {
         if self.steps_per_env == 0 {
             return bad("steps_per_env", "must be at least 1");
         }
+        if self.batch_env_steps == 0 {
+            return bad("batch_env_steps", "must be at least 1");
+        }
         if self.epochs == 0 || self.minibatches == 0 {
             return bad("minibatches", "epochs and minibatches must be at least 1");
         }
         if !(0.0..=1.0).contains(&self.gamma) || !(0.0..=1.0).contains(&self.lambda) {
             return bad("gamma", "gamma and lambda must lie in [0, 1]");
         }
-        if !(self.learning_rate > 0.0) || !(self.initial_action_std > 0.0) {
+        if self.learning_rate.is_nan()
+            || self.learning_rate <= 0.0
+            || self.initial_action_std.is_nan()
+            || self.initial_action_std <= 0.0
+        {
             return bad("learning_rate", "learning rate and initial std must be positive");
         }
         Ok(())

@@ -19,7 +19,7 @@ pub struct RewardConfig {
     /// A foot contact counts as an eq. 8 collision only when its contact force points more
     /// than this far from straight up (rad): stubbing a riser or pressing on a wall or the
     /// ceiling, not standing (with μ ≤ 1 a supporting foot stays within 45°). Default 60°
-    /// (1.0472).
+    /// (π/3).
     pub foot_collision_min_angle_rad: f32,
     /// Body collision penalty (eq. 9). Default −2.5.
     pub collision_body: f32,
@@ -73,7 +73,7 @@ impl Default for RewardConfig {
             tracking_ang_vel: 0.8,
             tracking_sigma: 0.25,
             collision_leg: -2.5,
-            foot_collision_min_angle_rad: 1.0472,
+            foot_collision_min_angle_rad: std::f32::consts::FRAC_PI_3,
             collision_body: -2.5,
             collision_force_lambda: [1.0, 1.0, 1.0],
             collision_force_mu_per_n: [0.05, 0.05, 0.05],
@@ -106,21 +106,31 @@ impl RewardConfig {
         let bad = |key: &str, reason: &str| {
             Err(ConfigError::OutOfRange { key: format!("reward.{key}"), reason: reason.to_owned() })
         };
-        if !(self.tracking_sigma > 0.0) {
+        if !positive(self.tracking_sigma) {
             return bad("tracking_sigma", "must be positive");
         }
-        if self.collision_force_mu_per_n.iter().any(|mu| !(*mu >= 0.0)) {
+        if !self.collision_force_mu_per_n.iter().all(|&mu| non_negative(mu)) {
             return bad("collision_force_mu_per_n", "must be non-negative");
         }
         if !(0.0..=std::f32::consts::PI).contains(&self.foot_collision_min_angle_rad) {
             return bad("foot_collision_min_angle_rad", "must lie in [0, π]");
         }
-        if !(self.post_collision_escape_s >= 0.0) {
+        if !non_negative(self.post_collision_escape_s) {
             return bad("post_collision_escape_s", "must be non-negative");
         }
-        if !(self.post_collision_stuck_progress_ratio >= 0.0) {
+        if !non_negative(self.post_collision_stuck_progress_ratio) {
             return bad("post_collision_stuck_progress_ratio", "must be non-negative");
         }
         Ok(())
     }
+}
+
+/// `v > 0` (false for NaN).
+fn positive(v: f32) -> bool {
+    v > 0.0
+}
+
+/// `v ≥ 0` (false for NaN).
+fn non_negative(v: f32) -> bool {
+    v >= 0.0
 }

@@ -113,7 +113,7 @@ impl SimConfig {
         let bad = |key: &str, reason: &str| {
             Err(ConfigError::OutOfRange { key: format!("sim.{key}"), reason: reason.to_owned() })
         };
-        if !(self.episode_length_s > 0.0) {
+        if self.episode_length_s.is_nan() || self.episode_length_s <= 0.0 {
             return bad("episode_length_s", "must be positive");
         }
         for (key, range) in [
@@ -121,26 +121,26 @@ impl SimConfig {
             ("command_lin_vel_y_m_s", self.command_lin_vel_y_m_s),
             ("command_ang_vel_z_rad_s", self.command_ang_vel_z_rad_s),
         ] {
-            if !(range[0] <= range[1]) {
+            if range[0].is_nan() || range[1].is_nan() || range[0] > range[1] {
                 return bad(key, "lower bound above upper bound");
             }
         }
-        if !(self.contact_friction >= 0.0 && self.contact_friction.is_finite()) {
+        if !self.contact_friction.is_finite() || self.contact_friction < 0.0 {
             return bad("contact_friction", "must be finite and non-negative");
         }
         if !(0.0..=1.0).contains(&self.zero_command_fraction) {
             return bad("zero_command_fraction", "must lie in [0, 1]");
         }
-        if !(self.command_resample_s > 0.0) {
+        if self.command_resample_s.is_nan() || self.command_resample_s <= 0.0 {
             return bad("command_resample_s", "must be positive");
         }
-        if !(self.command_min_lin_vel_m_s >= 0.0) {
+        if self.command_min_lin_vel_m_s.is_nan() || self.command_min_lin_vel_m_s < 0.0 {
             return bad("command_min_lin_vel_m_s", "must be non-negative");
         }
-        if !(self.reset_joint_pos_noise_rad >= 0.0) {
+        if self.reset_joint_pos_noise_rad.is_nan() || self.reset_joint_pos_noise_rad < 0.0 {
             return bad("reset_joint_pos_noise_rad", "must be non-negative");
         }
-        if !(self.terminate_tilt_rad > 0.0) {
+        if self.terminate_tilt_rad.is_nan() || self.terminate_tilt_rad <= 0.0 {
             return bad("terminate_tilt_rad", "must be positive");
         }
         if self.solver_iterations == 0 || self.threads == 0 {

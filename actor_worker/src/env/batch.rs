@@ -1,0 +1,1059 @@
+//! N independent Go2 worlds stepped together: actions in, observations, privileged state,
+//! rewards and episode ends out, into buffers the environment owns (no allocation per step).
+//!
+//! One [`BatchedEnv::step`] per policy step (50 Hz), in this order for every environment:
+//! 1. clip the action to ±[`ACTION_CLIP`], joint targets = default + 0.25 × action (eq. 2),
+//!    4 physics substeps;
+//! 2. rewards of the step (under the command the step was taken with), accumulated per
+//!    episode per term;
+//! 3. terminations (tilt, trunk–ground contact, base too low, non-finite physics) and
+//!    time-outs (episode length), flagged apart: time-outs are bootstrapped, not failures;
+//! 4. `next_proprio` = o_p after the step (the decoder's target o_{t+1}, before any reset);
+//! 5. command resampling every `command_resample_s`;
+//! 6. auto-reset of ended episodes (their statistics go to the [`EpisodeSummary`]);
+//! 7. the observations the policy acts on next: history, o_p, command, privileged state.
+//!
+//! The point-cloud scans (2 × 720 ranges, SPEC §3) are not part of this API yet: the ray
+//! casts come with issue 6 and will add their own buffers to [`StepOutput`].
+
+use super::command::{Command, CommandSampler};
+use super::episode::{EpisodeEnd, EpisodeSummary, FinishedEpisode};
+use super::observe::{write_privileged, write_proprioception, BaseFrameMotion, ProprioHistory};
+use super::reward::{
+    RewardInputs, RewardTracker, TermValues, NUM_REWARD_TERMS, TRACKING_METRIC_SHARPNESS,
+};
+use super::EnvError;
+use crate::sim::{Go2World, RobotDescription, RobotState, TerrainCollider};
+use common::config::{RewardConfig, SimConfig, TerrainPreset};
+use common::layout::{
+    ACTION_SCALE, COMMAND_DIM, HISTORY_DIM, NUM_JOINTS, POLICY_DT_S, PRIVILEGED_DIM, PROPRIO_DIM,
+};
+use nalgebra::{Isometry3, Translation3, Unit, UnitQuaternion, Vector3};
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+use rayon::prelude::*;
+
+/// Actions are clipped to ±this before scaling (legged_gym's `clip_actions`).
+pub const ACTION_CLIP: f32 = 100.0;
+
+/// At reset the robot is placed this high above the point where its lowest foot would touch
+/// the ground (m), then drops onto its feet.
+pub const RESET_DROP_HEIGHT_M: f32 = 0.02;
+
+/// Everything one step writes, as row-major slices over the N environments.
+#[derive(Debug, Clone, Copy)]
+pub struct StepOutput<'a> {
+    /// o_H, N × 210 (5 frames of scaled o_p, oldest first), for the next action.
+    pub history: &'a [f32],
+    /// o_p, N × 42 (scaled, [`common::layout::PROPRIO_SEGMENTS`]), for the next action; equal
+    /// to the newest history frame.
+    pub proprio: &'a [f32],
+    /// Command, N × 3 (scaled, [`common::layout::COMMAND_SEGMENTS`]), for the next action.
+    pub command: &'a [f32],
+    /// Measured privileged state, N × 28 (scaled, [`common::layout::PRIVILEGED_SEGMENTS`]),
+    /// at the same instant as `proprio`: the critic input and the estimator's targets v, c.
+    pub privileged: &'a [f32],
+    /// o_p right after this step and before any reset, N × 42: the decoder target o_{t+1} of
+    /// the transition just taken (differs from `proprio` where the env was reset).
+    pub next_proprio: &'a [f32],
+    /// Step reward Σ weight × term × dt, N.
+    pub rewards: &'a [f32],
+    /// The episode ended at this step (terminated or timed out) and the env was reset, N.
+    pub dones: &'a [bool],
+    /// The episode ended by reaching its time limit (a subset of `dones`): bootstrap, N.
+    pub timeouts: &'a [bool],
+}
+
+/// The per-step outputs, owned by the batch and reused every step.
+#[derive(Debug, Clone)]
+struct StepBuffers {
+    history: Vec<[f32; HISTORY_DIM]>,
+    proprio: Vec<[f32; PROPRIO_DIM]>,
+    command: Vec<[f32; COMMAND_DIM]>,
+    privileged: Vec<[f32; PRIVILEGED_DIM]>,
+    next_proprio: Vec<[f32; PROPRIO_DIM]>,
+    rewards: Vec<f32>,
+    dones: Vec<bool>,
+    timeouts: Vec<bool>,
+}
+
+impl StepBuffers {
+    fn new(num_envs: usize) -> Self {
+        Self {
+            history: vec![[0.0; HISTORY_DIM]; num_envs],
+            proprio: vec![[0.0; PROPRIO_DIM]; num_envs],
+            command: vec![[0.0; COMMAND_DIM]; num_envs],
+            privileged: vec![[0.0; PRIVILEGED_DIM]; num_envs],
+            next_proprio: vec![[0.0; PROPRIO_DIM]; num_envs],
+            rewards: vec![0.0; num_envs],
+            dones: vec![false; num_envs],
+            timeouts: vec![false; num_envs],
+        }
+    }
+
+    fn view(&self) -> StepOutput<'_> {
+        StepOutput {
+            history: self.history.as_flattened(),
+            proprio: self.proprio.as_flattened(),
+            command: self.command.as_flattened(),
+            privileged: self.privileged.as_flattened(),
+            next_proprio: self.next_proprio.as_flattened(),
+            rewards: &self.rewards,
+            dones: &self.dones,
+            timeouts: &self.timeouts,
+        }
+    }
+}
+
+/// One environment's observation for the next action.
+struct ObservationOut<'a> {
+    history: &'a mut [f32; HISTORY_DIM],
+    proprio: &'a mut [f32; PROPRIO_DIM],
+    command: &'a mut [f32; COMMAND_DIM],
+    privileged: &'a mut [f32; PRIVILEGED_DIM],
+}
+
+/// One environment's outputs for one step.
+struct RowOut<'a> {
+    observation: ObservationOut<'a>,
+    next_proprio: &'a mut [f32; PROPRIO_DIM],
+    reward: &'a mut f32,
+    done: &'a mut bool,
+    timeout: &'a mut bool,
+}
+
+impl StepBuffers {
+    fn row(&mut self, env: usize) -> RowOut<'_> {
+        RowOut {
+            observation: ObservationOut {
+                history: &mut self.history[env],
+                proprio: &mut self.proprio[env],
+                command: &mut self.command[env],
+                privileged: &mut self.privileged[env],
+            },
+            next_proprio: &mut self.next_proprio[env],
+            reward: &mut self.rewards[env],
+            done: &mut self.dones[env],
+            timeout: &mut self.timeouts[env],
+        }
+    }
+}
+
+/// Settings shared by all environments of a batch.
+#[derive(Debug, Clone)]
+struct Shared {
+    sim: SimConfig,
+    terrain: Vec<TerrainCollider>,
+    reward: RewardConfig,
+    sampler: CommandSampler,
+    robot: RobotDescription,
+    default_joint_pos_rad: [f32; NUM_JOINTS],
+    joint_ranges_rad: [[f32; 2]; NUM_JOINTS],
+    reset_joint_noise_rad: f32,
+    max_episode_steps: u32,
+    command_resample_steps: u32,
+    terminate_tilt_rad: f32,
+    terminate_on_trunk_contact: bool,
+    terminate_base_height_m: f32,
+}
+
+/// Per-episode accumulators.
+#[derive(Debug, Clone, Copy, Default)]
+struct EpisodeAccumulator {
+    steps: u32,
+    term_sums: TermValues,
+    return_sum: f32,
+    tracking_metric_sum: f32,
+}
+
+/// One environment: a world and everything an episode remembers.
+struct EnvSlot {
+    world: Go2World,
+    rng: ChaCha8Rng,
+    command: Command,
+    tracker: RewardTracker,
+    history: ProprioHistory,
+    episode: EpisodeAccumulator,
+    finished: Option<FinishedEpisode>,
+}
+
+/// N independent environments (SPEC §2, issue 3): one [`Go2World`] each, seeded ChaCha streams
+/// per env, auto-reset, commands, observations and rewards.
+pub struct BatchedEnv {
+    shared: Shared,
+    slots: Vec<EnvSlot>,
+    buffers: StepBuffers,
+    pool: Option<rayon::ThreadPool>,
+    summary: EpisodeSummary,
+}
+
+/// Height of the ground under the base (m). Flat ground is z = 0; the terrain generators
+/// (Table II) will provide a height query.
+fn ground_height_m(_state: &RobotState) -> f32 {
+    0.0
+}
+
+/// Base height above the ground at which the lowest foot sphere of a level robot with joint
+/// positions `joint_pos_rad` touches the ground (forward kinematics of the description).
+pub fn standing_base_height_m(robot: &RobotDescription, joint_pos_rad: &[f32; NUM_JOINTS]) -> f32 {
+    let mut lowest_m = f32::INFINITY;
+    for (leg_index, leg) in robot.legs.iter().enumerate() {
+        let mut pose = Isometry3::identity();
+        for (joint_index, joint) in leg.joints().into_iter().enumerate() {
+            let [roll, pitch, yaw] = joint.origin_rpy_rad;
+            let origin = Isometry3::from_parts(
+                Translation3::from(Vector3::from(joint.origin_m)),
+                UnitQuaternion::from_euler_angles(roll, pitch, yaw),
+            );
+            let axis = Unit::new_normalize(Vector3::from(joint.axis));
+            let angle = joint_pos_rad[leg_index * 3 + joint_index];
+            pose = pose * origin * UnitQuaternion::from_axis_angle(&axis, angle);
+        }
+        if let Some((centre_m, radius_m)) = leg.foot_sphere() {
+            let foot = pose.transform_point(&nalgebra::Point3::from(centre_m));
+            lowest_m = lowest_m.min(foot.z - radius_m);
+        }
+    }
+    if lowest_m.is_finite() {
+        -lowest_m
+    } else {
+        robot.home_pose.base_height_m
+    }
+}
+
+impl BatchedEnv {
+    /// Builds `num_envs` worlds and resets them all; env i draws from the ChaCha8 stream i of
+    /// `seed`, so a batch is reproducible and its envs are independent.
+    ///
+    /// # Errors
+    /// [`EnvError::NoEnvironments`] for `num_envs == 0`, [`EnvError::Config`] for an invalid
+    /// configuration, [`EnvError::TerrainUnavailable`] for a terrain preset whose generators do
+    /// not exist yet, [`EnvError::Sim`] when a world cannot be built.
+    pub fn new(
+        num_envs: usize,
+        sim_config: &SimConfig,
+        reward_config: &RewardConfig,
+        robot: &RobotDescription,
+        seed: u64,
+    ) -> Result<Self, EnvError> {
+        if num_envs == 0 {
+            return Err(EnvError::NoEnvironments);
+        }
+        sim_config.validate()?;
+        reward_config.validate()?;
+        let terrain = match sim_config.terrain {
+            TerrainPreset::Flat => vec![TerrainCollider::flat_ground()],
+            TerrainPreset::CrawlMix => return Err(EnvError::TerrainUnavailable("crawl_mix")),
+        };
+        let steps = |seconds: f32| ((seconds / POLICY_DT_S).round() as u32).max(1);
+        let shared = Shared {
+            sim: sim_config.clone(),
+            terrain: terrain.clone(),
+            reward: reward_config.clone(),
+            sampler: CommandSampler::new(sim_config),
+            robot: robot.clone(),
+            default_joint_pos_rad: robot.default_joint_pos_rad(),
+            joint_ranges_rad: robot.joint_ranges_rad(),
+            reset_joint_noise_rad: sim_config.reset_joint_pos_noise_rad,
+            max_episode_steps: steps(sim_config.episode_length_s),
+            command_resample_steps: steps(sim_config.command_resample_s),
+            terminate_tilt_rad: sim_config.terminate_tilt_rad,
+            terminate_on_trunk_contact: sim_config.terminate_on_trunk_contact,
+            terminate_base_height_m: sim_config.terminate_base_height_m,
+        };
+        let mut slots = Vec::with_capacity(num_envs);
+        for env in 0..num_envs {
+            let mut rng = ChaCha8Rng::seed_from_u64(seed);
+            rng.set_stream(env as u64);
+            slots.push(EnvSlot {
+                world: Go2World::new(robot, sim_config, &terrain)?,
+                rng,
+                command: Command::default(),
+                tracker: RewardTracker::default(),
+                history: ProprioHistory::default(),
+                episode: EpisodeAccumulator::default(),
+                finished: None,
+            });
+        }
+        let pool = if sim_config.threads > 1 {
+            Some(
+                rayon::ThreadPoolBuilder::new()
+                    .num_threads(sim_config.threads)
+                    .build()
+                    .map_err(|e| EnvError::ThreadPool(e.to_string()))?,
+            )
+        } else {
+            None
+        };
+        let mut batch = Self {
+            shared,
+            slots,
+            buffers: StepBuffers::new(num_envs),
+            pool,
+            summary: EpisodeSummary::default(),
+        };
+        batch.reset();
+        Ok(batch)
+    }
+
+    /// Number of environments N.
+    pub fn num_envs(&self) -> usize {
+        self.slots.len()
+    }
+
+    /// Resets every environment to a new episode (new pose, command, empty history) and
+    /// writes the first observations; rewards, dones and time-outs read zero/false. Episodes
+    /// cut short by this are not recorded in the summary.
+    pub fn reset(&mut self) {
+        for (env, slot) in self.slots.iter_mut().enumerate() {
+            reset_slot(slot, &self.shared);
+            let row = self.buffers.row(env);
+            *row.next_proprio = write_first_observation(slot, &self.shared, row.observation);
+            *row.reward = 0.0;
+            *row.done = false;
+            *row.timeout = false;
+        }
+    }
+
+    /// The outputs of the last step (or of the reset): what the policy acts on next.
+    pub fn output(&self) -> StepOutput<'_> {
+        self.buffers.view()
+    }
+
+    /// Steps every environment by one policy step with `actions` (N × 12, row-major, the
+    /// policy's raw outputs) and returns the outputs. Ended episodes are reset automatically.
+    ///
+    /// # Errors
+    /// [`EnvError::ActionShape`] when `actions` is not N × 12, [`EnvError::NonFiniteAction`]
+    /// when an action is NaN or infinite; nothing is stepped then.
+    pub fn step(&mut self, actions: &[f32]) -> Result<StepOutput<'_>, EnvError> {
+        self.step_with_physics(actions, Go2World::step)
+    }
+
+    /// [`BatchedEnv::step`] with the physics step of one world given as `physics` (always
+    /// [`Go2World::step`] outside tests; the allocation test wraps it to tell the physics'
+    /// allocations from the environment layer's).
+    fn step_with_physics<F>(
+        &mut self,
+        actions: &[f32],
+        physics: F,
+    ) -> Result<StepOutput<'_>, EnvError>
+    where
+        F: Fn(&mut Go2World, &[f32; NUM_JOINTS]) + Sync,
+    {
+        let expected = self.slots.len() * NUM_JOINTS;
+        if actions.len() != expected {
+            return Err(EnvError::ActionShape {
+                expected,
+                actual: actions.len(),
+            });
+        }
+        if let Some(index) = actions.iter().position(|a| !a.is_finite()) {
+            return Err(EnvError::NonFiniteAction {
+                env: index / NUM_JOINTS,
+            });
+        }
+        let shared = &self.shared;
+        let buffers = &mut self.buffers;
+        match &self.pool {
+            None => {
+                for (env, (slot, action)) in self
+                    .slots
+                    .iter_mut()
+                    .zip(actions.chunks_exact(NUM_JOINTS))
+                    .enumerate()
+                {
+                    step_slot(slot, action, shared, &physics, buffers.row(env));
+                }
+            }
+            Some(pool) => pool.install(|| {
+                (
+                    self.slots.par_iter_mut(),
+                    actions.par_chunks_exact(NUM_JOINTS),
+                    buffers.history.par_iter_mut(),
+                    buffers.proprio.par_iter_mut(),
+                    buffers.command.par_iter_mut(),
+                    buffers.privileged.par_iter_mut(),
+                    buffers.next_proprio.par_iter_mut(),
+                    buffers.rewards.par_iter_mut(),
+                    buffers.dones.par_iter_mut(),
+                    buffers.timeouts.par_iter_mut(),
+                )
+                    .into_par_iter()
+                    .for_each(
+                        |(
+                            slot,
+                            action,
+                            history,
+                            proprio,
+                            command,
+                            privileged,
+                            next_proprio,
+                            reward,
+                            done,
+                            timeout,
+                        )| {
+                            let observation = ObservationOut {
+                                history,
+                                proprio,
+                                command,
+                                privileged,
+                            };
+                            let row = RowOut {
+                                observation,
+                                next_proprio,
+                                reward,
+                                done,
+                                timeout,
+                            };
+                            step_slot(slot, action, shared, &physics, row);
+                        },
+                    );
+            }),
+        }
+        for slot in &mut self.slots {
+            if let Some(finished) = slot.finished.take() {
+                self.summary.record(&finished);
+            }
+        }
+        Ok(self.buffers.view())
+    }
+
+    /// Statistics of the episodes that ended since the last call, and starts a new summary
+    /// (the trainer takes one per iteration).
+    pub fn take_episode_summary(&mut self) -> EpisodeSummary {
+        std::mem::take(&mut self.summary)
+    }
+
+    /// The current command of every environment (physical units).
+    pub fn commands(&self) -> impl ExactSizeIterator<Item = Command> + '_ {
+        self.slots.iter().map(|slot| slot.command)
+    }
+
+    /// The world of environment `env` (read-only: state, scene queries), if it exists.
+    pub fn world(&self, env: usize) -> Option<&Go2World> {
+        self.slots.get(env).map(|slot| &slot.world)
+    }
+
+    /// The world of environment `env`, for domain randomization and pushes between steps.
+    pub fn world_mut(&mut self, env: usize) -> Option<&mut Go2World> {
+        self.slots.get_mut(env).map(|slot| &mut slot.world)
+    }
+}
+
+/// New episode: random yaw, joints at the default pose plus uniform noise (within range),
+/// dropped from just above the ground; new command; reward memory cleared.
+fn reset_slot(slot: &mut EnvSlot, shared: &Shared) {
+    let rng = &mut slot.rng;
+    let noise = shared.reset_joint_noise_rad;
+    let mut joint_pos_rad = shared.default_joint_pos_rad;
+    for (q, range) in joint_pos_rad.iter_mut().zip(&shared.joint_ranges_rad) {
+        if noise > 0.0 {
+            *q += rng.random_range(-noise..noise);
+        }
+        *q = q.clamp(range[0], range[1]);
+    }
+    let yaw_rad = rng.random_range(-std::f32::consts::PI..std::f32::consts::PI);
+    let height_m = standing_base_height_m(&shared.robot, &joint_pos_rad) + RESET_DROP_HEIGHT_M;
+    slot.world
+        .reset([0.0, 0.0, height_m], yaw_rad, &joint_pos_rad);
+    slot.command = shared.sampler.sample(rng);
+    slot.tracker.reset(&slot.world.state().joint_vel_rad_s);
+    slot.episode = EpisodeAccumulator::default();
+}
+
+/// Writes the observation of a freshly reset env (history filled with its first frame) and
+/// returns that first o_p.
+fn write_first_observation(
+    slot: &mut EnvSlot,
+    shared: &Shared,
+    out: ObservationOut<'_>,
+) -> [f32; PROPRIO_DIM] {
+    let state = slot.world.state();
+    let motion = BaseFrameMotion::from_state(state);
+    let last_action = slot.tracker.last_action();
+    write_proprioception(
+        state,
+        &motion,
+        &shared.default_joint_pos_rad,
+        last_action,
+        out.proprio,
+    );
+    slot.history.fill(out.proprio);
+    out.history.copy_from_slice(slot.history.as_slice());
+    slot.command.write_observation(out.command);
+    let base_height_m = state.base_position_m[2] - ground_height_m(state);
+    write_privileged(state, &motion, base_height_m, out.privileged);
+    *out.proprio
+}
+
+fn all_finite(state: &RobotState) -> bool {
+    let finite = |values: &[f32]| values.iter().all(|v| v.is_finite());
+    finite(&state.base_position_m)
+        && finite(&state.base_orientation_xyzw)
+        && finite(&state.base_lin_vel_world_m_s)
+        && finite(&state.base_ang_vel_world_rad_s)
+        && finite(&state.joint_pos_rad)
+        && finite(&state.joint_vel_rad_s)
+}
+
+/// Why the episode must end now, if it must (terminations before time-outs).
+fn episode_end(
+    state: &RobotState,
+    motion: &BaseFrameMotion,
+    base_height_m: f32,
+    steps: u32,
+    shared: &Shared,
+) -> Option<EpisodeEnd> {
+    if motion.roll_rad.abs() > shared.terminate_tilt_rad
+        || motion.pitch_rad.abs() > shared.terminate_tilt_rad
+    {
+        return Some(EpisodeEnd::Tilt);
+    }
+    // Head (0) and base (1): a contact pushing the trunk up is the ground, not a ceiling.
+    let trunk_on_ground = (0..2)
+        .any(|part| state.body_collisions[part] && state.body_contact_force_world_n[part][2] > 0.0);
+    if shared.terminate_on_trunk_contact && trunk_on_ground {
+        return Some(EpisodeEnd::TrunkContact);
+    }
+    if base_height_m < shared.terminate_base_height_m {
+        return Some(EpisodeEnd::BaseTooLow);
+    }
+    if steps >= shared.max_episode_steps {
+        return Some(EpisodeEnd::TimeOut);
+    }
+    None
+}
+
+/// One policy step of one environment (see the module docs for the order).
+fn step_slot<F>(slot: &mut EnvSlot, action: &[f32], shared: &Shared, physics: &F, row: RowOut<'_>)
+where
+    F: Fn(&mut Go2World, &[f32; NUM_JOINTS]),
+{
+    let mut clipped = [0.0; NUM_JOINTS];
+    let mut targets_rad = [0.0; NUM_JOINTS];
+    for j in 0..NUM_JOINTS {
+        clipped[j] = action[j].clamp(-ACTION_CLIP, ACTION_CLIP);
+        targets_rad[j] = shared.default_joint_pos_rad[j] + ACTION_SCALE * clipped[j];
+    }
+    physics(&mut slot.world, &targets_rad);
+    let state = slot.world.state();
+    slot.episode.steps += 1;
+
+    let end = if all_finite(state) {
+        let motion = BaseFrameMotion::from_state(state);
+        let base_height_m = state.base_position_m[2] - ground_height_m(state);
+        let mut weighted = [0.0; NUM_REWARD_TERMS];
+        let inputs = RewardInputs {
+            state,
+            base_lin_vel_m_s: motion.lin_vel_m_s,
+            base_ang_vel_rad_s: motion.ang_vel_rad_s,
+            projected_gravity: motion.projected_gravity,
+            base_height_m,
+            command: &slot.command,
+            action: &clipped,
+        };
+        let reward = slot.tracker.compute(&inputs, &shared.reward, &mut weighted);
+        *row.reward = reward;
+        let episode = &mut slot.episode;
+        episode.return_sum += reward;
+        for (sum, value) in episode.term_sums.iter_mut().zip(weighted) {
+            *sum += value;
+        }
+        let error_x = motion.lin_vel_m_s[0] - slot.command.lin_vel_xy_m_s[0];
+        let error_y = motion.lin_vel_m_s[1] - slot.command.lin_vel_xy_m_s[1];
+        episode.tracking_metric_sum +=
+            (-TRACKING_METRIC_SHARPNESS * (error_x * error_x + error_y * error_y)).exp();
+
+        // o_{t+1}: its last action is a_t (the tracker has just shifted it in).
+        write_proprioception(
+            state,
+            &motion,
+            &shared.default_joint_pos_rad,
+            slot.tracker.last_action(),
+            row.next_proprio,
+        );
+        let end = episode_end(state, &motion, base_height_m, episode.steps, shared);
+        if end.is_none() {
+            slot.history.push(row.next_proprio);
+            row.observation
+                .history
+                .copy_from_slice(slot.history.as_slice());
+            *row.observation.proprio = *row.next_proprio;
+            write_privileged(state, &motion, base_height_m, row.observation.privileged);
+        }
+        end
+    } else {
+        *row.reward = 0.0;
+        *row.next_proprio = *row.observation.proprio;
+        Some(EpisodeEnd::Diverged)
+    };
+
+    *row.done = end.is_some();
+    *row.timeout = end == Some(EpisodeEnd::TimeOut);
+    match end {
+        None => {
+            if slot
+                .episode
+                .steps
+                .is_multiple_of(shared.command_resample_steps)
+            {
+                slot.command = shared.sampler.sample(&mut slot.rng);
+            }
+            slot.command.write_observation(row.observation.command);
+        }
+        Some(end) => {
+            slot.finished = Some(finish_episode(&slot.episode, end));
+            if end == EpisodeEnd::Diverged {
+                // A world whose state went non-finite is rebuilt rather than trusted again.
+                if let Ok(world) = Go2World::new(&shared.robot, &shared.sim, &shared.terrain) {
+                    slot.world = world;
+                }
+            }
+            reset_slot(slot, shared);
+            write_first_observation(slot, shared, row.observation);
+        }
+    }
+}
+
+/// The statistics of an episode that just ended.
+fn finish_episode(episode: &EpisodeAccumulator, end: EpisodeEnd) -> FinishedEpisode {
+    let steps = episode.steps.max(1);
+    let duration_s = steps as f32 * POLICY_DT_S;
+    FinishedEpisode {
+        end,
+        length_steps: episode.steps,
+        return_sum: episode.return_sum,
+        term_rates_per_s: episode.term_sums.map(|sum| sum / duration_s),
+        mean_tracking_lin_vel: episode.tracking_metric_sum / steps as f32,
+    }
+}
+
+/// A counting global allocator for the unit tests: counts the allocations made on a thread
+/// while that thread has counting switched on (the no-allocation-per-step test).
+#[cfg(test)]
+#[allow(unsafe_code)]
+mod counting_allocator {
+    use std::alloc::{GlobalAlloc, Layout, System};
+    use std::cell::Cell;
+
+    thread_local! {
+        static COUNTING: Cell<bool> = const { Cell::new(false) };
+        static ALLOCATIONS: Cell<usize> = const { Cell::new(0) };
+    }
+
+    /// Switches counting on this thread on or off.
+    pub fn set_counting(on: bool) {
+        COUNTING.with(|c| c.set(on));
+    }
+
+    /// Allocations counted on this thread so far.
+    pub fn allocations() -> usize {
+        ALLOCATIONS.with(Cell::get)
+    }
+
+    fn note() {
+        if COUNTING.with(Cell::get) {
+            ALLOCATIONS.with(|a| a.set(a.get() + 1));
+        }
+    }
+
+    struct CountingAllocator;
+
+    // SAFETY: every call is forwarded unchanged to `System`, which upholds the contract.
+    unsafe impl GlobalAlloc for CountingAllocator {
+        unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
+            note();
+            // SAFETY: the caller's layout, passed on.
+            unsafe { System.alloc(layout) }
+        }
+
+        unsafe fn alloc_zeroed(&self, layout: Layout) -> *mut u8 {
+            note();
+            // SAFETY: as above.
+            unsafe { System.alloc_zeroed(layout) }
+        }
+
+        unsafe fn realloc(&self, ptr: *mut u8, layout: Layout, new_size: usize) -> *mut u8 {
+            note();
+            // SAFETY: `ptr` came from `System` with `layout`, per the caller's contract.
+            unsafe { System.realloc(ptr, layout, new_size) }
+        }
+
+        unsafe fn dealloc(&self, ptr: *mut u8, layout: Layout) {
+            // SAFETY: as above.
+            unsafe { System.dealloc(ptr, layout) }
+        }
+    }
+
+    #[global_allocator]
+    static GLOBAL: CountingAllocator = CountingAllocator;
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::env::reward::RewardTerm;
+    use common::layout::{PRIVILEGED_COLLISION, PRIVILEGED_SEGMENTS, PROPRIO_SEGMENTS};
+
+    fn batch(num_envs: usize, sim: SimConfig, seed: u64) -> BatchedEnv {
+        BatchedEnv::new(
+            num_envs,
+            &sim,
+            &RewardConfig::default(),
+            &RobotDescription::go2(),
+            seed,
+        )
+        .expect("batch builds")
+    }
+
+    fn random_actions(num_envs: usize, step: usize, amplitude: f32) -> Vec<f32> {
+        (0..num_envs * NUM_JOINTS)
+            .map(|i| amplitude * (((i * 7919 + step * 104_729) % 2001) as f32 / 1000.0 - 1.0))
+            .collect()
+    }
+
+    #[test]
+    fn standing_height_of_the_home_pose_matches_the_keyframe() {
+        let robot = RobotDescription::go2();
+        let height = standing_base_height_m(&robot, &robot.home_pose.joint_pos_rad);
+        assert!(
+            (height - robot.home_pose.base_height_m).abs() < 0.02,
+            "{height}"
+        );
+        let default_height = standing_base_height_m(&robot, &robot.default_joint_pos_rad());
+        assert!((0.28..0.36).contains(&default_height), "{default_height}");
+    }
+
+    #[test]
+    fn reset_observation_is_a_level_robot_at_its_default_pose() {
+        let sim = SimConfig {
+            reset_joint_pos_noise_rad: 0.0,
+            ..SimConfig::default()
+        };
+        let env = batch(3, sim, 1);
+        let out = env.output();
+        for row in 0..3 {
+            let proprio = &out.proprio[row * PROPRIO_DIM..(row + 1) * PROPRIO_DIM];
+            let gravity = &proprio[PROPRIO_SEGMENTS[1].range()];
+            assert!(
+                gravity[0].abs() < 1e-5
+                    && gravity[1].abs() < 1e-5
+                    && (gravity[2] + 1.0).abs() < 1e-5
+            );
+            assert!(proprio[PROPRIO_SEGMENTS[2].range()]
+                .iter()
+                .all(|q| q.abs() < 1e-4));
+            assert!(proprio[PROPRIO_SEGMENTS[4].range()]
+                .iter()
+                .all(|&a| a == 0.0));
+            let history = &out.history[row * HISTORY_DIM..(row + 1) * HISTORY_DIM];
+            for frame in history.chunks_exact(PROPRIO_DIM) {
+                assert_eq!(frame, proprio);
+            }
+            let privileged = &out.privileged[row * PRIVILEGED_DIM..(row + 1) * PRIVILEGED_DIM];
+            let height = privileged[PRIVILEGED_SEGMENTS[2].start];
+            let expected =
+                standing_base_height_m(&RobotDescription::go2(), &env.shared.default_joint_pos_rad)
+                    + RESET_DROP_HEIGHT_M;
+            assert!((height - expected).abs() < 1e-4, "{height} vs {expected}");
+        }
+        assert!(out.dones.iter().chain(out.timeouts).all(|&d| !d));
+    }
+
+    #[test]
+    fn standing_robot_observes_gravity_down_and_carries_its_weight_on_its_feet() {
+        let sim = SimConfig {
+            reset_joint_pos_noise_rad: 0.0,
+            ..SimConfig::default()
+        };
+        let mut env = batch(2, sim, 3);
+        let zeros = vec![0.0; 2 * NUM_JOINTS];
+        for _ in 0..150 {
+            let out = env.step(&zeros).expect("steps");
+            assert!(
+                out.dones.iter().all(|&d| !d),
+                "a standing robot must not terminate"
+            );
+            assert!(out.rewards.iter().all(|r| r.is_finite()));
+        }
+        let out = env.output();
+        let robot = RobotDescription::go2();
+        let default_pose = robot.default_joint_pos_rad();
+        let weight_n = robot.total_mass_kg() * crate::sim::GRAVITY_M_S2;
+        for row in 0..2 {
+            let state = env.world(row).expect("env exists").state();
+            let proprio = &out.proprio[row * PROPRIO_DIM..(row + 1) * PROPRIO_DIM];
+            let gravity = &proprio[PROPRIO_SEGMENTS[1].range()];
+            // Kp = 20 is soft: the legs sag under the weight and the trunk pitches by ~3°.
+            assert!(
+                gravity[0].abs() < 0.1 && gravity[1].abs() < 0.05 && gravity[2] < -0.99,
+                "{gravity:?}"
+            );
+            for j in 0..NUM_JOINTS {
+                let offset = proprio[PROPRIO_SEGMENTS[2].start + j];
+                assert!((offset - (state.joint_pos_rad[j] - default_pose[j])).abs() < 1e-6);
+                assert!(offset.abs() < 0.5, "joint {j} sags by {offset} rad");
+                let velocity = proprio[PROPRIO_SEGMENTS[3].start + j];
+                assert!((velocity - 0.05 * state.joint_vel_rad_s[j]).abs() < 1e-6);
+            }
+            let privileged = &out.privileged[row * PRIVILEGED_DIM..(row + 1) * PRIVILEGED_DIM];
+            assert!(privileged[PRIVILEGED_COLLISION].iter().all(|&c| c == 0.0));
+            let height = privileged[PRIVILEGED_SEGMENTS[2].start];
+            assert!((height - state.base_position_m[2]).abs() < 1e-6);
+            assert!((0.2..0.4).contains(&height), "base height {height}");
+            let forces = &privileged[PRIVILEGED_SEGMENTS[3].range()];
+            let scale = PRIVILEGED_SEGMENTS[3].scale;
+            let vertical_n: f32 = forces.chunks_exact(3).map(|f| f[2]).sum::<f32>() / scale;
+            assert!(
+                (vertical_n - weight_n).abs() < 0.1 * weight_n,
+                "feet carry {vertical_n} N of {weight_n} N"
+            );
+        }
+    }
+
+    #[test]
+    fn time_outs_are_flagged_apart_and_reset_the_episode() {
+        let sim = SimConfig {
+            episode_length_s: 0.2,
+            ..SimConfig::default()
+        };
+        let mut env = batch(3, sim, 5);
+        let mut returns = [0.0f64; 3];
+        for step in 1..=10 {
+            let actions = random_actions(3, step, 0.3);
+            let out = env.step(&actions).expect("steps");
+            for (sum, reward) in returns.iter_mut().zip(out.rewards) {
+                *sum += f64::from(*reward);
+            }
+            let ended = step == 10;
+            assert!(
+                out.dones.iter().all(|&d| d == ended),
+                "step {step}: {:?}",
+                out.dones
+            );
+            assert!(out.timeouts.iter().all(|&t| t == ended));
+            if ended {
+                for row in 0..3 {
+                    // The decoder target is the pre-reset o_p (last action = this step's);
+                    // the next observation is the new episode's (last action zero, history full).
+                    let next = &out.next_proprio[row * PROPRIO_DIM..(row + 1) * PROPRIO_DIM];
+                    let proprio = &out.proprio[row * PROPRIO_DIM..(row + 1) * PROPRIO_DIM];
+                    assert_eq!(&next[30..42], &actions[row * 12..(row + 1) * 12]);
+                    assert!(proprio[30..42].iter().all(|&a| a == 0.0));
+                    let history = &out.history[row * HISTORY_DIM..(row + 1) * HISTORY_DIM];
+                    assert!(history
+                        .chunks_exact(PROPRIO_DIM)
+                        .all(|frame| frame == proprio));
+                }
+            }
+        }
+        let summary = env.take_episode_summary();
+        assert_eq!(
+            (
+                summary.episodes,
+                summary.ended_by(EpisodeEnd::TimeOut),
+                summary.ended_by(EpisodeEnd::Diverged)
+            ),
+            (3, 3, 0)
+        );
+        assert_eq!(summary.mean_length_steps(), Some(10.0));
+        let mean_return = returns.iter().sum::<f64>() / 3.0;
+        assert!((summary.mean_return().expect("episodes") - mean_return).abs() < 1e-4);
+        // Σ of the per-term rates × duration is the return.
+        let rates: f64 = RewardTerm::ALL
+            .iter()
+            .filter_map(|&t| summary.mean_term_rate_per_s(t))
+            .sum();
+        assert!(
+            (rates * 0.2 - mean_return).abs() < 1e-4,
+            "{rates} vs {mean_return}"
+        );
+        let tracking = summary.mean_tracking_lin_vel().expect("episodes");
+        assert!(tracking > 0.0 && tracking <= 1.0);
+        assert_eq!(env.take_episode_summary().episodes, 0);
+    }
+
+    #[test]
+    fn terminations_are_not_time_outs() {
+        // A floor above the robot ends every episode at its first step.
+        let sim = SimConfig {
+            terminate_base_height_m: 1.0,
+            ..SimConfig::default()
+        };
+        let mut env = batch(2, sim, 9);
+        let out = env.step(&random_actions(2, 0, 0.5)).expect("steps");
+        assert_eq!(out.dones, &[true, true]);
+        assert_eq!(out.timeouts, &[false, false]);
+        let summary = env.take_episode_summary();
+        assert_eq!(
+            (summary.episodes, summary.ended_by(EpisodeEnd::BaseTooLow)),
+            (2, 2)
+        );
+        assert_eq!(summary.mean_length_steps(), Some(1.0));
+    }
+
+    #[test]
+    fn a_limp_robot_collapses_onto_its_trunk_and_terminates() {
+        // No PD torque: the legs fold and the trunk lands on the ground.
+        let sim = SimConfig {
+            kp_n_m_per_rad: 0.0,
+            kd_n_m_s_per_rad: 0.0,
+            terminate_base_height_m: 0.0,
+            ..SimConfig::default()
+        };
+        let mut env = batch(2, sim, 2);
+        let zeros = vec![0.0; 2 * NUM_JOINTS];
+        let mut steps_to_end = [None; 2];
+        for step in 1..=100 {
+            let out = env.step(&zeros).expect("steps");
+            for (env_index, &done) in out.dones.iter().enumerate() {
+                if done && steps_to_end[env_index].is_none() {
+                    steps_to_end[env_index] = Some(step);
+                    assert!(!out.timeouts[env_index]);
+                }
+            }
+        }
+        assert!(steps_to_end.iter().all(Option::is_some), "{steps_to_end:?}");
+        let summary = env.take_episode_summary();
+        assert!(
+            summary.ended_by(EpisodeEnd::TrunkContact) >= 2,
+            "{summary:?}"
+        );
+    }
+
+    #[test]
+    fn tilting_beyond_the_limit_terminates() {
+        // A limit of 1 mrad is exceeded within a few steps of random actions.
+        let sim = SimConfig {
+            terminate_tilt_rad: 1e-3,
+            ..SimConfig::default()
+        };
+        let mut env = batch(2, sim, 4);
+        let mut ended = false;
+        for step in 0..25 {
+            let out = env.step(&random_actions(2, step, 1.0)).expect("steps");
+            assert!(out.timeouts.iter().all(|&t| !t));
+            ended |= out.dones.iter().any(|&d| d);
+        }
+        assert!(ended);
+    }
+
+    #[test]
+    fn commands_are_resampled_within_an_episode() {
+        let sim = SimConfig {
+            command_resample_s: 0.1,
+            zero_command_fraction: 0.0,
+            command_min_lin_vel_m_s: 0.0,
+            ..SimConfig::default()
+        };
+        let mut env = batch(2, sim, 11);
+        let first: Vec<Command> = env.commands().collect();
+        let zeros = vec![0.0; 2 * NUM_JOINTS];
+        for step in 1..=5 {
+            env.step(&zeros).expect("steps");
+            let now: Vec<Command> = env.commands().collect();
+            if step < 5 {
+                assert_eq!(now, first);
+            } else {
+                assert!(now.iter().zip(&first).all(|(a, b)| a != b));
+                let out = env.output();
+                let mut expected = [0.0; COMMAND_DIM];
+                now[1].write_observation(&mut expected);
+                assert_eq!(&out.command[3..6], &expected);
+            }
+        }
+    }
+
+    #[test]
+    fn a_seeded_batch_is_deterministic_and_threads_do_not_change_it() {
+        let run = |seed: u64, threads: usize| {
+            let sim = SimConfig {
+                threads,
+                episode_length_s: 0.3,
+                ..SimConfig::default()
+            };
+            let mut env = batch(3, sim, seed);
+            let mut trace = Vec::new();
+            for step in 0..20 {
+                let out = env.step(&random_actions(3, step, 0.5)).expect("steps");
+                trace.extend_from_slice(out.history);
+                trace.extend_from_slice(out.privileged);
+                trace.extend_from_slice(out.command);
+                trace.extend_from_slice(out.rewards);
+            }
+            trace.into_iter().map(f32::to_bits).collect::<Vec<u32>>()
+        };
+        let reference = run(21, 1);
+        assert_eq!(reference, run(21, 1));
+        assert_eq!(reference, run(21, 2));
+        assert_ne!(reference, run(22, 1));
+    }
+
+    #[test]
+    fn bad_actions_are_refused_before_stepping() {
+        let mut env = batch(2, SimConfig::default(), 1);
+        assert!(matches!(
+            env.step(&[0.0; 5]),
+            Err(EnvError::ActionShape {
+                expected: 24,
+                actual: 5
+            })
+        ));
+        let mut actions = vec![0.0; 24];
+        actions[13] = f32::NAN;
+        assert!(matches!(
+            env.step(&actions),
+            Err(EnvError::NonFiniteAction { env: 1 })
+        ));
+        assert!(matches!(
+            BatchedEnv::new(
+                0,
+                &SimConfig::default(),
+                &RewardConfig::default(),
+                &RobotDescription::go2(),
+                1
+            ),
+            Err(EnvError::NoEnvironments)
+        ));
+    }
+
+    #[test]
+    fn the_environment_layer_does_not_allocate_per_step() {
+        use super::counting_allocator::{allocations, set_counting};
+        let sim = SimConfig {
+            threads: 1,
+            ..SimConfig::default()
+        };
+        let mut env = batch(4, sim, 7);
+        // Counts everything but the physics (rapier allocates inside its pipeline step).
+        let physics_uncounted = |world: &mut Go2World, targets: &[f32; NUM_JOINTS]| {
+            set_counting(false);
+            world.step(targets);
+            set_counting(true);
+        };
+        let mut actions_per_step: Vec<Vec<f32>> =
+            (0..40).map(|step| random_actions(4, step, 0.5)).collect();
+        for actions in &actions_per_step[..10] {
+            env.step(actions).expect("steps");
+        }
+        let before = allocations();
+        set_counting(true);
+        let mut ended = 0;
+        for actions in &mut actions_per_step[10..] {
+            let out = env
+                .step_with_physics(actions, physics_uncounted)
+                .expect("steps");
+            ended += out.dones.iter().filter(|&&d| d).count();
+            let summary = env.take_episode_summary();
+            assert_eq!(summary.episodes as usize, 0);
+        }
+        set_counting(false);
+        assert_eq!(ended, 0, "resets are not part of this check");
+        assert_eq!(
+            allocations() - before,
+            0,
+            "allocations in 30 steps of 4 envs"
+        );
+    }
+}

@@ -1,0 +1,194 @@
+//! Episode statistics: what each ended episode contributes to the trainer's per-iteration
+//! logs (per-term reward rates, return, length, the tracking metric, how episodes ended).
+
+use super::reward::{RewardTerm, TermValues, NUM_REWARD_TERMS};
+
+/// Why an episode ended.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum EpisodeEnd {
+    /// |roll| or |pitch| beyond `terminate_tilt_rad`.
+    Tilt,
+    /// Trunk or head pressed against the ground (contact force with an upward component),
+    /// with `terminate_on_trunk_contact`.
+    TrunkContact,
+    /// Base lower than `terminate_base_height_m` above the terrain.
+    BaseTooLow,
+    /// The physics produced a non-finite state (counted; should never happen).
+    Diverged,
+    /// The episode reached `episode_length_s`: not a failure, bootstrapped.
+    TimeOut,
+}
+
+impl EpisodeEnd {
+    /// All reasons, in the order of [`EpisodeSummary::end_counts`].
+    pub const ALL: [EpisodeEnd; 5] = [
+        EpisodeEnd::Tilt,
+        EpisodeEnd::TrunkContact,
+        EpisodeEnd::BaseTooLow,
+        EpisodeEnd::Diverged,
+        EpisodeEnd::TimeOut,
+    ];
+
+    /// Name for logs.
+    pub const fn name(self) -> &'static str {
+        match self {
+            EpisodeEnd::Tilt => "tilt",
+            EpisodeEnd::TrunkContact => "trunk_contact",
+            EpisodeEnd::BaseTooLow => "base_too_low",
+            EpisodeEnd::Diverged => "diverged",
+            EpisodeEnd::TimeOut => "time_out",
+        }
+    }
+}
+
+/// The statistics of one ended episode.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct FinishedEpisode {
+    /// Why it ended.
+    pub end: EpisodeEnd,
+    /// Policy steps it lasted.
+    pub length_steps: u32,
+    /// Undiscounted return Σ_t r_t.
+    pub return_sum: f32,
+    /// Per term: Σ_t weighted term ÷ episode duration (1/s), indexed by `RewardTerm as usize`.
+    /// Dividing by the episode's own duration makes short and long episodes comparable (a
+    /// rate per second of walking); legged_gym divides by the maximum episode length instead.
+    pub term_rates_per_s: TermValues,
+    /// Mean over the episode's steps of exp(−4‖v_xy − v_cmd‖²), unweighted (issue 5 §8).
+    pub mean_tracking_lin_vel: f32,
+}
+
+/// Sums over the episodes that ended since the summary was started; the trainer takes one
+/// per iteration ([`crate::env::BatchedEnv::take_episode_summary`]) and reads the means.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct EpisodeSummary {
+    /// Episodes ended.
+    pub episodes: u32,
+    /// Episodes ended per reason, indexed by `EpisodeEnd as usize` ([`EpisodeEnd::ALL`]);
+    /// `diverged` (a non-finite physics state) should stay 0.
+    pub end_counts: [u32; EpisodeEnd::ALL.len()],
+    /// Σ episode lengths (policy steps).
+    pub length_steps_sum: u64,
+    /// Σ returns.
+    pub return_sum: f64,
+    /// Σ per-term rates ([`FinishedEpisode::term_rates_per_s`]).
+    pub term_rate_sums: [f64; NUM_REWARD_TERMS],
+    /// Σ per-episode mean tracking metrics.
+    pub tracking_lin_vel_sum: f64,
+}
+
+impl EpisodeSummary {
+    /// Adds one ended episode.
+    pub fn record(&mut self, episode: &FinishedEpisode) {
+        self.episodes += 1;
+        self.end_counts[episode.end as usize] += 1;
+        self.length_steps_sum += u64::from(episode.length_steps);
+        self.return_sum += f64::from(episode.return_sum);
+        for (sum, rate) in self.term_rate_sums.iter_mut().zip(episode.term_rates_per_s) {
+            *sum += f64::from(rate);
+        }
+        self.tracking_lin_vel_sum += f64::from(episode.mean_tracking_lin_vel);
+    }
+
+    /// Adds another summary (e.g. from another worker).
+    pub fn merge(&mut self, other: &EpisodeSummary) {
+        self.episodes += other.episodes;
+        for (count, other_count) in self.end_counts.iter_mut().zip(other.end_counts) {
+            *count += other_count;
+        }
+        self.length_steps_sum += other.length_steps_sum;
+        self.return_sum += other.return_sum;
+        for (sum, value) in self.term_rate_sums.iter_mut().zip(other.term_rate_sums) {
+            *sum += value;
+        }
+        self.tracking_lin_vel_sum += other.tracking_lin_vel_sum;
+    }
+
+    fn mean(&self, sum: f64) -> Option<f64> {
+        (self.episodes > 0).then(|| sum / f64::from(self.episodes))
+    }
+
+    /// Episodes that ended for `end`.
+    pub fn ended_by(&self, end: EpisodeEnd) -> u32 {
+        self.end_counts[end as usize]
+    }
+
+    /// Mean episode length (policy steps); `None` without episodes.
+    pub fn mean_length_steps(&self) -> Option<f64> {
+        self.mean(self.length_steps_sum as f64)
+    }
+
+    /// Mean return; `None` without episodes.
+    pub fn mean_return(&self) -> Option<f64> {
+        self.mean(self.return_sum)
+    }
+
+    /// Mean per-second rate of one reward term; `None` without episodes.
+    pub fn mean_term_rate_per_s(&self, term: RewardTerm) -> Option<f64> {
+        self.mean(self.term_rate_sums[term as usize])
+    }
+
+    /// Mean of the per-episode tracking metric exp(−4‖v_xy − v_cmd‖²); `None` without episodes.
+    pub fn mean_tracking_lin_vel(&self) -> Option<f64> {
+        self.mean(self.tracking_lin_vel_sum)
+    }
+
+    /// Share of episodes that ended by time-out; `None` without episodes.
+    pub fn timeout_fraction(&self) -> Option<f64> {
+        self.mean(f64::from(self.ended_by(EpisodeEnd::TimeOut)))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn end_reasons_index_their_counts() {
+        for (index, end) in EpisodeEnd::ALL.iter().enumerate() {
+            assert_eq!(*end as usize, index);
+        }
+    }
+
+    #[test]
+    fn means_average_over_episodes() {
+        let mut summary = EpisodeSummary::default();
+        assert_eq!(summary.mean_return(), None);
+        let mut rates = [0.0; NUM_REWARD_TERMS];
+        rates[RewardTerm::FootSlip as usize] = -0.2;
+        let first = FinishedEpisode {
+            end: EpisodeEnd::TimeOut,
+            length_steps: 1000,
+            return_sum: 10.0,
+            term_rates_per_s: rates,
+            mean_tracking_lin_vel: 0.8,
+        };
+        let second = FinishedEpisode {
+            end: EpisodeEnd::Tilt,
+            length_steps: 200,
+            return_sum: 2.0,
+            term_rates_per_s: [0.0; NUM_REWARD_TERMS],
+            mean_tracking_lin_vel: 0.4,
+        };
+        summary.record(&first);
+        summary.record(&second);
+        assert_eq!(summary.episodes, 2);
+        assert_eq!(summary.ended_by(EpisodeEnd::TimeOut), 1);
+        assert_eq!(summary.ended_by(EpisodeEnd::Tilt), 1);
+        assert_eq!(summary.mean_length_steps(), Some(600.0));
+        assert_eq!(summary.mean_return(), Some(6.0));
+        let slip = summary
+            .mean_term_rate_per_s(RewardTerm::FootSlip)
+            .expect("episodes");
+        assert!((slip + 0.1).abs() < 1e-6);
+        let tracking = summary.mean_tracking_lin_vel().expect("episodes");
+        assert!((tracking - 0.6).abs() < 1e-6);
+        assert_eq!(summary.timeout_fraction(), Some(0.5));
+        let mut merged = EpisodeSummary::default();
+        merged.merge(&summary);
+        merged.merge(&summary);
+        assert_eq!(merged.episodes, 4);
+        assert_eq!(merged.ended_by(EpisodeEnd::Tilt), 2);
+        assert_eq!(merged.mean_return(), Some(6.0));
+    }
+}
