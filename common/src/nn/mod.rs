@@ -1,1 +1,27 @@
-//! Network inference on faer (owned by the network-math work, issue 4).
+//! Network inference on faer: dense layers with ELU, MLPs, the PPL networks of SPEC §4, the
+//! actor's Gaussian, and the safetensors weights format.
+//!
+//! Everything here is generic over [`Scalar`] (`f32` to run, `f64` for gradient checks) and
+//! allocation-free once its caller-owned workspace has seen the batch size; the learner adds
+//! back-propagation on top of the same layouts.
+
+mod gaussian;
+pub mod matrix;
+mod mlp;
+mod networks;
+mod normalizer;
+mod scalar;
+mod weights;
+
+pub use gaussian::{gaussian_entropy, gaussian_log_prob, sample_gaussian_actions, HALF_LN_TWO_PI};
+pub use mlp::{dense_forward, elu, elu_derivative_from_output, Mlp, MlpShape, MlpWorkspace};
+pub use networks::{
+    assemble_actor_input, assemble_critic_input, assemble_decoder_input, critic_input, Network,
+    PolicyNetworks, PolicyOutput, PolicyWorkspace, PplLayout, PplNetworks, ACTOR_INPUT_ESTIMATE,
+};
+pub use normalizer::{ProprioNormalizer, NORMALIZER_EPSILON};
+pub use scalar::Scalar;
+pub use weights::{
+    tensor_checksum, Tensor, TensorFile, WeightsError, CONTENTS_POLICY, CONTENTS_PPL_NETWORKS,
+    LOG_STD_TENSOR, WEIGHTS_FORMAT, WEIGHTS_FORMAT_VERSION,
+};

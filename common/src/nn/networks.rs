@@ -1,0 +1,422 @@
+//! The PPL networks of SPEC §4 and the policy the workers and deploy run.
+//!
+//! [`PplNetworks`] holds all seven MLPs and the actor's log σ in one flat parameter vector
+//! (what the learner optimises and the wire carries); [`PolicyNetworks`] is the part that
+//! acts — proprioception encoder ("estimator") and actor — with an allocation-free batched
+//! forward for rollout workers and a single-sample path for deploy.
+//!
+//! Data flow (Fig. 2 of the paper), per sample:
+//! - estimator: o_H (210) → e = [v̂ (3), ĉ logits (6), ẑ (20)]
+//! - actor: [o_p, command, v̂, sigmoid(ĉ), ẑ] (74) → μ (12); action ~ N(μ, diag(exp(log σ))²)
+//! - decoder: [v̂, sigmoid(ĉ), ẑ] (29) → ô_{t+1} (42)
+//! - ground encoder: ground scan (720) → z_g (187); space encoder: space scan (720) → z_o (90)
+//! - feature encoder: [z_g, z_o] (277) → z_l (20)
+//! - critic: [o_p, privileged (scaled), z_g, z_o, command] (350) → V
+
+use super::mlp::{Mlp, MlpShape, MlpWorkspace};
+use super::normalizer::ProprioNormalizer;
+use super::Scalar;
+use crate::config::NetworkConfig;
+use crate::layout::{
+    ACTOR_INPUT_DIM, COMMAND_DIM, CRITIC_INPUT_DIM, ESTIMATE_COLLISION_LOGITS,
+    ESTIMATE_DIM, GROUND_LATENT_DIM, HISTORY_DIM, LATENT_DIM, NUM_JOINTS, PRIVILEGED_DIM,
+    PROPRIO_DIM, SCAN_HALF_DIM, SPACE_LATENT_DIM,
+};
+use rand::Rng;
+use std::ops::Range;
+
+/// The seven networks of PPL, in the order their parameters are stored.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, PartialOrd, Ord)]
+pub enum Network {
+    /// Proprioception encoder: o_H (210) → [v̂, ĉ, ẑ] (29).
+    Estimator,
+    /// Proprioception decoder: [v̂, sigmoid(ĉ), ẑ] (29) → ô_{t+1} (42).
+    Decoder,
+    /// Ground encoder: ground scan (720) → z_g (187).
+    GroundEncoder,
+    /// Space encoder: space scan (720) → z_o (90).
+    SpaceEncoder,
+    /// Feature encoder: [z_g, z_o] (277) → z_l (20).
+    FeatureEncoder,
+    /// Actor: [o_p, command, v̂, sigmoid(ĉ), ẑ] (74) → μ (12).
+    Actor,
+    /// Critic: [o_p, privileged, z_g, z_o, command] (350) → V (1).
+    Critic,
+}
+
+impl Network {
+    /// All networks in storage order.
+    pub const ALL: [Network; 7] = [
+        Network::Estimator,
+        Network::Decoder,
+        Network::GroundEncoder,
+        Network::SpaceEncoder,
+        Network::FeatureEncoder,
+        Network::Actor,
+        Network::Critic,
+    ];
+
+    /// The `state_dict` prefix of this network's `nn.Sequential`.
+    pub fn name(self) -> &'static str {
+        match self {
+            Network::Estimator => "estimator",
+            Network::Decoder => "decoder",
+            Network::GroundEncoder => "ground_encoder",
+            Network::SpaceEncoder => "space_encoder",
+            Network::FeatureEncoder => "feature_encoder",
+            Network::Actor => "actor",
+            Network::Critic => "critic",
+        }
+    }
+
+    /// Input and output widths, fixed by [`crate::layout`].
+    pub fn io_dims(self) -> (usize, usize) {
+        match self {
+            Network::Estimator => (HISTORY_DIM, ESTIMATE_DIM),
+            Network::Decoder => (ESTIMATE_DIM, PROPRIO_DIM),
+            Network::GroundEncoder => (SCAN_HALF_DIM, GROUND_LATENT_DIM),
+            Network::SpaceEncoder => (SCAN_HALF_DIM, SPACE_LATENT_DIM),
+            Network::FeatureEncoder => (GROUND_LATENT_DIM + SPACE_LATENT_DIM, LATENT_DIM),
+            Network::Actor => (ACTOR_INPUT_DIM, NUM_JOINTS),
+            Network::Critic => (CRITIC_INPUT_DIM, 1),
+        }
+    }
+
+    /// Hidden widths of this network in `config`.
+    pub fn hidden(self, config: &NetworkConfig) -> &[usize] {
+        match self {
+            Network::Estimator => &config.proprio_encoder_hidden,
+            Network::Decoder => &config.proprio_decoder_hidden,
+            Network::GroundEncoder => &config.ground_encoder_hidden,
+            Network::SpaceEncoder => &config.space_encoder_hidden,
+            Network::FeatureEncoder => &config.feature_encoder_hidden,
+            Network::Actor => &config.actor_hidden,
+            Network::Critic => &config.critic_hidden,
+        }
+    }
+
+    /// The MLP shape of this network under `config`.
+    pub fn shape(self, config: &NetworkConfig) -> MlpShape {
+        let (input, output) = self.io_dims();
+        MlpShape::new(input, self.hidden(config), output)
+    }
+}
+
+/// Where each network's parameters sit in the flat parameter vector; log σ comes last.
+#[derive(Debug, Clone, PartialEq)]
+pub struct PplLayout {
+    config: NetworkConfig,
+    shapes: Vec<MlpShape>,
+    offsets: Vec<usize>,
+}
+
+impl PplLayout {
+    /// The layout of `config`'s hidden widths.
+    pub fn new(config: &NetworkConfig) -> Self {
+        let shapes: Vec<MlpShape> = Network::ALL.iter().map(|n| n.shape(config)).collect();
+        let mut offsets = Vec::with_capacity(shapes.len() + 1);
+        let mut next = 0;
+        for shape in &shapes {
+            offsets.push(next);
+            next += shape.parameter_count();
+        }
+        offsets.push(next);
+        Self { config: config.clone(), shapes, offsets }
+    }
+
+    /// The hidden widths this layout was made from.
+    pub fn config(&self) -> &NetworkConfig {
+        &self.config
+    }
+
+    /// Shape of one network.
+    pub fn shape(&self, network: Network) -> &MlpShape {
+        &self.shapes[network as usize]
+    }
+
+    /// Range of one network's parameters in the flat vector.
+    pub fn range(&self, network: Network) -> Range<usize> {
+        let i = network as usize;
+        self.offsets[i]..self.offsets[i + 1]
+    }
+
+    /// Range of the actor's log σ (12) in the flat vector.
+    pub fn log_std_range(&self) -> Range<usize> {
+        let start = self.offsets[Network::ALL.len()];
+        start..start + NUM_JOINTS
+    }
+
+    /// Total number of parameters.
+    pub fn parameter_count(&self) -> usize {
+        self.log_std_range().end
+    }
+}
+
+/// All PPL parameters: seven MLPs and log σ, in one flat vector laid out by [`PplLayout`].
+#[derive(Debug, Clone, PartialEq)]
+pub struct PplNetworks<T> {
+    layout: PplLayout,
+    parameters: Vec<T>,
+}
+
+impl<T: Scalar> PplNetworks<T> {
+    /// PyTorch-initialised networks with log σ = ln(`initial_action_std`).
+    pub fn new<R: Rng + ?Sized>(config: &NetworkConfig, initial_action_std: f64, rng: &mut R) -> Self {
+        let layout = PplLayout::new(config);
+        let mut parameters = vec![T::ZERO; layout.parameter_count()];
+        for network in Network::ALL {
+            layout.shape(network).initialize(&mut parameters[layout.range(network)], rng);
+        }
+        let log_std = T::from_f64(initial_action_std.ln());
+        parameters[layout.log_std_range()].iter_mut().for_each(|s| *s = log_std);
+        Self { layout, parameters }
+    }
+
+    /// Networks from a flat parameter vector, or `None` if its length does not fit `config`.
+    pub fn from_parameters(config: &NetworkConfig, parameters: Vec<T>) -> Option<Self> {
+        let layout = PplLayout::new(config);
+        (parameters.len() == layout.parameter_count()).then_some(Self { layout, parameters })
+    }
+
+    /// The layout.
+    pub fn layout(&self) -> &PplLayout {
+        &self.layout
+    }
+
+    /// The flat parameter vector (the wire's and the optimiser's view).
+    pub fn parameters(&self) -> &[T] {
+        &self.parameters
+    }
+
+    /// The flat parameter vector, mutable.
+    pub fn parameters_mut(&mut self) -> &mut [T] {
+        &mut self.parameters
+    }
+
+    /// One network's parameters.
+    pub fn network(&self, network: Network) -> &[T] {
+        &self.parameters[self.layout.range(network)]
+    }
+
+    /// The actor's log σ.
+    pub fn log_std(&self) -> &[T] {
+        &self.parameters[self.layout.log_std_range()]
+    }
+
+    /// The same networks in another precision.
+    pub fn cast<U: Scalar>(&self) -> PplNetworks<U> {
+        PplNetworks {
+            layout: self.layout.clone(),
+            parameters: self.parameters.iter().map(|&p| U::from_f64(p.to_f64())).collect(),
+        }
+    }
+}
+
+impl PplNetworks<f32> {
+    /// The acting part (estimator, actor, log σ) with the given normaliser.
+    pub fn to_policy_networks(&self, normalizer: Option<ProprioNormalizer>) -> PolicyNetworks {
+        let mlp = |network: Network| {
+            Mlp::from_parameters(self.layout.shape(network).clone(), self.network(network).to_vec())
+        };
+        PolicyNetworks {
+            config: self.layout.config.clone(),
+            estimator: mlp(Network::Estimator).unwrap_or_else(|| unreachable!("layout-sized")),
+            actor: mlp(Network::Actor).unwrap_or_else(|| unreachable!("layout-sized")),
+            log_std: self.log_std().to_vec(),
+            normalizer,
+        }
+    }
+}
+
+/// Writes the actor input `[o_p, command, v̂, sigmoid(ĉ), ẑ]` (74) of one sample.
+///
+/// # Panics
+/// If a slice has the wrong length (a programming error).
+pub fn assemble_actor_input<T: Scalar>(proprio: &[T], command: &[T], estimate: &[T], out: &mut [T]) {
+    let (head, tail) = out.split_at_mut(PROPRIO_DIM + COMMAND_DIM);
+    head[..PROPRIO_DIM].copy_from_slice(proprio);
+    head[PROPRIO_DIM..].copy_from_slice(command);
+    assemble_decoder_input(estimate, tail);
+}
+
+/// Writes the estimate as the actor and decoder see it, `[v̂, sigmoid(ĉ), ẑ]` (29).
+///
+/// # Panics
+/// If a slice has the wrong length (a programming error).
+pub fn assemble_decoder_input<T: Scalar>(estimate: &[T], out: &mut [T]) {
+    out.copy_from_slice(estimate);
+    for value in &mut out[ESTIMATE_COLLISION_LOGITS] {
+        *value = value.sigmoid();
+    }
+}
+
+/// Writes the critic input `[o_p, privileged, z_g, z_o, command]` (350) of one sample;
+/// `privileged_scaled` already carries the per-segment scales of
+/// [`crate::layout::PRIVILEGED_SEGMENTS`].
+///
+/// # Panics
+/// If a slice has the wrong length (a programming error).
+pub fn assemble_critic_input<T: Scalar>(
+    proprio: &[T],
+    privileged_scaled: &[T],
+    ground_latent: &[T],
+    space_latent: &[T],
+    command: &[T],
+    out: &mut [T],
+) {
+    let mut at = 0;
+    for part in [proprio, privileged_scaled, ground_latent, space_latent, command] {
+        out[at..at + part.len()].copy_from_slice(part);
+        at += part.len();
+    }
+    assert_eq!(at, CRITIC_INPUT_DIM);
+}
+
+/// Offsets of the critic-input parts, for routing the critic's input gradient.
+pub mod critic_input {
+    use super::*;
+    /// z_g inside the critic input.
+    pub const GROUND_LATENT: Range<usize> =
+        PROPRIO_DIM + PRIVILEGED_DIM..PROPRIO_DIM + PRIVILEGED_DIM + GROUND_LATENT_DIM;
+    /// z_o inside the critic input.
+    pub const SPACE_LATENT: Range<usize> = GROUND_LATENT.end..GROUND_LATENT.end + SPACE_LATENT_DIM;
+}
+
+/// Offset of the estimate `[v̂, sigmoid(ĉ), ẑ]` inside the actor input.
+pub const ACTOR_INPUT_ESTIMATE: Range<usize> = PROPRIO_DIM + COMMAND_DIM..ACTOR_INPUT_DIM;
+
+
+/// The acting networks: estimator and actor (plus log σ and the optional normaliser), what
+/// rollout workers and deploy run.
+#[derive(Debug, Clone, PartialEq)]
+pub struct PolicyNetworks {
+    pub(crate) config: NetworkConfig,
+    pub(crate) estimator: Mlp<f32>,
+    pub(crate) actor: Mlp<f32>,
+    pub(crate) log_std: Vec<f32>,
+    pub(crate) normalizer: Option<ProprioNormalizer>,
+}
+
+/// What one batched policy pass produced, borrowed from the workspace.
+#[derive(Debug)]
+pub struct PolicyOutput<'w> {
+    /// Estimator output `[batch, 29]`: v̂ (m/s), ĉ logits, ẑ.
+    pub estimate: &'w [f32],
+    /// Action mean μ `[batch, 12]`.
+    pub action_mean: &'w [f32],
+}
+
+/// Caller-owned buffers of [`PolicyNetworks::forward`]; one per worker thread.
+#[derive(Debug, Clone)]
+pub struct PolicyWorkspace {
+    estimator: MlpWorkspace<f32>,
+    actor: MlpWorkspace<f32>,
+    history: Vec<f32>,
+    actor_input: Vec<f32>,
+}
+
+impl PolicyWorkspace {
+    /// Buffers for batches of up to `batch` environments (larger batches grow them once).
+    pub fn new(policy: &PolicyNetworks, batch: usize) -> Self {
+        Self {
+            estimator: MlpWorkspace::new(policy.estimator.shape(), batch),
+            actor: MlpWorkspace::new(policy.actor.shape(), batch),
+            history: vec![0.0; batch * HISTORY_DIM],
+            actor_input: vec![0.0; batch * ACTOR_INPUT_DIM],
+        }
+    }
+}
+
+impl PolicyNetworks {
+    /// The hidden widths these networks were built with.
+    pub fn config(&self) -> &NetworkConfig {
+        &self.config
+    }
+
+    /// The proprioception encoder.
+    pub fn estimator(&self) -> &Mlp<f32> {
+        &self.estimator
+    }
+
+    /// The actor's mean network.
+    pub fn actor(&self) -> &Mlp<f32> {
+        &self.actor
+    }
+
+    /// The actor's log σ (12).
+    pub fn log_std(&self) -> &[f32] {
+        &self.log_std
+    }
+
+    /// The observation normaliser, if the run uses one.
+    pub fn normalizer(&self) -> Option<&ProprioNormalizer> {
+        self.normalizer.as_ref()
+    }
+
+    /// Batched forward for `batch` environments: `history [batch, 210]` (oldest frame first),
+    /// `proprio [batch, 42]` (the newest frame, o_t), `command [batch, 3]` (already scaled).
+    /// Allocates nothing once the workspace has seen a batch this large.
+    ///
+    /// # Panics
+    /// If an input length disagrees with `batch` (a programming error).
+    pub fn forward<'w>(
+        &self,
+        history: &[f32],
+        proprio: &[f32],
+        command: &[f32],
+        batch: usize,
+        workspace: &'w mut PolicyWorkspace,
+    ) -> PolicyOutput<'w> {
+        assert_eq!(history.len(), batch * HISTORY_DIM, "history length");
+        assert_eq!(proprio.len(), batch * PROPRIO_DIM, "proprio length");
+        assert_eq!(command.len(), batch * COMMAND_DIM, "command length");
+        if workspace.history.len() < batch * HISTORY_DIM {
+            workspace.history.resize(batch * HISTORY_DIM, 0.0);
+            workspace.actor_input.resize(batch * ACTOR_INPUT_DIM, 0.0);
+        }
+        let history_input: &[f32] = match &self.normalizer {
+            Some(normalizer) => {
+                let buffer = &mut workspace.history[..batch * HISTORY_DIM];
+                buffer.copy_from_slice(history);
+                normalizer.normalize(buffer);
+                buffer
+            }
+            None => history,
+        };
+        let estimate = self.estimator.forward(history_input, batch, &mut workspace.estimator);
+        let actor_input = &mut workspace.actor_input[..batch * ACTOR_INPUT_DIM];
+        for (sample, out) in actor_input.chunks_exact_mut(ACTOR_INPUT_DIM).enumerate() {
+            assemble_actor_input(
+                &proprio[sample * PROPRIO_DIM..][..PROPRIO_DIM],
+                &command[sample * COMMAND_DIM..][..COMMAND_DIM],
+                &estimate[sample * ESTIMATE_DIM..][..ESTIMATE_DIM],
+                out,
+            );
+            if let Some(normalizer) = &self.normalizer {
+                normalizer.normalize(&mut out[..PROPRIO_DIM]);
+            }
+        }
+        let action_mean = self.actor.forward(actor_input, batch, &mut workspace.actor);
+        PolicyOutput { estimate, action_mean }
+    }
+
+    /// Single-sample path for deploy: the deterministic action μ (12) and the estimate (29)
+    /// of one robot. `workspace` may be made with batch 1.
+    ///
+    /// # Panics
+    /// If an input length is wrong (a programming error).
+    pub fn act_deterministic(
+        &self,
+        history: &[f32],
+        proprio: &[f32],
+        command: &[f32],
+        workspace: &mut PolicyWorkspace,
+    ) -> ([f32; NUM_JOINTS], [f32; ESTIMATE_DIM]) {
+        let output = self.forward(history, proprio, command, 1, workspace);
+        let mut action = [0.0; NUM_JOINTS];
+        action.copy_from_slice(output.action_mean);
+        let mut estimate = [0.0; ESTIMATE_DIM];
+        estimate.copy_from_slice(output.estimate);
+        (action, estimate)
+    }
+}

@@ -1,0 +1,516 @@
+//! Weights on disk and on the wire: safetensors files named like a PyTorch `state_dict`.
+//!
+//! Each MLP is stored as the `nn.Sequential(Linear, ELU, …, Linear)` it would be in PyTorch,
+//! so dense layer `l` of network `actor` is `actor.{2l}.weight` `[out, in]` and
+//! `actor.{2l}.bias` `[out]` (the ELUs hold the odd indices). The actor's log σ is `log_std`
+//! `[12]`; the optional normaliser is `proprio_normalizer.mean` and
+//! `proprio_normalizer.variance` `[42]`. All tensors are f32, little-endian.
+//!
+//! The `__metadata__` header carries:
+//! - `format` = `ppl-rs`, `format_version` = [`WEIGHTS_FORMAT_VERSION`];
+//! - `contents` = `ppl_networks` (all seven networks) or `policy` (estimator, actor, log σ);
+//! - `network` = the hidden widths as JSON (a [`NetworkConfig`]);
+//! - `crc32` = CRC-32 (hex) over every tensor's name, shape and bytes, in name order;
+//! - `proprio_normalizer_count` when a normaliser is stored;
+//! - whatever the caller adds (the learner's checkpoints add optimiser state this way).
+//!
+//! Loading in PyTorch (the names match `nn.Sequential` stacks built from the metadata):
+//!
+//! ```python
+//! import json, torch
+//! from safetensors import safe_open
+//! from safetensors.torch import load_file
+//!
+//! path = "policy.safetensors"
+//! with safe_open(path, framework="pt") as f:
+//!     hidden = json.loads(f.metadata()["network"])
+//!
+//! def mlp(sizes):
+//!     layers = []
+//!     for i, (a, b) in enumerate(zip(sizes[:-1], sizes[1:])):
+//!         layers.append(torch.nn.Linear(a, b))
+//!         if i < len(sizes) - 2:
+//!             layers.append(torch.nn.ELU())
+//!     return torch.nn.Sequential(*layers)
+//!
+//! policy = torch.nn.Module()
+//! policy.estimator = mlp([210, *hidden["proprio_encoder_hidden"], 29])
+//! policy.actor = mlp([74, *hidden["actor_hidden"], 12])
+//! policy.log_std = torch.nn.Parameter(torch.zeros(12))
+//! # A full `ppl_networks` file also holds decoder [29 → 42], ground_encoder [720 → 187],
+//! # space_encoder [720 → 90], feature_encoder [277 → 20] and critic [350 → 1].
+//! state = {k: v for k, v in load_file(path).items() if not k.startswith("proprio_normalizer")}
+//! policy.load_state_dict(state, strict=False)
+//! ```
+//!
+//! Writing from PyTorch works the same way in reverse (`safetensors.torch.save_file(state,
+//! path, metadata)`), with the checksum computed as [`tensor_checksum`] does.
+
+use super::mlp::MlpShape;
+use super::networks::{Network, PolicyNetworks, PplLayout, PplNetworks};
+use super::normalizer::ProprioNormalizer;
+use crate::config::NetworkConfig;
+use crate::layout::{NUM_JOINTS, PROPRIO_DIM};
+use std::collections::BTreeMap;
+
+/// Value of the `format` metadata key.
+pub const WEIGHTS_FORMAT: &str = "ppl-rs";
+/// Version of the layout described in this module; bumped on any incompatible change.
+pub const WEIGHTS_FORMAT_VERSION: u32 = 1;
+/// `contents` of a file with all seven networks.
+pub const CONTENTS_PPL_NETWORKS: &str = "ppl_networks";
+/// `contents` of a file with the acting networks only.
+pub const CONTENTS_POLICY: &str = "policy";
+/// Name of the actor's log σ tensor.
+pub const LOG_STD_TENSOR: &str = "log_std";
+
+/// Why a weights file was refused.
+#[derive(Debug, thiserror::Error, PartialEq)]
+pub enum WeightsError {
+    /// The bytes are not a readable safetensors file (truncated, bad header, bad offsets).
+    #[error("not a readable safetensors file: {0}")]
+    Malformed(String),
+    /// The file is safetensors but not one of ours.
+    #[error("not a ppl-rs weights file (format {found:?})")]
+    ForeignFormat {
+        /// The `format` metadata found, if any.
+        found: Option<String>,
+    },
+    /// The file's format version is not the one this build reads.
+    #[error("weights format version {found} is not supported (this build reads {supported})")]
+    UnsupportedVersion {
+        /// The version in the file.
+        found: String,
+        /// The version this build reads.
+        supported: u32,
+    },
+    /// A required metadata key is absent.
+    #[error("metadata key `{0}` is missing")]
+    MissingMetadata(&'static str),
+    /// A metadata value does not parse.
+    #[error("metadata key `{key}` is invalid: {message}")]
+    InvalidMetadata {
+        /// The key.
+        key: String,
+        /// What is wrong.
+        message: String,
+    },
+    /// The stored checksum does not match the tensors.
+    #[error("checksum mismatch: file says {stored}, tensors give {computed}")]
+    ChecksumMismatch {
+        /// Checksum in the metadata.
+        stored: String,
+        /// Checksum of the tensors as read.
+        computed: String,
+    },
+    /// A tensor the networks need is absent.
+    #[error("tensor `{0}` is missing")]
+    MissingTensor(String),
+    /// A tensor has the wrong shape for the layout.
+    #[error("tensor `{name}` has shape {found:?}, expected {expected:?}")]
+    WrongShape {
+        /// Tensor name.
+        name: String,
+        /// Shape the layout needs.
+        expected: Vec<usize>,
+        /// Shape in the file.
+        found: Vec<usize>,
+    },
+    /// A tensor is not f32.
+    #[error("tensor `{name}` has dtype {found}, expected F32")]
+    WrongDtype {
+        /// Tensor name.
+        name: String,
+        /// Dtype in the file.
+        found: String,
+    },
+    /// The file's network layout differs from the one expected.
+    #[error("network layout mismatch: expected {expected}, file has {found}")]
+    LayoutMismatch {
+        /// Expected hidden widths (JSON).
+        expected: String,
+        /// Hidden widths in the file (JSON).
+        found: String,
+    },
+    /// A tensor could not be written (a shape that does not match its data).
+    #[error("cannot serialise tensors: {0}")]
+    Serialize(String),
+}
+
+/// One f32 tensor.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Tensor {
+    /// Shape, outermost first (PyTorch order).
+    pub shape: Vec<usize>,
+    /// Values, row-major.
+    pub data: Vec<f32>,
+}
+
+/// A decoded safetensors file: its tensors and its metadata (including `format`,
+/// `format_version` and `crc32`).
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct TensorFile {
+    /// Metadata key → value.
+    pub metadata: BTreeMap<String, String>,
+    /// Tensor name → tensor.
+    pub tensors: BTreeMap<String, Tensor>,
+}
+
+/// CRC-32 (hex, 8 digits) over each tensor's name, shape (u64 LE) and data (f32 LE), in
+/// name order.
+pub fn tensor_checksum(tensors: &BTreeMap<String, Tensor>) -> String {
+    let mut hasher = crc32fast::Hasher::new();
+    for (name, tensor) in tensors {
+        hasher.update(name.as_bytes());
+        for &dim in &tensor.shape {
+            hasher.update(&(dim as u64).to_le_bytes());
+        }
+        for &value in &tensor.data {
+            hasher.update(&value.to_le_bytes());
+        }
+    }
+    format!("{:08x}", hasher.finalize())
+}
+
+impl TensorFile {
+    /// Adds a tensor.
+    pub fn insert(&mut self, name: impl Into<String>, shape: Vec<usize>, data: Vec<f32>) {
+        self.tensors.insert(name.into(), Tensor { shape, data });
+    }
+
+    /// Serialises to safetensors bytes, adding `format`, `format_version` and `crc32`.
+    ///
+    /// # Errors
+    /// [`WeightsError::Serialize`] if a tensor's data does not fill its shape.
+    pub fn to_bytes(&self) -> Result<Vec<u8>, WeightsError> {
+        let mut metadata: std::collections::HashMap<String, String> =
+            self.metadata.iter().map(|(k, v)| (k.clone(), v.clone())).collect();
+        metadata.insert("format".into(), WEIGHTS_FORMAT.into());
+        metadata.insert("format_version".into(), WEIGHTS_FORMAT_VERSION.to_string());
+        metadata.insert("crc32".into(), tensor_checksum(&self.tensors));
+        let bytes: Vec<(String, Vec<u8>)> = self
+            .tensors
+            .iter()
+            .map(|(name, tensor)| {
+                (name.clone(), tensor.data.iter().flat_map(|v| v.to_le_bytes()).collect())
+            })
+            .collect();
+        let mut views = Vec::with_capacity(bytes.len());
+        for ((name, data), tensor) in bytes.iter().zip(self.tensors.values()) {
+            let view = safetensors::tensor::TensorView::new(
+                safetensors::Dtype::F32,
+                tensor.shape.clone(),
+                data,
+            )
+            .map_err(|e| WeightsError::Serialize(format!("{name}: {e}")))?;
+            views.push((name.as_str(), view));
+        }
+        safetensors::serialize(views, Some(metadata)).map_err(|e| WeightsError::Serialize(e.to_string()))
+    }
+
+    /// Parses safetensors bytes and checks format, version and checksum.
+    ///
+    /// # Errors
+    /// [`WeightsError::Malformed`] for unreadable bytes (a truncated file, for one);
+    /// [`WeightsError::ForeignFormat`], [`WeightsError::UnsupportedVersion`],
+    /// [`WeightsError::WrongDtype`], [`WeightsError::ChecksumMismatch`] as named.
+    pub fn from_bytes(bytes: &[u8]) -> Result<Self, WeightsError> {
+        let parsed = safetensors::SafeTensors::deserialize(bytes)
+            .map_err(|e| WeightsError::Malformed(e.to_string()))?;
+        let (_, header) = safetensors::SafeTensors::read_metadata(bytes)
+            .map_err(|e| WeightsError::Malformed(e.to_string()))?;
+        let metadata: BTreeMap<String, String> = header
+            .metadata()
+            .as_ref()
+            .map(|m| m.iter().map(|(k, v)| (k.clone(), v.clone())).collect())
+            .unwrap_or_default();
+        match metadata.get("format") {
+            Some(format) if format == WEIGHTS_FORMAT => {}
+            other => return Err(WeightsError::ForeignFormat { found: other.cloned() }),
+        }
+        let version = metadata.get("format_version").ok_or(WeightsError::MissingMetadata("format_version"))?;
+        if version != &WEIGHTS_FORMAT_VERSION.to_string() {
+            return Err(WeightsError::UnsupportedVersion {
+                found: version.clone(),
+                supported: WEIGHTS_FORMAT_VERSION,
+            });
+        }
+        let mut tensors = BTreeMap::new();
+        for (name, view) in parsed.tensors() {
+            if view.dtype() != safetensors::Dtype::F32 {
+                return Err(WeightsError::WrongDtype { name, found: format!("{:?}", view.dtype()) });
+            }
+            let data = view
+                .data()
+                .chunks_exact(4)
+                .map(|b| f32::from_le_bytes([b[0], b[1], b[2], b[3]]))
+                .collect();
+            tensors.insert(name, Tensor { shape: view.shape().to_vec(), data });
+        }
+        let stored = metadata.get("crc32").ok_or(WeightsError::MissingMetadata("crc32"))?;
+        let computed = tensor_checksum(&tensors);
+        if stored != &computed {
+            return Err(WeightsError::ChecksumMismatch { stored: stored.clone(), computed });
+        }
+        Ok(Self { metadata, tensors })
+    }
+
+    /// Removes and returns tensor `name`, checking its shape.
+    ///
+    /// # Errors
+    /// [`WeightsError::MissingTensor`] or [`WeightsError::WrongShape`].
+    pub fn take(&mut self, name: &str, shape: &[usize]) -> Result<Vec<f32>, WeightsError> {
+        let tensor = self.tensors.remove(name).ok_or_else(|| WeightsError::MissingTensor(name.to_owned()))?;
+        if tensor.shape != shape {
+            return Err(WeightsError::WrongShape {
+                name: name.to_owned(),
+                expected: shape.to_vec(),
+                found: tensor.shape,
+            });
+        }
+        Ok(tensor.data)
+    }
+
+    /// The network layout stored in the `network` metadata.
+    ///
+    /// # Errors
+    /// [`WeightsError::MissingMetadata`] or [`WeightsError::InvalidMetadata`].
+    pub fn network_config(&self) -> Result<NetworkConfig, WeightsError> {
+        let text = self.metadata.get("network").ok_or(WeightsError::MissingMetadata("network"))?;
+        serde_json::from_str(text)
+            .map_err(|e| WeightsError::InvalidMetadata { key: "network".into(), message: e.to_string() })
+    }
+
+    fn put_mlp(&mut self, prefix: &str, shape: &MlpShape, parameters: &[f32]) {
+        for layer in 0..shape.num_layers() {
+            let (input, output) = shape.layer_dims(layer);
+            let index = MlpShape::sequential_index(layer);
+            self.insert(format!("{prefix}.{index}.weight"), vec![output, input], parameters[shape.weight_range(layer)].to_vec());
+            self.insert(format!("{prefix}.{index}.bias"), vec![output], parameters[shape.bias_range(layer)].to_vec());
+        }
+    }
+
+    fn take_mlp(&mut self, prefix: &str, shape: &MlpShape, out: &mut [f32]) -> Result<(), WeightsError> {
+        for layer in 0..shape.num_layers() {
+            let (input, output) = shape.layer_dims(layer);
+            let index = MlpShape::sequential_index(layer);
+            out[shape.weight_range(layer)].copy_from_slice(&self.take(&format!("{prefix}.{index}.weight"), &[output, input])?);
+            out[shape.bias_range(layer)].copy_from_slice(&self.take(&format!("{prefix}.{index}.bias"), &[output])?);
+        }
+        Ok(())
+    }
+
+    fn put_common(&mut self, contents: &str, config: &NetworkConfig, log_std: &[f32], normalizer: Option<&ProprioNormalizer>) {
+        self.metadata.insert("contents".into(), contents.into());
+        self.metadata.insert("network".into(), serde_json::to_string(config).unwrap_or_default());
+        self.insert(LOG_STD_TENSOR, vec![NUM_JOINTS], log_std.to_vec());
+        if let Some(normalizer) = normalizer {
+            self.insert("proprio_normalizer.mean", vec![PROPRIO_DIM], normalizer.mean.clone());
+            self.insert("proprio_normalizer.variance", vec![PROPRIO_DIM], normalizer.variance.clone());
+            self.metadata.insert("proprio_normalizer_count".into(), normalizer.count.to_string());
+        }
+    }
+
+    fn take_normalizer(&mut self) -> Result<Option<ProprioNormalizer>, WeightsError> {
+        let Some(count) = self.metadata.get("proprio_normalizer_count").cloned() else {
+            return Ok(None);
+        };
+        let count = count.parse().map_err(|e: std::num::ParseIntError| WeightsError::InvalidMetadata {
+            key: "proprio_normalizer_count".into(),
+            message: e.to_string(),
+        })?;
+        Ok(Some(ProprioNormalizer {
+            mean: self.take("proprio_normalizer.mean", &[PROPRIO_DIM])?,
+            variance: self.take("proprio_normalizer.variance", &[PROPRIO_DIM])?,
+            count,
+        }))
+    }
+}
+
+impl PplNetworks<f32> {
+    /// All networks (and the normaliser, if any) as a [`TensorFile`] with `contents` =
+    /// `ppl_networks`; callers may add tensors and metadata before writing it.
+    pub fn to_tensor_file(&self, normalizer: Option<&ProprioNormalizer>) -> TensorFile {
+        let mut file = TensorFile::default();
+        let layout = self.layout();
+        for network in Network::ALL {
+            file.put_mlp(network.name(), layout.shape(network), self.network(network));
+        }
+        file.put_common(CONTENTS_PPL_NETWORKS, layout.config(), self.log_std(), normalizer);
+        file
+    }
+
+    /// Safetensors bytes of all networks, see the module docs.
+    ///
+    /// # Errors
+    /// Never for a consistent layout; see [`TensorFile::to_bytes`].
+    pub fn to_safetensors(&self, normalizer: Option<&ProprioNormalizer>) -> Result<Vec<u8>, WeightsError> {
+        self.to_tensor_file(normalizer).to_bytes()
+    }
+
+    /// Networks and normaliser from a [`TensorFile`], taking out the tensors it uses (what
+    /// remains is the caller's, e.g. optimiser state).
+    ///
+    /// # Errors
+    /// A missing or misshapen tensor, missing or invalid metadata.
+    pub fn from_tensor_file(file: &mut TensorFile) -> Result<(Self, Option<ProprioNormalizer>), WeightsError> {
+        let config = file.network_config()?;
+        let layout = PplLayout::new(&config);
+        let mut parameters = vec![0.0_f32; layout.parameter_count()];
+        for network in Network::ALL {
+            file.take_mlp(network.name(), layout.shape(network), &mut parameters[layout.range(network)])?;
+        }
+        parameters[layout.log_std_range()].copy_from_slice(&file.take(LOG_STD_TENSOR, &[NUM_JOINTS])?);
+        let normalizer = file.take_normalizer()?;
+        let networks = PplNetworks::from_parameters(&config, parameters)
+            .ok_or_else(|| WeightsError::Serialize("layout size".into()))?;
+        Ok((networks, normalizer))
+    }
+
+    /// Networks and normaliser from safetensors bytes.
+    ///
+    /// # Errors
+    /// As [`TensorFile::from_bytes`] and [`PplNetworks::from_tensor_file`].
+    pub fn from_safetensors(bytes: &[u8]) -> Result<(Self, Option<ProprioNormalizer>), WeightsError> {
+        Self::from_tensor_file(&mut TensorFile::from_bytes(bytes)?)
+    }
+}
+
+impl PolicyNetworks {
+    /// Safetensors bytes of the acting networks (`contents` = `policy`): the weights message.
+    ///
+    /// # Errors
+    /// Never for a consistent layout; see [`TensorFile::to_bytes`].
+    pub fn to_safetensors(&self) -> Result<Vec<u8>, WeightsError> {
+        let mut file = TensorFile::default();
+        file.put_mlp(Network::Estimator.name(), self.estimator.shape(), self.estimator.parameters());
+        file.put_mlp(Network::Actor.name(), self.actor.shape(), self.actor.parameters());
+        file.put_common(CONTENTS_POLICY, &self.config, &self.log_std, self.normalizer.as_ref());
+        file.to_bytes()
+    }
+
+    /// The acting networks from a `policy` or a full `ppl_networks` file.
+    ///
+    /// # Errors
+    /// As [`TensorFile::from_bytes`]; a missing or misshapen tensor; missing metadata.
+    pub fn from_safetensors(bytes: &[u8]) -> Result<Self, WeightsError> {
+        let mut file = TensorFile::from_bytes(bytes)?;
+        let config = file.network_config()?;
+        let mut mlp = |network: Network| -> Result<_, WeightsError> {
+            let shape = network.shape(&config);
+            let mut parameters = vec![0.0; shape.parameter_count()];
+            file.take_mlp(network.name(), &shape, &mut parameters)?;
+            super::mlp::Mlp::from_parameters(shape, parameters)
+                .ok_or_else(|| WeightsError::Serialize("layout size".into()))
+        };
+        let estimator = mlp(Network::Estimator)?;
+        let actor = mlp(Network::Actor)?;
+        let log_std = file.take(LOG_STD_TENSOR, &[NUM_JOINTS])?;
+        let normalizer = file.take_normalizer()?;
+        Ok(Self { config, estimator, actor, log_std, normalizer })
+    }
+
+    /// Checks that these networks have the `expected` hidden widths.
+    ///
+    /// # Errors
+    /// [`WeightsError::LayoutMismatch`] naming both layouts.
+    pub fn ensure_layout(&self, expected: &NetworkConfig) -> Result<(), WeightsError> {
+        if &self.config == expected {
+            return Ok(());
+        }
+        Err(WeightsError::LayoutMismatch {
+            expected: serde_json::to_string(expected).unwrap_or_default(),
+            found: serde_json::to_string(&self.config).unwrap_or_default(),
+        })
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use rand::SeedableRng;
+    use rand_chacha::ChaCha8Rng;
+
+    fn small_config() -> NetworkConfig {
+        NetworkConfig {
+            proprio_encoder_hidden: vec![16, 8],
+            proprio_decoder_hidden: vec![8],
+            ground_encoder_hidden: vec![8],
+            space_encoder_hidden: vec![8],
+            feature_encoder_hidden: vec![8],
+            actor_hidden: vec![16, 8],
+            critic_hidden: vec![8],
+        }
+    }
+
+    fn networks() -> PplNetworks<f32> {
+        PplNetworks::new(&small_config(), 1.0, &mut ChaCha8Rng::seed_from_u64(5))
+    }
+
+    #[test]
+    fn full_file_round_trips_exactly_with_pytorch_names() {
+        let networks = networks();
+        let mut normalizer = ProprioNormalizer::default();
+        normalizer.update(&[0.5; PROPRIO_DIM * 3]);
+        let bytes = networks.to_safetensors(Some(&normalizer)).expect("serialise");
+        let file = TensorFile::from_bytes(&bytes).expect("parse");
+        assert_eq!(file.tensors["actor.0.weight"].shape, vec![16, 74]);
+        assert_eq!(file.tensors["actor.4.bias"].shape, vec![12]);
+        assert_eq!(file.tensors["critic.2.weight"].shape, vec![1, 8]);
+        assert_eq!(file.tensors["log_std"].shape, vec![12]);
+        assert!(!file.tensors.contains_key("actor.1.weight"), "ELU has no parameters");
+        let (loaded, loaded_normalizer) = PplNetworks::from_safetensors(&bytes).expect("load");
+        assert_eq!(loaded, networks);
+        assert_eq!(loaded_normalizer, Some(normalizer.clone()));
+        let policy = networks.to_policy_networks(Some(normalizer));
+        assert_eq!(PolicyNetworks::from_safetensors(&bytes).expect("policy from full"), policy);
+        let policy_bytes = policy.to_safetensors().expect("policy bytes");
+        assert_eq!(PolicyNetworks::from_safetensors(&policy_bytes).expect("policy"), policy);
+        assert!(matches!(
+            PplNetworks::from_safetensors(&policy_bytes),
+            Err(WeightsError::MissingTensor(name)) if name.starts_with("estimator") || name.starts_with("decoder")
+        ));
+    }
+
+    #[test]
+    fn every_damage_is_a_clear_error() {
+        let bytes = networks().to_safetensors(None).expect("serialise");
+        // Truncated.
+        let err = PplNetworks::from_safetensors(&bytes[..bytes.len() - 10]).expect_err("truncated");
+        assert!(matches!(err, WeightsError::Malformed(_)), "{err}");
+        assert!(matches!(PplNetworks::from_safetensors(&bytes[..5]), Err(WeightsError::Malformed(_))));
+        // A flipped data byte fails the checksum.
+        let mut flipped = bytes.clone();
+        let last = flipped.len() - 1;
+        flipped[last] ^= 0x40;
+        let err = PplNetworks::from_safetensors(&flipped).expect_err("flipped");
+        assert!(matches!(err, WeightsError::ChecksumMismatch { .. }), "{err}");
+        // A missing tensor, a wrong shape, a foreign file, a future version.
+        let mut file = TensorFile::from_bytes(&bytes).expect("parse");
+        file.tensors.remove("critic.0.bias");
+        let err = PplNetworks::from_safetensors(&file.to_bytes().expect("bytes")).expect_err("missing");
+        assert_eq!(err, WeightsError::MissingTensor("critic.0.bias".into()));
+        let mut file = TensorFile::from_bytes(&bytes).expect("parse");
+        file.insert("actor.0.weight", vec![74, 16], vec![0.0; 74 * 16]);
+        let err = PplNetworks::from_safetensors(&file.to_bytes().expect("bytes")).expect_err("shape");
+        assert!(matches!(err, WeightsError::WrongShape { ref name, .. } if name == "actor.0.weight"), "{err}");
+        assert!(err.to_string().contains("[74, 16]"));
+        let foreign = safetensors::serialize(
+            [("x", safetensors::tensor::TensorView::new(safetensors::Dtype::F32, vec![1], &[0u8; 4]).expect("view"))],
+            None,
+        )
+        .expect("foreign");
+        assert_eq!(PplNetworks::from_safetensors(&foreign).expect_err("foreign"), WeightsError::ForeignFormat { found: None });
+        let needle = b"\"format_version\":\"1\"";
+        let at = bytes.windows(needle.len()).position(|w| w == needle).expect("version in header");
+        let mut future = bytes.clone();
+        future[at + needle.len() - 2] = b'9';
+        assert!(matches!(
+            PplNetworks::from_safetensors(&future),
+            Err(WeightsError::UnsupportedVersion { found, .. }) if found == "9"
+        ));
+        let policy = networks().to_policy_networks(None);
+        assert!(policy.ensure_layout(&small_config()).is_ok());
+        assert!(matches!(policy.ensure_layout(&NetworkConfig::default()), Err(WeightsError::LayoutMismatch { .. })));
+    }
+}
