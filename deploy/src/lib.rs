@@ -1,1 +1,26 @@
-//! PPL-rs deployment: the estimator and actor at 50 Hz on a Go2 over Zenoh.
+//! PPL-rs deployment: the estimator and actor at 50 Hz on a Go2 over Zenoh (SPEC §7).
+//!
+//! This library is the part without I/O, shared by the robot, the simulated robot and log
+//! replay:
+//! - [`unitree`]: the Go2's `LowState_` / `LowCmd_` DDS messages (XCDR1, Unitree's CRC32),
+//!   the joint ↔ motor table and the wireless remote;
+//! - [`controller`]: the 50 Hz policy controller with an injected clock;
+//! - [`safety`]: watchdog, soft start, clamps, e-stop and the fault record;
+//! - [`weights`]: signed weights, version pinning and rollback;
+//! - [`config`]: the deploy section of the run config.
+
+pub mod config;
+pub mod controller;
+pub mod safety;
+pub mod unitree;
+pub mod weights;
+
+pub use config::{DeployConfig, DeployConfigError};
+pub use controller::{
+    Controller, JointCommand, LowCommandOut, PolicyStep, RobotLowState, VelocityCommand,
+};
+pub use safety::{ControlMode, DampingCause, SafetyEvent, SafetyEventKind};
+pub use weights::{
+    PolicyStore, SignedWeights, VerifiedPolicy, WeightsRefused, WeightsSigningKey,
+    WeightsVerifyingKey,
+};

@@ -1,0 +1,323 @@
+//! The deploy section of the run config: gains, default pose, safety limits and the trusted
+//! weights keys.
+
+use common::layout::NUM_JOINTS;
+use serde::{Deserialize, Serialize};
+
+/// Deployment settings. Every default is stated on its field; joint arrays are in the
+/// project's joint order (FR, FL, RR, RL × hip, thigh, calf).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct DeployConfig {
+    /// Position gain of the policy's PD targets (N·m/rad). Default 20 (SPEC §7, as trained).
+    pub kp_n_m_per_rad: f32,
+    /// Velocity gain (N·m·s/rad). Default 0.5.
+    pub kd_n_m_s_per_rad: f32,
+    /// Default joint pose q₀ of eq. 2, target = q₀ + 0.25·a (rad). Default the legged_gym Go2
+    /// pose: hips ∓0.1 (right −0.1, left +0.1), thighs 0.8 front / 1.0 rear, calves −1.5.
+    pub default_joint_pos_rad: [f32; NUM_JOINTS],
+    /// Actions are clipped to ±this before they become targets and the next o_p's last
+    /// action. Default 100 (the rollout workers' clip).
+    pub action_clip: f32,
+    /// Joint position range [lower, upper] targets are clamped to (rad). Default the Go2
+    /// MJCF ranges: hip ±1.0472, front thigh −1.5708…3.4907, rear thigh −0.5236…4.5379,
+    /// calf −2.7227…−0.83776.
+    pub joint_pos_limits_rad: [[f32; 2]; NUM_JOINTS],
+    /// Torque bound the PD estimate τ = kp(q* − q) − kd·q̇ must respect; targets are pulled
+    /// in until it does (N·m). Default the MJCF actuator limits: hip and thigh 23.7, calf
+    /// 45.43.
+    pub torque_limits_n_m: [f32; NUM_JOINTS],
+    /// No fresh state for longer than this → damping (s). Default 0.05 (SPEC §7).
+    pub watchdog_timeout_s: f64,
+    /// Velocity gain of damping mode, with kp = 0 (N·m·s/rad). Default 1.0: enough to slow
+    /// a fall, too little to fight a person handling the robot.
+    pub damping_kd_n_m_s_per_rad: f32,
+    /// Soft start from the measured pose to the default pose (s). Default 2.0.
+    pub soft_start_duration_s: f64,
+    /// kp at the start of the soft start, as a fraction of `kp_n_m_per_rad`; it ramps
+    /// linearly to the full value. Default 0.2: soft enough that a wrong start pose does not
+    /// snap the legs, stiff enough that a robot started standing does not fold first.
+    pub soft_start_initial_kp_fraction: f32,
+    /// A 50 Hz policy step runs on the first state within this of its 20 ms boundary (s).
+    /// Default 0.0025: half the 200 Hz state period, so a jittery 200 Hz stream still gives
+    /// every fourth state.
+    pub policy_tick_tolerance_s: f64,
+    /// Commands are clamped to ±this forward speed (m/s). Default 1.0 (the training range).
+    pub max_lin_vel_x_m_s: f32,
+    /// Lateral speed bound (m/s). Default 0.5 (the training range).
+    pub max_lin_vel_y_m_s: f32,
+    /// Yaw-rate bound (rad/s). Default 1.0 (the training range).
+    pub max_ang_vel_z_rad_s: f32,
+    /// Ed25519 public keys (64 hex digits each) whose signatures make weights acceptable.
+    /// Default empty: every weights file is refused until a key is configured.
+    pub trusted_weights_public_keys: Vec<String>,
+    /// Verified policy versions kept for pinning and rollback. Default 4.
+    pub retained_policy_versions: usize,
+}
+
+// The MJCF's rounded values, kept verbatim so they equal the file (not exactly π/3, π/2, π/6).
+/// Go2 hip range (MJCF class `abduction`).
+#[allow(clippy::approx_constant)]
+const HIP_RAD: [f32; 2] = [-1.0472, 1.0472];
+/// Go2 front thigh range (MJCF class `front_hip`).
+#[allow(clippy::approx_constant)]
+const FRONT_THIGH_RAD: [f32; 2] = [-1.5708, 3.4907];
+/// Go2 rear thigh range (MJCF class `back_hip`).
+#[allow(clippy::approx_constant)]
+const REAR_THIGH_RAD: [f32; 2] = [-0.5236, 4.5379];
+/// Go2 calf range (MJCF class `knee`).
+const CALF_RAD: [f32; 2] = [-2.7227, -0.83776];
+
+impl Default for DeployConfig {
+    fn default() -> Self {
+        Self {
+            kp_n_m_per_rad: 20.0,
+            kd_n_m_s_per_rad: 0.5,
+            default_joint_pos_rad: [
+                -0.1, 0.8, -1.5, 0.1, 0.8, -1.5, -0.1, 1.0, -1.5, 0.1, 1.0, -1.5,
+            ],
+            action_clip: 100.0,
+            joint_pos_limits_rad: [
+                HIP_RAD,
+                FRONT_THIGH_RAD,
+                CALF_RAD,
+                HIP_RAD,
+                FRONT_THIGH_RAD,
+                CALF_RAD,
+                HIP_RAD,
+                REAR_THIGH_RAD,
+                CALF_RAD,
+                HIP_RAD,
+                REAR_THIGH_RAD,
+                CALF_RAD,
+            ],
+            torque_limits_n_m: [
+                23.7, 23.7, 45.43, 23.7, 23.7, 45.43, 23.7, 23.7, 45.43, 23.7, 23.7, 45.43,
+            ],
+            watchdog_timeout_s: 0.05,
+            damping_kd_n_m_s_per_rad: 1.0,
+            soft_start_duration_s: 2.0,
+            soft_start_initial_kp_fraction: 0.2,
+            policy_tick_tolerance_s: 0.0025,
+            max_lin_vel_x_m_s: 1.0,
+            max_lin_vel_y_m_s: 0.5,
+            max_ang_vel_z_rad_s: 1.0,
+            trusted_weights_public_keys: Vec::new(),
+            retained_policy_versions: 4,
+        }
+    }
+}
+
+/// A deploy setting that cannot be used.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+#[error("deploy config: {field} {problem}")]
+pub struct DeployConfigError {
+    /// The offending key.
+    pub field: String,
+    /// What is wrong with it.
+    pub problem: String,
+}
+
+fn problem(field: impl Into<String>, problem: impl Into<String>) -> DeployConfigError {
+    DeployConfigError {
+        field: field.into(),
+        problem: problem.into(),
+    }
+}
+
+impl DeployConfig {
+    /// Checks every value before the robot is touched.
+    ///
+    /// # Errors
+    /// The first offending field with what is wrong.
+    pub fn validate(&self) -> Result<(), DeployConfigError> {
+        for (field, value) in [
+            ("kp_n_m_per_rad", self.kp_n_m_per_rad),
+            ("action_clip", self.action_clip),
+        ] {
+            if !(value.is_finite() && value > 0.0) {
+                return Err(problem(
+                    field,
+                    format!("must be finite and positive, is {value}"),
+                ));
+            }
+        }
+        for (field, value) in [
+            ("kd_n_m_s_per_rad", self.kd_n_m_s_per_rad),
+            ("damping_kd_n_m_s_per_rad", self.damping_kd_n_m_s_per_rad),
+            ("max_lin_vel_x_m_s", self.max_lin_vel_x_m_s),
+            ("max_lin_vel_y_m_s", self.max_lin_vel_y_m_s),
+            ("max_ang_vel_z_rad_s", self.max_ang_vel_z_rad_s),
+        ] {
+            if !(value.is_finite() && value >= 0.0) {
+                return Err(problem(
+                    field,
+                    format!("must be finite and non-negative, is {value}"),
+                ));
+            }
+        }
+        for (field, value) in [
+            ("watchdog_timeout_s", self.watchdog_timeout_s),
+            ("soft_start_duration_s", self.soft_start_duration_s),
+        ] {
+            if !(value.is_finite() && value > 0.0) {
+                return Err(problem(
+                    field,
+                    format!("must be finite and positive, is {value}"),
+                ));
+            }
+        }
+        let fraction = self.soft_start_initial_kp_fraction;
+        if !(0.0..=1.0).contains(&fraction) {
+            return Err(problem(
+                "soft_start_initial_kp_fraction",
+                format!("must be in [0, 1], is {fraction}"),
+            ));
+        }
+        let tolerance = self.policy_tick_tolerance_s;
+        if !(tolerance.is_finite()
+            && (0.0..f64::from(common::layout::POLICY_DT_S) / 2.0).contains(&tolerance))
+        {
+            return Err(problem(
+                "policy_tick_tolerance_s",
+                format!("must be in [0, 0.01), is {tolerance}"),
+            ));
+        }
+        for joint in 0..NUM_JOINTS {
+            let name = common::layout::JOINT_NAMES[joint];
+            let [lower, upper] = self.joint_pos_limits_rad[joint];
+            if !(lower.is_finite() && upper.is_finite() && lower < upper) {
+                return Err(problem(
+                    format!("joint_pos_limits_rad[{joint}] ({name})"),
+                    format!("must be finite with lower < upper, is [{lower}, {upper}]"),
+                ));
+            }
+            let default = self.default_joint_pos_rad[joint];
+            if !(lower..=upper).contains(&default) {
+                return Err(problem(
+                    format!("default_joint_pos_rad[{joint}] ({name})"),
+                    format!("{default} is outside [{lower}, {upper}]"),
+                ));
+            }
+            let torque = self.torque_limits_n_m[joint];
+            if !(torque.is_finite() && torque > 0.0) {
+                return Err(problem(
+                    format!("torque_limits_n_m[{joint}] ({name})"),
+                    format!("must be finite and positive, is {torque}"),
+                ));
+            }
+        }
+        if self.retained_policy_versions < 2 {
+            return Err(problem(
+                "retained_policy_versions",
+                "must be at least 2 (active and previous)",
+            ));
+        }
+        Ok(())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn default_is_valid_and_round_trips_through_toml() {
+        let config = DeployConfig::default();
+        assert_eq!(config.validate(), Ok(()));
+        let text = toml::to_string(&config).expect("serialise");
+        assert_eq!(
+            toml::from_str::<DeployConfig>(&text).expect("parse"),
+            config
+        );
+        assert_eq!(toml::from_str::<DeployConfig>("").expect("empty"), config);
+        assert!(
+            toml::from_str::<DeployConfig>("kp = 3.0").is_err(),
+            "unknown keys are refused"
+        );
+    }
+
+    #[test]
+    fn invalid_values_name_their_field() {
+        let mut config = DeployConfig::default();
+        config.joint_pos_limits_rad[2] = [-0.5, -1.0];
+        assert!(config
+            .validate()
+            .expect_err("range")
+            .field
+            .contains("FR_calf"));
+        let mut config = DeployConfig::default();
+        config.default_joint_pos_rad[7] = 5.0;
+        assert!(config
+            .validate()
+            .expect_err("default")
+            .field
+            .contains("RR_thigh"));
+        let config = DeployConfig {
+            watchdog_timeout_s: 0.0,
+            ..DeployConfig::default()
+        };
+        assert_eq!(
+            config.validate().expect_err("watchdog").field,
+            "watchdog_timeout_s"
+        );
+        let config = DeployConfig {
+            kp_n_m_per_rad: f32::NAN,
+            ..DeployConfig::default()
+        };
+        assert_eq!(config.validate().expect_err("kp").field, "kp_n_m_per_rad");
+    }
+
+    /// The default joint ranges and torque limits are those of the Go2 MJCF.
+    #[test]
+    fn limits_equal_the_reference_mjcf() {
+        let path = concat!(
+            env!("CARGO_MANIFEST_DIR"),
+            "/../../shared/reference/go2_mjcf/go2.xml"
+        );
+        let Ok(xml) = std::fs::read_to_string(path) else {
+            println!("skipped: reference folder absent");
+            return;
+        };
+        // `<default class="NAME">` followed (before the next class) by `range="a b"` /
+        // `ctrlrange="a b"`.
+        let attribute = |class: &str, key: &str| -> Option<[f32; 2]> {
+            let start = xml.find(&format!("class=\"{class}\""))?;
+            let rest = &xml[start..];
+            let end = rest[1..].find("class=").map_or(rest.len(), |e| e + 1);
+            let section = &rest[..end];
+            let at = section.find(&format!(" {key}=\""))? + key.len() + 3;
+            let mut values = section[at..]
+                .split('"')
+                .next()?
+                .split_whitespace()
+                .map(|v| v.parse().ok());
+            Some([values.next()??, values.next()??])
+        };
+        let config = DeployConfig::default();
+        let classes = [
+            "abduction",
+            "front_hip",
+            "knee",
+            "abduction",
+            "front_hip",
+            "knee",
+            "abduction",
+            "back_hip",
+            "knee",
+            "abduction",
+            "back_hip",
+            "knee",
+        ];
+        for (joint, class) in classes.iter().enumerate() {
+            assert_eq!(
+                Some(config.joint_pos_limits_rad[joint]),
+                attribute(class, "range"),
+                "joint {joint} ({class})"
+            );
+        }
+        let torque = |class: &str| attribute(class, "ctrlrange").map(|[_, upper]| upper);
+        assert_eq!(Some(config.torque_limits_n_m[0]), torque("go2"));
+        assert_eq!(Some(config.torque_limits_n_m[2]), torque("knee"));
+    }
+}
