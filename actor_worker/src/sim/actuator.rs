@@ -21,8 +21,10 @@
 //!   coupled leg–base dynamics: the stance creeps (hip abduction drifts ~0.8 rad, the base
 //!   sinks to 0.16 m within 5 s at 1 iteration; still drifting at 4 iterations), so it needs
 //!   many iterations to be usable.
-//! - Speed: explicit costs 730 k instructions per substep, the implicit motor 15 % more at one
-//!   iteration and 4.2× as much at four (each iteration re-solves all constraints).
+//! - Speed (valgrind instruction counts, deterministic): explicit costs 0.73 M instructions per
+//!   substep, the implicit motor 8 % more at one iteration and 3.4× as much at the four it
+//!   would need (each iteration re-solves every constraint); wall clock on the 2-core machine
+//!   ≈ 19,800 vs 18,100 substeps/s (best of 12).
 //! - Fidelity to the training setup: legged_gym and Isaac Lab apply exactly this clamped
 //!   explicit PD, so the torque the reward penalises is the torque that acted.
 

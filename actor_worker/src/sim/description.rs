@@ -333,6 +333,23 @@ impl RobotDescription {
             ));
         }
         validate_link(&self.base)?;
+        // Unitree order by geometry: front legs ahead of the base origin, right legs at −y.
+        for (index, (leg, (front, right))) in self
+            .legs
+            .iter()
+            .zip([(true, true), (true, false), (false, true), (false, false)])
+            .enumerate()
+        {
+            let [x, y, _] = leg.hip.origin_m;
+            if (x > 0.0) != front || (y < 0.0) != right {
+                return bad(format!(
+                    "leg {index} ({}): hip at x {x}, y {y} is not {} {} (legs go FR, FL, RR, RL)",
+                    leg.name,
+                    if front { "front" } else { "rear" },
+                    if right { "right" } else { "left" },
+                ));
+            }
+        }
         for leg in &self.legs {
             for joint in leg.joints() {
                 validate_link(&joint.link)?;
@@ -485,6 +502,14 @@ mod tests {
         );
         let err = RobotDescription::from_toml_str(&text, "").expect_err("out of range");
         assert!(err.to_string().contains("FR_calf_joint"), "{err}");
+    }
+
+    #[test]
+    fn legs_out_of_unitree_order_are_refused() {
+        let mut go2 = RobotDescription::go2();
+        go2.legs.swap(0, 1);
+        let err = go2.validate().expect_err("FL listed first");
+        assert!(err.to_string().contains("FR, FL, RR, RL"), "{err}");
     }
 
     #[test]

@@ -28,4 +28,4 @@ pub use error::SimError;
 pub use state::{RobotState, BODY_PARTS, LEG_PARTS};
 pub use terrain::TerrainCollider;
 pub use urdf::{description_from_urdf, UrdfMapping};
-pub use world::{Go2World, CONTACT_FORCE_THRESHOLD_N, GRAVITY_M_S2};
+pub use world::{Go2World, CONTACT_FORCE_THRESHOLD_N, GRAVITY_M_S2, TERRAIN_CONTACT_FREQUENCY_HZ};

@@ -361,6 +361,73 @@ impl Go2World {
         &self.state
     }
 
+    /// One physics substep ([`PHYSICS_DT_S`], 5 ms) driven by the given joint torques
+    /// (N·m, Unitree order) instead of the world's own PD loop: for the simulated Go2
+    /// (`sim_robot`), whose motor-driver model computes the torques from each `LowCmd_`.
+    ///
+    /// Torques are clamped to the robot's torque limits (non-finite ones read 0). A world
+    /// built with [`ActuatorModel::ImplicitMotor`] is switched to explicit torques first (its
+    /// rapier motors removed), and stays so. The state is refreshed after the substep: joint
+    /// torques are those applied, contact forces are this substep's impulses over
+    /// [`PHYSICS_DT_S`] (not a policy-step mean), and the external force is applied as in
+    /// [`Go2World::step`].
+    pub fn step_physics_with_torques(&mut self, joint_torques_n_m: &[f32; NUM_JOINTS]) {
+        if self.actuator != ActuatorModel::ExplicitTorque {
+            self.actuator = ActuatorModel::ExplicitTorque;
+            self.configure_motors();
+        }
+        let (pos, _) = self.joint_positions_and_velocities();
+        self.update_limit_constraints(&pos);
+        let limits = self.torque_limits_n_m;
+        let torques: [f32; NUM_JOINTS] = std::array::from_fn(|i| {
+            let torque = joint_torques_n_m[i];
+            if torque.is_finite() {
+                torque.clamp(-limits[i], limits[i])
+            } else {
+                0.0
+            }
+        });
+        self.slot_impulse = [Vector::ZERO; ContactSlot::COUNT];
+        self.slot_touched = [false; ContactSlot::COUNT];
+        let bodies = &mut self.physics.bodies;
+        for &handle in &self.robot_bodies {
+            if let Some(body) = bodies.get_mut(handle) {
+                body.reset_forces(false);
+                body.reset_torques(false);
+            }
+        }
+        for (joint, torque) in self.joints.iter().zip(torques) {
+            let Some(child) = bodies.get_mut(joint.child) else {
+                continue;
+            };
+            let axis_world = *child.rotation() * joint.axis_child;
+            child.add_torque(axis_world * torque, false);
+            if let Some(parent) = bodies.get_mut(joint.parent) {
+                parent.add_torque(axis_world * -torque, false);
+            }
+        }
+        if self.external_force_world != Vector::ZERO {
+            if let Some(base) = bodies.get_mut(self.base) {
+                let point = base.position().transform_point(self.external_point_base);
+                base.add_force_at_point(self.external_force_world, point, false);
+            }
+        }
+        self.physics.step();
+        self.time_s += f64::from(PHYSICS_DT_S);
+        self.accumulate_contacts();
+        self.refresh_state(&torques);
+        // refresh_state divides the impulses by the policy dt; they span one substep here.
+        let substeps = POLICY_DT_S / PHYSICS_DT_S;
+        let state = &mut self.state;
+        for force in state
+            .foot_contact_force_world_n
+            .iter_mut()
+            .chain(state.body_contact_force_world_n.iter_mut())
+        {
+            force.iter_mut().for_each(|component| *component *= substeps);
+        }
+    }
+
     /// Sets the external push (SPEC §2, a privileged critic input): `force_world_n` applied at
     /// `point_base_m` (base frame) on the base, held every substep until changed or reset.
     pub fn set_external_force(&mut self, force_world_n: [f32; 3], point_base_m: [f32; 3]) {
@@ -1120,6 +1187,42 @@ mod tests {
             fr.x > 0.1 && fr.y < -0.05 && fr.z < -0.2,
             "FR foot in base frame {fr:?}"
         );
+    }
+
+    #[test]
+    fn joint_limits_stop_the_motors_in_flight() {
+        // In free fall (no contacts), every joint is driven 0.8 rad past a limit at full torque.
+        // rapier's multibody limits are reactive (they engage once a joint has crossed), so a
+        // joint hitting its stop at speed overshoots by about one substep of travel and the
+        // saturated motor makes it chatter there; the stop still bounds the excursion.
+        let (mut world, robot) = world_with(ActuatorModel::ExplicitTorque, &flat());
+        let pose = robot.default_joint_pos_rad();
+        world.reset([0.0, 0.0, 3.0], 0.0, &pose);
+        let ranges = robot.joint_ranges_rad();
+        let targets: [f32; NUM_JOINTS] = std::array::from_fn(|i| match i % 3 {
+            1 => ranges[i][1] + 0.8,
+            _ => ranges[i][0] - 0.8,
+        });
+        let mut worst = 0.0_f32;
+        for _ in 0..30 {
+            world.step(&targets);
+            for (q, [lower, upper]) in world.state().joint_pos_rad.iter().zip(ranges) {
+                worst = worst.max(lower - q).max(q - upper);
+            }
+        }
+        let s = world.state();
+        println!(
+            "worst limit overshoot {worst:.4} rad, q {:?}",
+            s.joint_pos_rad
+        );
+        assert!(s.base_position_m[2] > 1.0, "still in the air");
+        assert!(worst < 0.35, "a joint went {worst} rad past its limit");
+        for (q, [lower, upper]) in s.joint_pos_rad.iter().zip(ranges) {
+            assert!(
+                *q > lower - 0.35 && *q < upper + 0.35,
+                "{q} far outside [{lower}, {upper}]"
+            );
+        }
     }
 
     #[test]

@@ -114,10 +114,16 @@ mod tests {
         assert_eq!(json["connect"]["endpoints"][0], "tcp/127.0.0.1:7000");
         assert_eq!(json["listen"]["endpoints"][0], "tcp/127.0.0.1:0");
         assert_eq!(json["scouting"]["multicast"]["enabled"], false);
-        let client = BusConfig { mode: BusMode::Client, ..BusConfig::default() };
+        let client = BusConfig {
+            mode: BusMode::Client,
+            ..BusConfig::default()
+        };
         let json: serde_json::Value =
             serde_json::from_str(&client.zenoh_config_json(&[])).expect("valid JSON");
         assert_eq!(json["mode"], "client");
-        assert_eq!(json["listen"]["endpoints"].as_array().map(Vec::len), Some(0));
+        assert_eq!(
+            json["listen"]["endpoints"].as_array().map(Vec::len),
+            Some(0)
+        );
     }
 }

@@ -74,7 +74,11 @@ pub struct RunSection {
 
 impl Default for RunSection {
     fn default() -> Self {
-        Self { name: "local".to_owned(), seed: 1, output_dir: "runs".to_owned() }
+        Self {
+            name: "local".to_owned(),
+            seed: 1,
+            output_dir: "runs".to_owned(),
+        }
     }
 }
 
@@ -104,7 +108,11 @@ impl RunConfig {
     /// names the key.
     pub fn from_toml_str(text: &str, origin: &str) -> Result<Self, ConfigError> {
         let config: Self = toml::from_str(text).map_err(|e| ConfigError::Invalid {
-            origin: if origin.is_empty() { String::new() } else { format!(" in {origin}") },
+            origin: if origin.is_empty() {
+                String::new()
+            } else {
+                format!(" in {origin}")
+            },
             message: e.to_string(),
         })?;
         config.validate()?;
@@ -162,10 +170,12 @@ impl RunConfig {
             return Err(ConfigError::UnknownKey(key.to_owned()));
         }
         *node = value;
-        let updated: Self = tree.try_into().map_err(|e: toml::de::Error| ConfigError::Invalid {
-            origin: format!(" in override `{assignment}`"),
-            message: e.to_string(),
-        })?;
+        let updated: Self = tree
+            .try_into()
+            .map_err(|e: toml::de::Error| ConfigError::Invalid {
+                origin: format!(" in override `{assignment}`"),
+                message: e.to_string(),
+            })?;
         updated.validate()?;
         *self = updated;
         Ok(())
@@ -177,10 +187,17 @@ impl RunConfig {
     /// [`ConfigError::OutOfRange`] naming the first offending key.
     pub fn validate(&self) -> Result<(), ConfigError> {
         let bad = |key: &str, reason: &str| {
-            Err(ConfigError::OutOfRange { key: key.to_owned(), reason: reason.to_owned() })
+            Err(ConfigError::OutOfRange {
+                key: key.to_owned(),
+                reason: reason.to_owned(),
+            })
         };
         if self.run.name.is_empty()
-            || !self.run.name.chars().all(|c| c.is_ascii_alphanumeric() || c == '-' || c == '_')
+            || !self
+                .run
+                .name
+                .chars()
+                .all(|c| c.is_ascii_alphanumeric() || c == '-' || c == '_')
         {
             return bad("run.name", "must be non-empty and use only A-Z a-z 0-9 - _");
         }
@@ -196,7 +213,9 @@ impl RunConfig {
 fn parse_override_value(raw: &str) -> toml::Value {
     let document = format!("value = {raw}");
     match toml::from_str::<toml::Table>(&document) {
-        Ok(mut table) => table.remove("value").unwrap_or(toml::Value::String(raw.to_owned())),
+        Ok(mut table) => table
+            .remove("value")
+            .unwrap_or(toml::Value::String(raw.to_owned())),
         Err(_) => toml::Value::String(raw.to_owned()),
     }
 }
@@ -232,17 +251,28 @@ mod tests {
         let mut config = RunConfig::default();
         config.apply_override("run.seed=7").expect("seed override");
         assert_eq!(config.run.seed, 7);
-        config.apply_override("run.name=flat-walk").expect("bare string");
+        config
+            .apply_override("run.name=flat-walk")
+            .expect("bare string");
         assert_eq!(config.run.name, "flat-walk");
         assert!(matches!(
             config.apply_override("run.sead=7"),
             Err(ConfigError::UnknownKey(key)) if key == "run.sead"
         ));
-        assert!(matches!(config.apply_override("run"), Err(ConfigError::MalformedOverride(_))));
-        assert!(matches!(config.apply_override("run=1"), Err(ConfigError::UnknownKey(_))));
+        assert!(matches!(
+            config.apply_override("run"),
+            Err(ConfigError::MalformedOverride(_))
+        ));
+        assert!(matches!(
+            config.apply_override("run=1"),
+            Err(ConfigError::UnknownKey(_))
+        ));
         assert!(config.apply_override("run.seed=\"x\"").is_err());
         assert_eq!(config.run.seed, 7, "a refused override changes nothing");
-        assert!(matches!(config.apply_override("run.name=a/b"), Err(ConfigError::OutOfRange { .. })));
+        assert!(matches!(
+            config.apply_override("run.name=a/b"),
+            Err(ConfigError::OutOfRange { .. })
+        ));
     }
 
     #[test]

@@ -95,7 +95,10 @@ impl PpoConfig {
     /// [`ConfigError::OutOfRange`] naming the key.
     pub fn validate(&self) -> Result<(), ConfigError> {
         let bad = |key: &str, reason: &str| {
-            Err(ConfigError::OutOfRange { key: format!("ppo.{key}"), reason: reason.to_owned() })
+            Err(ConfigError::OutOfRange {
+                key: format!("ppo.{key}"),
+                reason: reason.to_owned(),
+            })
         };
         if self.steps_per_env == 0 {
             return bad("steps_per_env", "must be at least 1");
@@ -114,7 +117,10 @@ impl PpoConfig {
             || self.initial_action_std.is_nan()
             || self.initial_action_std <= 0.0
         {
-            return bad("learning_rate", "learning rate and initial std must be positive");
+            return bad(
+                "learning_rate",
+                "learning rate and initial std must be positive",
+            );
         }
         Ok(())
     }

@@ -104,12 +104,19 @@ impl RewardConfig {
     /// [`ConfigError::OutOfRange`] naming the key.
     pub fn validate(&self) -> Result<(), ConfigError> {
         let bad = |key: &str, reason: &str| {
-            Err(ConfigError::OutOfRange { key: format!("reward.{key}"), reason: reason.to_owned() })
+            Err(ConfigError::OutOfRange {
+                key: format!("reward.{key}"),
+                reason: reason.to_owned(),
+            })
         };
         if !positive(self.tracking_sigma) {
             return bad("tracking_sigma", "must be positive");
         }
-        if !self.collision_force_mu_per_n.iter().all(|&mu| non_negative(mu)) {
+        if !self
+            .collision_force_mu_per_n
+            .iter()
+            .all(|&mu| non_negative(mu))
+        {
             return bad("collision_force_mu_per_n", "must be non-negative");
         }
         if !(0.0..=std::f32::consts::PI).contains(&self.foot_collision_min_angle_rad) {
@@ -119,7 +126,10 @@ impl RewardConfig {
             return bad("post_collision_escape_s", "must be non-negative");
         }
         if !non_negative(self.post_collision_stuck_progress_ratio) {
-            return bad("post_collision_stuck_progress_ratio", "must be non-negative");
+            return bad(
+                "post_collision_stuck_progress_ratio",
+                "must be non-negative",
+            );
         }
         Ok(())
     }

@@ -111,7 +111,10 @@ impl SimConfig {
     /// [`ConfigError::OutOfRange`] naming the key.
     pub fn validate(&self) -> Result<(), ConfigError> {
         let bad = |key: &str, reason: &str| {
-            Err(ConfigError::OutOfRange { key: format!("sim.{key}"), reason: reason.to_owned() })
+            Err(ConfigError::OutOfRange {
+                key: format!("sim.{key}"),
+                reason: reason.to_owned(),
+            })
         };
         if self.episode_length_s.is_nan() || self.episode_length_s <= 0.0 {
             return bad("episode_length_s", "must be positive");
@@ -144,7 +147,10 @@ impl SimConfig {
             return bad("terminate_tilt_rad", "must be positive");
         }
         if self.solver_iterations == 0 || self.threads == 0 {
-            return bad("solver_iterations", "solver iterations and threads must be at least 1");
+            return bad(
+                "solver_iterations",
+                "solver iterations and threads must be at least 1",
+            );
         }
         Ok(())
     }
