@@ -1,0 +1,177 @@
+//! The learner benchmark behind `learner bench --json` (issue 4): one full PPO update at the
+//! SPEC §4 sizes, batched policy inference and the GEMM the layers run on.
+//!
+//! - `ppo_update_samples_per_s`: samples × epochs / seconds of one update over 2048 × 24
+//!   transitions (default networks and PPO settings, the trainer's two threads); the update
+//!   includes the critic pass over the batch and GAE;
+//! - `update_s`: that update's wall time;
+//! - `inference_us_batch64`: estimator + actor forward for 64 envs on one thread, µs;
+//! - `gemm_gflops`: `[4096, 512] · [512, 256]` f32 split by rows across two threads.
+//!
+//! The batch is synthetic (seeded, in the value ranges of real observations): timing does
+//! not depend on the values.
+
+use crate::buffer::RolloutBatch;
+use crate::ppo::{ComputeOptions, PplTrainer};
+use common::config::{NetworkConfig, PpoConfig};
+use common::nn::matrix::{gemm, row_major, row_major_mut};
+use common::nn::{Network, PolicyWorkspace, PplLayout};
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+use std::time::Instant;
+
+/// Environments of the benchmark batch.
+pub const BENCH_ENVS: usize = 2048;
+/// Steps per env of the benchmark batch.
+pub const BENCH_STEPS: usize = 24;
+
+/// A seeded synthetic rollout of `num_envs × num_steps` transitions.
+pub fn synthetic_batch(num_envs: usize, num_steps: usize, seed: u64) -> RolloutBatch {
+    let mut rng = ChaCha8Rng::seed_from_u64(seed);
+    let mut batch = RolloutBatch::zeros(num_envs, num_steps);
+    let mut fill = |values: &mut [f32], low: f32, high: f32| {
+        values
+            .iter_mut()
+            .for_each(|v| *v = rng.random_range(low..high))
+    };
+    fill(&mut batch.history, -1.0, 1.0);
+    fill(&mut batch.proprio, -1.0, 1.0);
+    fill(&mut batch.command, -1.0, 1.0);
+    fill(&mut batch.privileged, 0.0, 1.0);
+    fill(&mut batch.ground_scan, 0.1, 1.0);
+    fill(&mut batch.space_scan, 0.1, 1.0);
+    fill(&mut batch.actions, -1.5, 1.5);
+    fill(&mut batch.action_means, -0.5, 0.5);
+    fill(&mut batch.action_log_probs, -20.0, -14.0);
+    fill(&mut batch.rewards, -0.1, 0.1);
+    fill(&mut batch.next_proprio, -1.0, 1.0);
+    fill(&mut batch.bootstrap.proprio, -1.0, 1.0);
+    fill(&mut batch.bootstrap.ground_scan, 0.1, 1.0);
+    fill(&mut batch.bootstrap.space_scan, 0.1, 1.0);
+    for (i, done) in batch.dones.iter_mut().enumerate() {
+        *done = i % 997 == 0;
+    }
+    batch
+}
+
+/// FLOPs of one sample's forward and backward through all networks (2 per MAC; the
+/// input-gradient GEMM is skipped for the networks fed by data).
+pub fn flops_per_sample(config: &NetworkConfig) -> f64 {
+    let layout = PplLayout::new(config);
+    let mut macs = 0usize;
+    for network in Network::ALL {
+        let shape = layout.shape(network);
+        let forward = shape.forward_macs();
+        let first = shape.layer_dims(0);
+        let skips_input_grad = matches!(
+            network,
+            Network::Estimator | Network::GroundEncoder | Network::SpaceEncoder
+        );
+        macs += 3 * forward
+            - if skips_input_grad {
+                first.0 * first.1
+            } else {
+                0
+            };
+    }
+    2.0 * macs as f64
+}
+
+/// Runs the benchmark and returns its JSON object.
+///
+/// # Errors
+/// If the trainer's thread pool cannot start or an update fails.
+pub fn run_bench() -> anyhow::Result<serde_json::Value> {
+    let network = NetworkConfig::default();
+    let config = PpoConfig::default();
+    let compute = ComputeOptions::default();
+    let mut trainer = PplTrainer::with_compute(&network, &config, 1, compute)?;
+    let batch = synthetic_batch(BENCH_ENVS, BENCH_STEPS, 2);
+    // The first update sizes every workspace; the second is the measurement.
+    let warm_up = trainer.update(&batch)?;
+    let started = Instant::now();
+    let stats = trainer.update(&batch)?;
+    let update_s = started.elapsed().as_secs_f64();
+    let sample_passes =
+        (batch.len() / config.minibatches * config.minibatches * config.epochs) as f64;
+    let samples_per_s = sample_passes / update_s;
+    let update_gflops = sample_passes * flops_per_sample(&network) / update_s / 1e9;
+
+    // Inference: 64 envs, estimator + actor, this thread.
+    let policy = trainer.to_policy_networks();
+    let envs = 64;
+    let mut workspace = PolicyWorkspace::new(&policy, envs);
+    let history = &batch.history[..envs * common::layout::HISTORY_DIM];
+    let proprio = &batch.proprio[..envs * common::layout::PROPRIO_DIM];
+    let command = &batch.command[..envs * common::layout::COMMAND_DIM];
+    for _ in 0..50 {
+        policy.forward(history, proprio, command, envs, &mut workspace);
+    }
+    let repetitions = 2000;
+    let started = Instant::now();
+    let mut checksum = 0.0_f32;
+    for _ in 0..repetitions {
+        checksum += policy
+            .forward(history, proprio, command, envs, &mut workspace)
+            .action_mean[0];
+    }
+    let inference_us = started.elapsed().as_secs_f64() * 1e6 / f64::from(repetitions);
+
+    let gemm_gflops = gemm_benchmark(compute.threads)?;
+    Ok(serde_json::json!({
+        "ppo_update_samples_per_s": samples_per_s,
+        "update_s": update_s,
+        "warm_up_update_s": warm_up.update_s,
+        "update_gflops": update_gflops,
+        "flops_per_sample": flops_per_sample(&network),
+        "samples": batch.len(),
+        "epochs": config.epochs,
+        "minibatches": config.minibatches,
+        "threads": compute.threads,
+        "chunks_per_thread": compute.chunks_per_thread,
+        "inference_us_batch64": inference_us,
+        "gemm_gflops": gemm_gflops,
+        "final_total_loss": stats.total_loss,
+        "inference_checksum": checksum,
+    }))
+}
+
+/// GFLOP/s of `[4096, 512] · [512, 256]` f32, rows split across `threads` threads.
+fn gemm_benchmark(threads: usize) -> anyhow::Result<f64> {
+    let (m, k, n) = (4096, 512, 256);
+    let pool = rayon::ThreadPoolBuilder::new()
+        .num_threads(threads)
+        .build()?;
+    let mut rng = ChaCha8Rng::seed_from_u64(3);
+    let lhs: Vec<f32> = (0..m * k).map(|_| rng.random_range(-1.0..1.0)).collect();
+    let weight: Vec<f32> = (0..n * k).map(|_| rng.random_range(-1.0..1.0)).collect();
+    let mut out = vec![0.0_f32; m * n];
+    let rows_per_thread = m.div_ceil(threads);
+    let run = |out: &mut [f32]| {
+        pool.install(|| {
+            use rayon::prelude::*;
+            out.par_chunks_mut(rows_per_thread * n)
+                .enumerate()
+                .for_each(|(i, out)| {
+                    let rows = out.len() / n;
+                    let lhs = &lhs[i * rows_per_thread * k..][..rows * k];
+                    gemm(
+                        row_major_mut(out, rows, n),
+                        row_major(lhs, rows, k),
+                        row_major(&weight, n, k).transpose(),
+                        false,
+                    );
+                });
+        });
+    };
+    for _ in 0..5 {
+        run(&mut out);
+    }
+    let repetitions = 50;
+    let started = Instant::now();
+    for _ in 0..repetitions {
+        run(&mut out);
+    }
+    let seconds = started.elapsed().as_secs_f64() / f64::from(repetitions);
+    Ok(2.0 * (m * k * n) as f64 / seconds / 1e9)
+}

@@ -1,0 +1,383 @@
+//! Rollout storage: what the workers send for one iteration, as the learner trains on it.
+//!
+//! Arrays are step-major `[num_steps × num_envs, width]`: row `step × num_envs + env`. Values
+//! are not stored: the learner evaluates its own critic on the batch (the workers do not run
+//! the critic), and the critic also needs the observation after the last step of each env
+//! ([`BootstrapObservation`]).
+
+use crate::gae::RolloutShape;
+use common::layout::{
+    COMMAND_DIM, HISTORY_DIM, NUM_JOINTS, PRIVILEGED_DIM, PROPRIO_DIM, SCAN_HALF_DIM,
+};
+
+/// A malformed batch.
+#[derive(Debug, thiserror::Error, PartialEq, Eq)]
+pub enum BatchError {
+    /// An array has the wrong length for the batch shape.
+    #[error("rollout field `{field}` has {found} values, expected {expected}")]
+    WrongLength {
+        /// Field name.
+        field: &'static str,
+        /// Expected length.
+        expected: usize,
+        /// Found length.
+        found: usize,
+    },
+    /// Batches of different step counts cannot be concatenated.
+    #[error("cannot concatenate rollouts of {0} and {1} steps")]
+    StepMismatch(usize, usize),
+    /// The batch is empty or too small for the minibatch count.
+    #[error("a batch of {samples} samples cannot be split into {minibatches} minibatches")]
+    TooSmall {
+        /// Samples in the batch.
+        samples: usize,
+        /// Minibatches asked for.
+        minibatches: usize,
+    },
+    /// A value is NaN or infinite.
+    #[error("rollout field `{0}` holds a non-finite value")]
+    NonFinite(&'static str),
+}
+
+/// The critic's observation of the state after the last step, per env (for V(s_T)).
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct BootstrapObservation {
+    /// o_p `[num_envs, 42]`.
+    pub proprio: Vec<f32>,
+    /// Privileged state, physical units `[num_envs, 28]`.
+    pub privileged: Vec<f32>,
+    /// Ground-half polar scan, m `[num_envs, 720]`.
+    pub ground_scan: Vec<f32>,
+    /// Space-half polar scan, m `[num_envs, 720]`.
+    pub space_scan: Vec<f32>,
+    /// Command, scaled `[num_envs, 3]`.
+    pub command: Vec<f32>,
+}
+
+/// One iteration's transitions of `num_envs` environments over `num_steps` steps.
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct RolloutBatch {
+    /// Environments.
+    pub num_envs: usize,
+    /// Steps per environment.
+    pub num_steps: usize,
+    /// o_H, the last five o_p frames oldest first `[T·N, 210]`.
+    pub history: Vec<f32>,
+    /// o_p, the newest frame `[T·N, 42]`.
+    pub proprio: Vec<f32>,
+    /// Command, scaled (common::layout::COMMAND_SEGMENTS) `[T·N, 3]`.
+    pub command: Vec<f32>,
+    /// Privileged state in physical units (common::layout::PRIVILEGED_SEGMENTS) `[T·N, 28]`.
+    pub privileged: Vec<f32>,
+    /// Ground-half polar scan, m `[T·N, 720]`.
+    pub ground_scan: Vec<f32>,
+    /// Space-half polar scan, m `[T·N, 720]`.
+    pub space_scan: Vec<f32>,
+    /// Actions taken `[T·N, 12]`.
+    pub actions: Vec<f32>,
+    /// log π_old(a) of the actions taken `[T·N]`.
+    pub action_log_probs: Vec<f32>,
+    /// μ_old `[T·N, 12]`.
+    pub action_means: Vec<f32>,
+    /// σ_old `[T·N, 12]`.
+    pub action_stds: Vec<f32>,
+    /// Rewards (already scaled by dt) `[T·N]`.
+    pub rewards: Vec<f32>,
+    /// The episode ended after this step (termination or time-out) `[T·N]`.
+    pub dones: Vec<bool>,
+    /// The episode was cut by the time limit after this step `[T·N]`.
+    pub timeouts: Vec<bool>,
+    /// o_p at t + 1, the decoder's target (for a done step, the last frame before reset)
+    /// `[T·N, 42]`.
+    pub next_proprio: Vec<f32>,
+    /// The critic's observation after the last step.
+    pub bootstrap: BootstrapObservation,
+}
+
+impl RolloutBatch {
+    /// A zero-filled batch of the given shape, for the training loop to write into.
+    pub fn zeros(num_envs: usize, num_steps: usize) -> Self {
+        let n = num_envs * num_steps;
+        Self {
+            num_envs,
+            num_steps,
+            history: vec![0.0; n * HISTORY_DIM],
+            proprio: vec![0.0; n * PROPRIO_DIM],
+            command: vec![0.0; n * COMMAND_DIM],
+            privileged: vec![0.0; n * PRIVILEGED_DIM],
+            ground_scan: vec![0.0; n * SCAN_HALF_DIM],
+            space_scan: vec![0.0; n * SCAN_HALF_DIM],
+            actions: vec![0.0; n * NUM_JOINTS],
+            action_log_probs: vec![0.0; n],
+            action_means: vec![0.0; n * NUM_JOINTS],
+            action_stds: vec![1.0; n * NUM_JOINTS],
+            rewards: vec![0.0; n],
+            dones: vec![false; n],
+            timeouts: vec![false; n],
+            next_proprio: vec![0.0; n * PROPRIO_DIM],
+            bootstrap: BootstrapObservation {
+                proprio: vec![0.0; num_envs * PROPRIO_DIM],
+                privileged: vec![0.0; num_envs * PRIVILEGED_DIM],
+                ground_scan: vec![0.0; num_envs * SCAN_HALF_DIM],
+                space_scan: vec![0.0; num_envs * SCAN_HALF_DIM],
+                command: vec![0.0; num_envs * COMMAND_DIM],
+            },
+        }
+    }
+
+    /// Transitions in the batch (T·N).
+    pub fn len(&self) -> usize {
+        self.num_envs * self.num_steps
+    }
+
+    /// Whether the batch holds no transitions.
+    pub fn is_empty(&self) -> bool {
+        self.len() == 0
+    }
+
+    /// The rollout shape.
+    pub fn shape(&self) -> RolloutShape {
+        RolloutShape {
+            num_envs: self.num_envs,
+            num_steps: self.num_steps,
+        }
+    }
+
+    fn float_fields(&self) -> [(&'static str, &[f32], usize); 16] {
+        let n = self.len();
+        let e = self.num_envs;
+        [
+            ("history", &self.history, n * HISTORY_DIM),
+            ("proprio", &self.proprio, n * PROPRIO_DIM),
+            ("command", &self.command, n * COMMAND_DIM),
+            ("privileged", &self.privileged, n * PRIVILEGED_DIM),
+            ("ground_scan", &self.ground_scan, n * SCAN_HALF_DIM),
+            ("space_scan", &self.space_scan, n * SCAN_HALF_DIM),
+            ("actions", &self.actions, n * NUM_JOINTS),
+            ("action_log_probs", &self.action_log_probs, n),
+            ("action_means", &self.action_means, n * NUM_JOINTS),
+            ("action_stds", &self.action_stds, n * NUM_JOINTS),
+            ("rewards", &self.rewards, n),
+            ("next_proprio", &self.next_proprio, n * PROPRIO_DIM),
+            (
+                "bootstrap.proprio",
+                &self.bootstrap.proprio,
+                e * PROPRIO_DIM,
+            ),
+            (
+                "bootstrap.privileged",
+                &self.bootstrap.privileged,
+                e * PRIVILEGED_DIM,
+            ),
+            (
+                "bootstrap.ground_scan",
+                &self.bootstrap.ground_scan,
+                e * SCAN_HALF_DIM,
+            ),
+            (
+                "bootstrap.space_scan",
+                &self.bootstrap.space_scan,
+                e * SCAN_HALF_DIM,
+            ),
+        ]
+    }
+
+    /// Checks every length and that every float is finite (σ_old also positive).
+    ///
+    /// # Errors
+    /// [`BatchError::WrongLength`] or [`BatchError::NonFinite`] naming the field.
+    pub fn validate(&self) -> Result<(), BatchError> {
+        let n = self.len();
+        let mut checks: Vec<(&'static str, &[f32], usize)> = self.float_fields().to_vec();
+        checks.push((
+            "bootstrap.command",
+            &self.bootstrap.command,
+            self.num_envs * COMMAND_DIM,
+        ));
+        for (field, values, expected) in checks {
+            if values.len() != expected {
+                return Err(BatchError::WrongLength {
+                    field,
+                    expected,
+                    found: values.len(),
+                });
+            }
+            if values.iter().any(|v| !v.is_finite()) {
+                return Err(BatchError::NonFinite(field));
+            }
+        }
+        for (field, flags) in [("dones", &self.dones), ("timeouts", &self.timeouts)] {
+            if flags.len() != n {
+                return Err(BatchError::WrongLength {
+                    field,
+                    expected: n,
+                    found: flags.len(),
+                });
+            }
+        }
+        if self.action_stds.iter().any(|&s| s <= 0.0) {
+            return Err(BatchError::NonFinite("action_stds"));
+        }
+        Ok(())
+    }
+
+    /// Concatenates rollouts of the same step count along the env axis (one per worker).
+    ///
+    /// # Errors
+    /// [`BatchError::StepMismatch`], or a validation error of one part.
+    pub fn concat_envs(parts: &[RolloutBatch]) -> Result<Self, BatchError> {
+        let num_steps = parts.first().map_or(0, |p| p.num_steps);
+        for part in parts {
+            if part.num_steps != num_steps {
+                return Err(BatchError::StepMismatch(num_steps, part.num_steps));
+            }
+            part.validate()?;
+        }
+        let num_envs = parts.iter().map(|p| p.num_envs).sum();
+        let mut out = RolloutBatch::zeros(num_envs, num_steps);
+        let mut env_offset = 0;
+        for part in parts {
+            for step in 0..num_steps {
+                for env in 0..part.num_envs {
+                    let from = step * part.num_envs + env;
+                    let to = step * num_envs + env_offset + env;
+                    out.copy_row_from(to, part, from);
+                }
+            }
+            for env in 0..part.num_envs {
+                let to = env_offset + env;
+                let b = &part.bootstrap;
+                copy_row(&mut out.bootstrap.proprio, to, &b.proprio, env, PROPRIO_DIM);
+                copy_row(
+                    &mut out.bootstrap.privileged,
+                    to,
+                    &b.privileged,
+                    env,
+                    PRIVILEGED_DIM,
+                );
+                copy_row(
+                    &mut out.bootstrap.ground_scan,
+                    to,
+                    &b.ground_scan,
+                    env,
+                    SCAN_HALF_DIM,
+                );
+                copy_row(
+                    &mut out.bootstrap.space_scan,
+                    to,
+                    &b.space_scan,
+                    env,
+                    SCAN_HALF_DIM,
+                );
+                copy_row(&mut out.bootstrap.command, to, &b.command, env, COMMAND_DIM);
+            }
+            env_offset += part.num_envs;
+        }
+        Ok(out)
+    }
+
+    fn copy_row_from(&mut self, to: usize, source: &RolloutBatch, from: usize) {
+        copy_row(&mut self.history, to, &source.history, from, HISTORY_DIM);
+        copy_row(&mut self.proprio, to, &source.proprio, from, PROPRIO_DIM);
+        copy_row(&mut self.command, to, &source.command, from, COMMAND_DIM);
+        copy_row(
+            &mut self.privileged,
+            to,
+            &source.privileged,
+            from,
+            PRIVILEGED_DIM,
+        );
+        copy_row(
+            &mut self.ground_scan,
+            to,
+            &source.ground_scan,
+            from,
+            SCAN_HALF_DIM,
+        );
+        copy_row(
+            &mut self.space_scan,
+            to,
+            &source.space_scan,
+            from,
+            SCAN_HALF_DIM,
+        );
+        copy_row(&mut self.actions, to, &source.actions, from, NUM_JOINTS);
+        copy_row(
+            &mut self.action_log_probs,
+            to,
+            &source.action_log_probs,
+            from,
+            1,
+        );
+        copy_row(
+            &mut self.action_means,
+            to,
+            &source.action_means,
+            from,
+            NUM_JOINTS,
+        );
+        copy_row(
+            &mut self.action_stds,
+            to,
+            &source.action_stds,
+            from,
+            NUM_JOINTS,
+        );
+        copy_row(&mut self.rewards, to, &source.rewards, from, 1);
+        copy_row(
+            &mut self.next_proprio,
+            to,
+            &source.next_proprio,
+            from,
+            PROPRIO_DIM,
+        );
+        self.dones[to] = source.dones[from];
+        self.timeouts[to] = source.timeouts[from];
+    }
+}
+
+fn copy_row<T: Copy>(to: &mut [T], to_row: usize, from: &[T], from_row: usize, width: usize) {
+    to[to_row * width..][..width].copy_from_slice(&from[from_row * width..][..width]);
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn validation_names_the_bad_field() {
+        let mut batch = RolloutBatch::zeros(2, 3);
+        assert_eq!(batch.validate(), Ok(()));
+        batch.rewards.pop();
+        assert_eq!(
+            batch.validate(),
+            Err(BatchError::WrongLength {
+                field: "rewards",
+                expected: 6,
+                found: 5
+            })
+        );
+        let mut batch = RolloutBatch::zeros(2, 3);
+        batch.ground_scan[7] = f32::NAN;
+        assert_eq!(batch.validate(), Err(BatchError::NonFinite("ground_scan")));
+    }
+
+    #[test]
+    fn concatenation_interleaves_envs_step_major() {
+        let mut a = RolloutBatch::zeros(1, 2);
+        a.rewards = vec![1.0, 2.0];
+        a.bootstrap.command = vec![7.0; 3];
+        let mut b = RolloutBatch::zeros(2, 2);
+        b.rewards = vec![10.0, 20.0, 30.0, 40.0];
+        b.dones = vec![false, true, false, false];
+        let joined = RolloutBatch::concat_envs(&[a, b]).expect("same steps");
+        assert_eq!(joined.num_envs, 3);
+        assert_eq!(joined.rewards, vec![1.0, 10.0, 20.0, 2.0, 30.0, 40.0]);
+        assert_eq!(joined.dones, vec![false, false, true, false, false, false]);
+        assert_eq!(&joined.bootstrap.command[..3], &[7.0; 3]);
+        assert!(matches!(
+            RolloutBatch::concat_envs(&[RolloutBatch::zeros(1, 2), RolloutBatch::zeros(1, 3)]),
+            Err(BatchError::StepMismatch(2, 3))
+        ));
+    }
+}

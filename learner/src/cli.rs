@@ -1,0 +1,107 @@
+//! The `learner` command line: argument parsing and dispatch, nothing else.
+
+use crate::train::{self, TrainOptions};
+use anyhow::Context;
+use clap::{Args, Parser, Subcommand};
+use actor_worker::cli::ConfigArgs;
+use std::process::ExitCode;
+
+/// PPL-rs learner: PPO plus the PPL-Net estimator losses, over Zenoh.
+#[derive(Debug, Parser)]
+#[command(name = "learner", version, about)]
+struct Cli {
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Debug, Subcommand)]
+enum Command {
+    /// Train a policy. With --local, also start the rollout workers on this machine.
+    Train(TrainArgs),
+    /// Benchmark the network math; `--json` prints one JSON object as the last line.
+    Bench {
+        /// Print the figures as one JSON object (last line).
+        #[arg(long)]
+        json: bool,
+    },
+    /// Run one rollout worker in this process (what `train --local` starts).
+    #[command(hide = true)]
+    Worker(actor_worker::cli::WorkArgs),
+    /// Run a Zenoh router (what `zenohd` does) for a cluster.
+    Router {
+        /// Endpoint to listen on.
+        #[arg(long, default_value = "tcp/0.0.0.0:7447")]
+        listen: String,
+    },
+}
+
+#[derive(Debug, Args)]
+struct TrainArgs {
+    #[command(flatten)]
+    config: ConfigArgs,
+    /// Start the workers here too (Zenoh peers on loopback, sized for two cores).
+    #[arg(long)]
+    local: bool,
+    /// Run name (the key prefix and the folder under runs/); overrides `run.name`.
+    #[arg(long)]
+    run_name: Option<String>,
+    /// Stop after this many iterations.
+    #[arg(long)]
+    max_iterations: Option<u64>,
+    /// Stop after this many minutes of wall time.
+    #[arg(long)]
+    max_minutes: Option<f64>,
+    /// Continue from the run's latest checkpoint.
+    #[arg(long)]
+    resume: bool,
+    /// Worker processes to start with --local; overrides `bus.local_workers`.
+    #[arg(long)]
+    workers: Option<usize>,
+}
+
+/// Parses the command line and runs the command; errors are printed with their causes.
+pub fn main() -> ExitCode {
+    actor_worker::cli::init_tracing();
+    match run(Cli::parse()) {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(error) => {
+            eprintln!("error: {error:#}");
+            ExitCode::FAILURE
+        }
+    }
+}
+
+fn run(cli: Cli) -> anyhow::Result<()> {
+    match cli.command {
+        Command::Train(args) => {
+            let mut config = args.config.resolve()?;
+            if let Some(name) = args.run_name {
+                config.apply_override(&format!("run.name=\"{name}\""))?;
+            }
+            if let Some(workers) = args.workers {
+                config.apply_override(&format!("bus.local_workers={workers}"))?;
+            }
+            train::run(TrainOptions {
+                config,
+                local: args.local,
+                max_iterations: args.max_iterations,
+                max_minutes: args.max_minutes,
+                resume: args.resume,
+            })
+        }
+        Command::Bench { json } => {
+            let report = crate::bench::run_bench()?;
+            if let Some(figures) = report.as_object() {
+                for (name, value) in figures {
+                    println!("{name:<32} {value}");
+                }
+            }
+            if json {
+                println!("{report}");
+            }
+            Ok(())
+        }
+        Command::Worker(args) => actor_worker::cli::work(args),
+        Command::Router { listen } => crate::router::run(&listen).context("router"),
+    }
+}

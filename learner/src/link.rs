@@ -1,0 +1,287 @@
+//! The learner's side of the bus: trajectory chunks in, weights, metrics and run control out,
+//! worker liveliness watched (SPEC §6). Every received message is decoded and checked here;
+//! what is refused is logged and counted, never fatal.
+
+use common::bus::{zenoh_error, LinkError};
+use common::keys::RunKeys;
+use common::wire::{
+    self, ControlMessage, Header, Message, MetricsMessage, TrajectoryChunk, WeightsMessage,
+    WireError,
+};
+use std::collections::{BTreeMap, BTreeSet};
+use std::sync::{Arc, Mutex, PoisonError};
+use std::time::Duration;
+use zenoh::handlers::FifoChannelHandler;
+use zenoh::pubsub::{Publisher, Subscriber};
+use zenoh::qos::CongestionControl;
+use zenoh::query::Queryable;
+use zenoh::sample::{Sample, SampleKind};
+use zenoh::{Session, Wait};
+
+/// What the learner refused or noticed, by cause.
+#[derive(Debug, Clone, Default, PartialEq, Eq)]
+pub struct ReceiveCounters {
+    /// Chunks accepted into a batch.
+    pub accepted: u64,
+    /// Messages that failed to decode (truncated, bad checksum, bad shapes, NaN …).
+    pub malformed: u64,
+    /// Messages of another run.
+    pub foreign_run: u64,
+    /// Chunks beyond the policy-lag bound.
+    pub stale: u64,
+    /// Chunks missing by sequence number (lost in transit).
+    pub lost: u64,
+    /// Messages of a kind that does not belong on the trajectory key.
+    pub unexpected_kind: u64,
+}
+
+/// A chunk that passed every check.
+#[derive(Debug, Clone)]
+pub struct ReceivedChunk {
+    /// Sending worker.
+    pub worker_id: u32,
+    /// Policy version the worker acted with (the oldest one inside the chunk).
+    pub policy_version: u64,
+    /// The data.
+    pub chunk: TrajectoryChunk,
+}
+
+/// The learner's Zenoh entities.
+pub struct LearnerLink {
+    session: Session,
+    run_id: u64,
+    weights_publisher: Publisher<'static>,
+    metrics_publisher: Publisher<'static>,
+    control_publisher: Publisher<'static>,
+    latest_weights: Arc<Mutex<Option<Vec<u8>>>>,
+    _weights_queryable: Queryable<()>,
+    trajectories: Subscriber<FifoChannelHandler<Sample>>,
+    liveliness: Subscriber<FifoChannelHandler<Sample>>,
+    live_workers: BTreeSet<u32>,
+    last_sequence: BTreeMap<u32, u64>,
+    keys: RunKeys,
+    sequence: u64,
+    /// Refusals and losses so far.
+    pub counters: ReceiveCounters,
+}
+
+impl LearnerLink {
+    /// Declares the learner's publishers, queryable and subscribers on `session`.
+    ///
+    /// # Errors
+    /// [`LinkError::Zenoh`] when a declaration fails.
+    pub fn new(session: Session, keys: RunKeys, run_id: u64) -> Result<Self, LinkError> {
+        let weights_publisher = session
+            .declare_publisher(keys.weights())
+            .congestion_control(CongestionControl::Block)
+            .wait()
+            .map_err(zenoh_error)?;
+        let metrics_publisher =
+            session.declare_publisher(keys.metrics()).wait().map_err(zenoh_error)?;
+        let control_publisher = session
+            .declare_publisher(keys.control())
+            .congestion_control(CongestionControl::Block)
+            .wait()
+            .map_err(zenoh_error)?;
+        let latest_weights: Arc<Mutex<Option<Vec<u8>>>> = Arc::default();
+        let served = Arc::clone(&latest_weights);
+        let weights_key = keys.weights();
+        let weights_queryable = session
+            .declare_queryable(keys.weights())
+            .callback(move |query| {
+                let latest = served.lock().unwrap_or_else(PoisonError::into_inner).clone();
+                if let Some(bytes) = latest {
+                    if let Err(error) = query.reply(weights_key.clone(), bytes).wait() {
+                        tracing::warn!(%error, "could not answer a weights query");
+                    }
+                }
+            })
+            .wait()
+            .map_err(zenoh_error)?;
+        let trajectories = session
+            .declare_subscriber(keys.all_trajectories())
+            .with(zenoh::handlers::FifoChannel::new(256))
+            .wait()
+            .map_err(zenoh_error)?;
+        let liveliness = session
+            .liveliness()
+            .declare_subscriber(keys.all_workers_liveliness())
+            .history(true)
+            .wait()
+            .map_err(zenoh_error)?;
+        Ok(Self {
+            session,
+            run_id,
+            weights_publisher,
+            metrics_publisher,
+            control_publisher,
+            latest_weights,
+            _weights_queryable: weights_queryable,
+            trajectories,
+            liveliness,
+            live_workers: BTreeSet::new(),
+            last_sequence: BTreeMap::new(),
+            keys,
+            sequence: 0,
+            counters: ReceiveCounters::default(),
+        })
+    }
+
+    fn header(&mut self, policy_version: u64) -> Header {
+        self.sequence += 1;
+        Header { run_id: self.run_id, sender_id: 0, policy_version, sequence: self.sequence }
+    }
+
+    /// Publishes policy weights of `policy_version` and makes them the queryable's answer.
+    ///
+    /// # Errors
+    /// [`LinkError::Zenoh`] when the put fails.
+    pub fn publish_weights(
+        &mut self,
+        policy_version: u64,
+        safetensors: Vec<u8>,
+    ) -> Result<(), LinkError> {
+        let header = self.header(policy_version);
+        let bytes = wire::encode(&header, &Message::Weights(WeightsMessage { safetensors }));
+        *self.latest_weights.lock().unwrap_or_else(PoisonError::into_inner) = Some(bytes.clone());
+        self.weights_publisher.put(bytes).wait().map_err(zenoh_error)
+    }
+
+    /// Publishes one iteration's metrics.
+    ///
+    /// # Errors
+    /// [`LinkError::Zenoh`] when the put fails.
+    pub fn publish_metrics(&mut self, metrics: MetricsMessage) -> Result<(), LinkError> {
+        let header = self.header(0);
+        let bytes = wire::encode(&header, &Message::Metrics(metrics));
+        self.metrics_publisher.put(bytes).wait().map_err(zenoh_error)
+    }
+
+    /// Tells every worker to stop.
+    ///
+    /// # Errors
+    /// [`LinkError::Zenoh`] when the put fails.
+    pub fn publish_stop(&mut self, reason: &str) -> Result<(), LinkError> {
+        let header = self.header(0);
+        let message = Message::Control(ControlMessage::Stop { reason: reason.to_owned() });
+        self.control_publisher.put(wire::encode(&header, &message)).wait().map_err(zenoh_error)
+    }
+
+    /// Waits up to `timeout` for the next acceptable chunk, refusing (and counting) what is
+    /// malformed, foreign, or older than `oldest_acceptable_version`.
+    pub fn receive_chunk(
+        &mut self,
+        timeout: Duration,
+        oldest_acceptable_version: u64,
+    ) -> Option<ReceivedChunk> {
+        let deadline = std::time::Instant::now() + timeout;
+        loop {
+            let left = deadline.saturating_duration_since(std::time::Instant::now());
+            let sample = match self.trajectories.recv_timeout(left) {
+                Ok(Some(sample)) => sample,
+                Ok(None) => return None,
+                Err(error) => {
+                    tracing::error!(%error, "trajectory subscriber closed");
+                    return None;
+                }
+            };
+            let key = sample.key_expr().as_str().to_owned();
+            match self.check_chunk(&sample.payload().to_bytes(), oldest_acceptable_version) {
+                Ok(chunk) => return Some(chunk),
+                Err(refusal) => {
+                    tracing::warn!(key, %refusal, "refused a trajectory message");
+                }
+            }
+        }
+    }
+
+    /// Decodes and checks one trajectory message, counting the outcome.
+    ///
+    /// # Errors
+    /// Why it was refused.
+    pub fn check_chunk(
+        &mut self,
+        bytes: &[u8],
+        oldest_acceptable_version: u64,
+    ) -> Result<ReceivedChunk, Refusal> {
+        let (header, message) = match wire::decode(bytes) {
+            Ok(decoded) => decoded,
+            Err(error) => {
+                self.counters.malformed += 1;
+                return Err(Refusal::Wire(error));
+            }
+        };
+        if let Err(error) = header.expect_run(self.run_id) {
+            self.counters.foreign_run += 1;
+            return Err(Refusal::Wire(error));
+        }
+        let chunk = match message {
+            Message::Trajectory(chunk) => chunk,
+            other => {
+                self.counters.unexpected_kind += 1;
+                return Err(Refusal::UnexpectedKind(other.kind_name()));
+            }
+        };
+        let last = self.last_sequence.insert(header.sender_id, header.sequence);
+        if let Some(last) = last {
+            if header.sequence > last + 1 {
+                self.counters.lost += header.sequence - last - 1;
+            }
+        }
+        if header.policy_version < oldest_acceptable_version {
+            self.counters.stale += 1;
+            return Err(Refusal::Stale {
+                policy_version: header.policy_version,
+                oldest_acceptable: oldest_acceptable_version,
+            });
+        }
+        self.counters.accepted += 1;
+        Ok(ReceivedChunk { worker_id: header.sender_id, policy_version: header.policy_version, chunk: *chunk })
+    }
+
+    /// Applies pending liveliness changes and returns the workers alive now.
+    pub fn live_workers(&mut self) -> &BTreeSet<u32> {
+        while let Ok(Some(sample)) = self.liveliness.try_recv() {
+            let Some(worker_id) = self.keys.worker_id_from_key(sample.key_expr().as_str()) else {
+                continue;
+            };
+            match sample.kind() {
+                SampleKind::Put => {
+                    if self.live_workers.insert(worker_id) {
+                        tracing::info!(worker_id, "worker joined");
+                    }
+                }
+                SampleKind::Delete => {
+                    if self.live_workers.remove(&worker_id) {
+                        tracing::warn!(worker_id, "worker left");
+                    }
+                }
+            }
+        }
+        &self.live_workers
+    }
+
+    /// The session, for callers that declare more (tests, tools).
+    pub fn session(&self) -> &Session {
+        &self.session
+    }
+}
+
+/// Why a trajectory message was refused.
+#[derive(Debug, thiserror::Error)]
+pub enum Refusal {
+    /// Decoding or the run check failed.
+    #[error(transparent)]
+    Wire(#[from] WireError),
+    /// Not a trajectory.
+    #[error("a {0} message on a trajectory key")]
+    UnexpectedKind(&'static str),
+    /// Beyond the policy-lag bound.
+    #[error("policy version {policy_version} is older than the oldest accepted, {oldest_acceptable}")]
+    Stale {
+        /// The chunk's version.
+        policy_version: u64,
+        /// The bound.
+        oldest_acceptable: u64,
+    },
+}

@@ -1,0 +1,1129 @@
+//! The composite loss of one minibatch and its gradient: PPO (clipped surrogate, clipped
+//! value loss, entropy bonus) plus the PPL-Net estimator loss of eq. 7, back-propagated
+//! through all seven networks.
+//!
+//! ```text
+//! L = L_surrogate + c_v · L_value − c_H · H + c_e · (L_c + L_v + L_z + L_o)        (eq. 7)
+//! L_surrogate = mean max(−A·r, −A·clip(r, 1 ± ε)),  r = π(a)/π_old(a)
+//! L_value     = mean max((V − R)², (V_old + clip(V − V_old, ±ε) − R)²)
+//! L_c = BCE(ĉ, c), L_v = MSE(v̂, v), L_z = MSE(ẑ, z_l), L_o = MSE(ô_{t+1}, o_{t+1})
+//! ```
+//!
+//! Gradient paths (SPEC §4): the actor's loss reaches the estimator through v̂, sigmoid(ĉ)
+//! and ẑ in its input (not detached, as the paper says); the decoder's loss reaches it too;
+//! the critic's value loss reaches the ground and space encoders through z_g and z_o; L_z
+//! reaches ẑ and — under [`FeatureEncoderTraining::Joint`] — z_l, the feature encoder and,
+//! through it, the ground and space encoders. Under `DetachTarget` z_l is a constant in L_z
+//! and the feature encoder gets no gradient at all (the critic does not read z_l).
+//!
+//! Means are over the minibatch (size M); a chunk of it contributes its sum divided by M, so
+//! chunk gradients add up to the minibatch gradient.
+
+use crate::distribution::{
+    accumulate_log_prob_gradient, gaussian_entropy, gaussian_kl, gaussian_log_prob,
+};
+use crate::nn::{mlp_backward, BackwardScratch};
+use common::config::FeatureEncoderTraining;
+use common::layout::{
+    ACTOR_INPUT_DIM, COMMAND_DIM, CRITIC_INPUT_DIM, ESTIMATE_COLLISION_LOGITS, ESTIMATE_DIM,
+    ESTIMATE_LATENT, ESTIMATE_VELOCITY, GROUND_LATENT_DIM, HISTORY_DIM, LATENT_DIM, NUM_JOINTS,
+    PRIVILEGED_BASE_LIN_VEL, PRIVILEGED_COLLISION, PRIVILEGED_DIM, PRIVILEGED_SEGMENTS,
+    PROPRIO_DIM, SCAN_HALF_DIM, SPACE_LATENT_DIM,
+};
+use common::nn::{
+    assemble_actor_input, assemble_critic_input, assemble_decoder_input, critic_input,
+    MlpWorkspace, Network, PplLayout, PplNetworks, Scalar, ACTOR_INPUT_ESTIMATE,
+};
+
+/// Loss coefficients and switches (from [`common::config::PpoConfig`]).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct LossSettings {
+    /// Surrogate and value clip ε.
+    pub clip: f64,
+    /// Use the clipped value loss.
+    pub clip_value_loss: bool,
+    /// c_v.
+    pub value_coef: f64,
+    /// c_H.
+    pub entropy_coef: f64,
+    /// c_e, the weight of eq. 7.
+    pub estimator_coef: f64,
+    /// How the feature encoder learns.
+    pub feature_encoder_training: FeatureEncoderTraining,
+}
+
+impl LossSettings {
+    /// The settings of a PPO config.
+    pub fn from_config(config: &common::config::PpoConfig) -> Self {
+        Self {
+            clip: f64::from(config.clip),
+            clip_value_loss: config.clip_value_loss,
+            value_coef: f64::from(config.value_coef),
+            entropy_coef: f64::from(config.entropy_coef),
+            estimator_coef: f64::from(config.estimator_loss_coef),
+            feature_encoder_training: config.feature_encoder_training,
+        }
+    }
+}
+
+/// One chunk of a minibatch, row-major, `len` samples; history and proprio already
+/// normalised if the run normalises, privileged in physical units.
+#[derive(Debug, Clone, Copy)]
+pub struct MinibatchInputs<'a, T> {
+    /// Samples.
+    pub len: usize,
+    /// o_H `[len, 210]`.
+    pub history: &'a [T],
+    /// o_p `[len, 42]`.
+    pub proprio: &'a [T],
+    /// Command `[len, 3]`.
+    pub command: &'a [T],
+    /// Privileged state `[len, 28]`.
+    pub privileged: &'a [T],
+    /// Ground scan `[len, 720]`.
+    pub ground_scan: &'a [T],
+    /// Space scan `[len, 720]`.
+    pub space_scan: &'a [T],
+    /// Actions `[len, 12]`.
+    pub actions: &'a [T],
+    /// log π_old(a) `[len]`.
+    pub old_log_probs: &'a [T],
+    /// μ_old `[len, 12]`.
+    pub old_action_means: &'a [T],
+    /// σ_old `[len, 12]`.
+    pub old_action_stds: &'a [T],
+    /// Advantages A (normalised) `[len]`.
+    pub advantages: &'a [T],
+    /// Returns R `[len]`.
+    pub returns: &'a [T],
+    /// V_old `[len]`.
+    pub old_values: &'a [T],
+    /// o_p at t+1 (decoder target, not normalised) `[len, 42]`.
+    pub next_proprio: &'a [T],
+}
+
+/// Each loss term's contribution to the minibatch means, and the diagnostics PPO users read.
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+pub struct LossTerms {
+    /// Total loss L (weighted).
+    pub total: f64,
+    /// Clipped surrogate loss.
+    pub surrogate: f64,
+    /// Value loss (unweighted).
+    pub value: f64,
+    /// Mean entropy of the policy.
+    pub entropy: f64,
+    /// L_c, BCE of the collision estimate.
+    pub collision_bce: f64,
+    /// L_v, MSE of the velocity estimate.
+    pub velocity_mse: f64,
+    /// L_z, MSE of ẑ against z_l.
+    pub latent_mse: f64,
+    /// L_o, MSE of the reconstructed next proprioception.
+    pub reconstruction_mse: f64,
+    /// Σ KL(π_old ‖ π) over the samples.
+    pub kl_sum: f64,
+    /// Samples whose ratio left [1 − ε, 1 + ε].
+    pub clipped_count: f64,
+    /// Σ ‖z_l‖.
+    pub latent_norm_sum: f64,
+    /// Σ ‖ẑ‖ / ‖z_l‖.
+    pub latent_norm_ratio_sum: f64,
+    /// Σ cos(ẑ, z_l).
+    pub latent_cosine_sum: f64,
+    /// Samples seen.
+    pub samples: f64,
+}
+
+impl std::ops::AddAssign for LossTerms {
+    fn add_assign(&mut self, o: Self) {
+        self.total += o.total;
+        self.surrogate += o.surrogate;
+        self.value += o.value;
+        self.entropy += o.entropy;
+        self.collision_bce += o.collision_bce;
+        self.velocity_mse += o.velocity_mse;
+        self.latent_mse += o.latent_mse;
+        self.reconstruction_mse += o.reconstruction_mse;
+        self.kl_sum += o.kl_sum;
+        self.clipped_count += o.clipped_count;
+        self.latent_norm_sum += o.latent_norm_sum;
+        self.latent_norm_ratio_sum += o.latent_norm_ratio_sum;
+        self.latent_cosine_sum += o.latent_cosine_sum;
+        self.samples += o.samples;
+    }
+}
+
+/// Caller-owned buffers of [`loss_and_gradient`] and [`critic_values`]: forward caches of
+/// all seven networks, assembled inputs and gradient buffers. Grows on demand.
+#[derive(Debug, Clone)]
+pub struct LossWorkspace<T> {
+    mlps: Vec<MlpWorkspace<T>>,
+    actor_input: Vec<T>,
+    decoder_input: Vec<T>,
+    feature_input: Vec<T>,
+    critic_input: Vec<T>,
+    estimate_grad: Vec<T>,
+    mean_grad: Vec<T>,
+    decoder_output_grad: Vec<T>,
+    value_grad: Vec<T>,
+    latent_grad: Vec<T>,
+    actor_input_grad: Vec<T>,
+    decoder_input_grad: Vec<T>,
+    critic_input_grad: Vec<T>,
+    feature_input_grad: Vec<T>,
+    ground_grad: Vec<T>,
+    space_grad: Vec<T>,
+    scratch: BackwardScratch<T>,
+    capacity: usize,
+}
+
+impl<T: Scalar> LossWorkspace<T> {
+    /// Buffers for chunks of up to `capacity` samples.
+    pub fn new(layout: &PplLayout, capacity: usize) -> Self {
+        let mut workspace = Self {
+            mlps: Network::ALL
+                .iter()
+                .map(|&n| MlpWorkspace::new(layout.shape(n), capacity))
+                .collect(),
+            actor_input: Vec::new(),
+            decoder_input: Vec::new(),
+            feature_input: Vec::new(),
+            critic_input: Vec::new(),
+            estimate_grad: Vec::new(),
+            mean_grad: Vec::new(),
+            decoder_output_grad: Vec::new(),
+            value_grad: Vec::new(),
+            latent_grad: Vec::new(),
+            actor_input_grad: Vec::new(),
+            decoder_input_grad: Vec::new(),
+            critic_input_grad: Vec::new(),
+            feature_input_grad: Vec::new(),
+            ground_grad: Vec::new(),
+            space_grad: Vec::new(),
+            scratch: BackwardScratch::new(capacity, max_width(layout)),
+            capacity: 0,
+        };
+        workspace.prepare(capacity);
+        workspace
+    }
+
+    fn prepare(&mut self, len: usize) {
+        if len <= self.capacity {
+            return;
+        }
+        let grow = |buffer: &mut Vec<T>, width: usize| buffer.resize(len * width, T::ZERO);
+        grow(&mut self.actor_input, ACTOR_INPUT_DIM);
+        grow(&mut self.decoder_input, ESTIMATE_DIM);
+        grow(
+            &mut self.feature_input,
+            GROUND_LATENT_DIM + SPACE_LATENT_DIM,
+        );
+        grow(&mut self.critic_input, CRITIC_INPUT_DIM);
+        grow(&mut self.estimate_grad, ESTIMATE_DIM);
+        grow(&mut self.mean_grad, NUM_JOINTS);
+        grow(&mut self.decoder_output_grad, PROPRIO_DIM);
+        grow(&mut self.value_grad, 1);
+        grow(&mut self.latent_grad, LATENT_DIM);
+        grow(&mut self.actor_input_grad, ACTOR_INPUT_DIM);
+        grow(&mut self.decoder_input_grad, ESTIMATE_DIM);
+        grow(&mut self.critic_input_grad, CRITIC_INPUT_DIM);
+        grow(
+            &mut self.feature_input_grad,
+            GROUND_LATENT_DIM + SPACE_LATENT_DIM,
+        );
+        grow(&mut self.ground_grad, GROUND_LATENT_DIM);
+        grow(&mut self.space_grad, SPACE_LATENT_DIM);
+        self.capacity = len;
+    }
+}
+
+fn max_width(layout: &PplLayout) -> usize {
+    Network::ALL
+        .iter()
+        .map(|&n| layout.shape(n).max_width())
+        .max()
+        .unwrap_or(1)
+}
+
+/// Splits a flat gradient into the slices of the seven networks and log σ.
+fn split_gradient<'g, T>(layout: &PplLayout, gradient: &'g mut [T]) -> Vec<&'g mut [T]> {
+    let mut parts = Vec::with_capacity(Network::ALL.len() + 1);
+    let mut rest = gradient;
+    let mut consumed = 0;
+    for network in Network::ALL {
+        let range = layout.range(network);
+        let (_, tail) = rest.split_at_mut(range.start - consumed);
+        let (part, tail) = tail.split_at_mut(range.len());
+        parts.push(part);
+        rest = tail;
+        consumed = range.end;
+    }
+    let range = layout.log_std_range();
+    let (_, tail) = rest.split_at_mut(range.start - consumed);
+    parts.push(&mut tail[..range.len()]);
+    parts
+}
+
+/// Writes the critic input of `len` samples (privileged scaled per segment).
+#[allow(clippy::too_many_arguments)]
+fn assemble_critic_inputs<T: Scalar>(
+    len: usize,
+    proprio: &[T],
+    privileged: &[T],
+    ground_latent: &[T],
+    space_latent: &[T],
+    command: &[T],
+    out: &mut [T],
+) {
+    let mut privileged_scaled = [T::ZERO; PRIVILEGED_DIM];
+    for i in 0..len {
+        let raw = &privileged[i * PRIVILEGED_DIM..][..PRIVILEGED_DIM];
+        for segment in &PRIVILEGED_SEGMENTS {
+            let scale = T::from_f32(segment.scale);
+            for k in segment.range() {
+                privileged_scaled[k] = raw[k] * scale;
+            }
+        }
+        assemble_critic_input(
+            &proprio[i * PROPRIO_DIM..][..PROPRIO_DIM],
+            &privileged_scaled,
+            &ground_latent[i * GROUND_LATENT_DIM..][..GROUND_LATENT_DIM],
+            &space_latent[i * SPACE_LATENT_DIM..][..SPACE_LATENT_DIM],
+            &command[i * COMMAND_DIM..][..COMMAND_DIM],
+            &mut out[i * CRITIC_INPUT_DIM..][..CRITIC_INPUT_DIM],
+        );
+    }
+}
+
+/// V(s) of `len` samples into `values` (ground and space encoders, then the critic).
+///
+/// # Panics
+/// If a slice length disagrees with `len` (a programming error).
+#[allow(clippy::too_many_arguments)]
+pub fn critic_values<T: Scalar>(
+    networks: &PplNetworks<T>,
+    len: usize,
+    proprio: &[T],
+    privileged: &[T],
+    ground_scan: &[T],
+    space_scan: &[T],
+    command: &[T],
+    workspace: &mut LossWorkspace<T>,
+    values: &mut [T],
+) {
+    workspace.prepare(len);
+    let layout = networks.layout();
+    let [_, _, ground_ws, space_ws, _, _, critic_ws] = &mut workspace.mlps[..] else {
+        unreachable!("seven networks")
+    };
+    let ground = layout.shape(Network::GroundEncoder).forward(
+        networks.network(Network::GroundEncoder),
+        ground_scan,
+        len,
+        ground_ws,
+    );
+    let space = layout.shape(Network::SpaceEncoder).forward(
+        networks.network(Network::SpaceEncoder),
+        space_scan,
+        len,
+        space_ws,
+    );
+    let critic_input = &mut workspace.critic_input[..len * CRITIC_INPUT_DIM];
+    assemble_critic_inputs(
+        len,
+        proprio,
+        privileged,
+        ground,
+        space,
+        command,
+        critic_input,
+    );
+    let output = layout.shape(Network::Critic).forward(
+        networks.network(Network::Critic),
+        critic_input,
+        len,
+        critic_ws,
+    );
+    values[..len].copy_from_slice(output);
+}
+
+/// Forward, loss and backward of one chunk: returns the chunk's loss terms and *adds* its
+/// parameter gradient to `gradient` (flat, laid out as the networks' parameters).
+///
+/// `minibatch_size` is M, the size of the whole minibatch the chunk belongs to.
+///
+/// # Panics
+/// If a slice length disagrees with `inputs.len` (a programming error).
+pub fn loss_and_gradient<T: Scalar>(
+    networks: &PplNetworks<T>,
+    inputs: &MinibatchInputs<'_, T>,
+    settings: &LossSettings,
+    minibatch_size: usize,
+    workspace: &mut LossWorkspace<T>,
+    gradient: &mut [T],
+) -> LossTerms {
+    let n = inputs.len;
+    workspace.prepare(n);
+    let layout = networks.layout();
+    let ws = workspace;
+    let [est_ws, dec_ws, ground_ws, space_ws, feat_ws, actor_ws, critic_ws] = &mut ws.mlps[..]
+    else {
+        unreachable!("seven networks")
+    };
+    let shape = |network: Network| layout.shape(network);
+    let params = |network: Network| networks.network(network);
+
+    // ---- Forward: estimator → actor and decoder; encoders → feature encoder and critic.
+    let estimate =
+        shape(Network::Estimator).forward(params(Network::Estimator), inputs.history, n, est_ws);
+    let actor_input = &mut ws.actor_input[..n * ACTOR_INPUT_DIM];
+    let decoder_input = &mut ws.decoder_input[..n * ESTIMATE_DIM];
+    for i in 0..n {
+        let e = &estimate[i * ESTIMATE_DIM..][..ESTIMATE_DIM];
+        assemble_actor_input(
+            &inputs.proprio[i * PROPRIO_DIM..][..PROPRIO_DIM],
+            &inputs.command[i * COMMAND_DIM..][..COMMAND_DIM],
+            e,
+            &mut actor_input[i * ACTOR_INPUT_DIM..][..ACTOR_INPUT_DIM],
+        );
+        assemble_decoder_input(e, &mut decoder_input[i * ESTIMATE_DIM..][..ESTIMATE_DIM]);
+    }
+    let means = shape(Network::Actor).forward(params(Network::Actor), actor_input, n, actor_ws);
+    let reconstruction =
+        shape(Network::Decoder).forward(params(Network::Decoder), decoder_input, n, dec_ws);
+    let ground = shape(Network::GroundEncoder).forward(
+        params(Network::GroundEncoder),
+        inputs.ground_scan,
+        n,
+        ground_ws,
+    );
+    let space = shape(Network::SpaceEncoder).forward(
+        params(Network::SpaceEncoder),
+        inputs.space_scan,
+        n,
+        space_ws,
+    );
+    let feature_input = &mut ws.feature_input[..n * (GROUND_LATENT_DIM + SPACE_LATENT_DIM)];
+    for i in 0..n {
+        let row = &mut feature_input[i * (GROUND_LATENT_DIM + SPACE_LATENT_DIM)..]
+            [..GROUND_LATENT_DIM + SPACE_LATENT_DIM];
+        row[..GROUND_LATENT_DIM]
+            .copy_from_slice(&ground[i * GROUND_LATENT_DIM..][..GROUND_LATENT_DIM]);
+        row[GROUND_LATENT_DIM..]
+            .copy_from_slice(&space[i * SPACE_LATENT_DIM..][..SPACE_LATENT_DIM]);
+    }
+    let latent = shape(Network::FeatureEncoder).forward(
+        params(Network::FeatureEncoder),
+        feature_input,
+        n,
+        feat_ws,
+    );
+    let critic_input = &mut ws.critic_input[..n * CRITIC_INPUT_DIM];
+    assemble_critic_inputs(
+        n,
+        inputs.proprio,
+        inputs.privileged,
+        ground,
+        space,
+        inputs.command,
+        critic_input,
+    );
+    let values =
+        shape(Network::Critic).forward(params(Network::Critic), critic_input, n, critic_ws);
+
+    // ---- Loss terms and their gradients with respect to the network outputs.
+    let mut parts = split_gradient(layout, gradient);
+    let log_std = networks.log_std();
+    let m = T::from_f64(minibatch_size as f64);
+    let inv_m = T::ONE / m;
+    let clip = T::from_f64(settings.clip);
+    let (low, high) = (T::ONE - clip, T::ONE + clip);
+    let value_coef = T::from_f64(settings.value_coef);
+    let estimator_coef = T::from_f64(settings.estimator_coef);
+    let two = T::from_f64(2.0);
+    let collision_weight =
+        estimator_coef / (T::from_f64(ESTIMATE_COLLISION_LOGITS.len() as f64) * m);
+    let velocity_weight = estimator_coef / (T::from_f64(ESTIMATE_VELOCITY.len() as f64) * m);
+    let latent_weight = estimator_coef / (T::from_f64(LATENT_DIM as f64) * m);
+    let reconstruction_weight = estimator_coef / (T::from_f64(PROPRIO_DIM as f64) * m);
+    let joint_latent = settings.feature_encoder_training == FeatureEncoderTraining::Joint;
+
+    let mean_grad = &mut ws.mean_grad[..n * NUM_JOINTS];
+    let estimate_grad = &mut ws.estimate_grad[..n * ESTIMATE_DIM];
+    let decoder_output_grad = &mut ws.decoder_output_grad[..n * PROPRIO_DIM];
+    let value_grad = &mut ws.value_grad[..n];
+    let latent_grad = &mut ws.latent_grad[..n * LATENT_DIM];
+    mean_grad.fill(T::ZERO);
+    let mut log_std_grad = [T::ZERO; NUM_JOINTS];
+    let mut terms = LossTerms {
+        samples: n as f64,
+        ..LossTerms::default()
+    };
+    let (mut surrogate, mut value_loss) = (T::ZERO, T::ZERO);
+    let (mut bce, mut velocity_se, mut latent_se, mut reconstruction_se) =
+        (T::ZERO, T::ZERO, T::ZERO, T::ZERO);
+    for i in 0..n {
+        // Clipped surrogate: d/d log π is −A·r on the unclipped branch, 0 when clipping binds.
+        let action = &inputs.actions[i * NUM_JOINTS..][..NUM_JOINTS];
+        let mean = &means[i * NUM_JOINTS..][..NUM_JOINTS];
+        let log_prob = gaussian_log_prob(action, mean, log_std);
+        let ratio = (log_prob - inputs.old_log_probs[i]).exp();
+        let advantage = inputs.advantages[i];
+        let unclipped = -advantage * ratio;
+        let clipped = -advantage * ratio.clamp_to(low, high);
+        if unclipped >= clipped {
+            surrogate += unclipped;
+            accumulate_log_prob_gradient(
+                action,
+                mean,
+                log_std,
+                unclipped * inv_m,
+                &mut mean_grad[i * NUM_JOINTS..][..NUM_JOINTS],
+                &mut log_std_grad,
+            );
+        } else {
+            surrogate += clipped;
+        }
+        if ratio < low || ratio > high {
+            terms.clipped_count += 1.0;
+        }
+        terms.kl_sum += gaussian_kl(
+            &inputs.old_action_means[i * NUM_JOINTS..][..NUM_JOINTS],
+            &inputs.old_action_stds[i * NUM_JOINTS..][..NUM_JOINTS],
+            mean,
+            log_std,
+        )
+        .to_f64();
+
+        // Value loss, clipped around V_old.
+        let (value, target, old_value) = (values[i], inputs.returns[i], inputs.old_values[i]);
+        let error = value - target;
+        let (loss, d_value) = if settings.clip_value_loss {
+            let change = value - old_value;
+            let clipped_error = old_value + change.clamp_to(-clip, clip) - target;
+            if error * error >= clipped_error * clipped_error {
+                (error * error, two * error)
+            } else if change.abs() < clip {
+                (clipped_error * clipped_error, two * clipped_error)
+            } else {
+                (clipped_error * clipped_error, T::ZERO)
+            }
+        } else {
+            (error * error, two * error)
+        };
+        value_loss += loss;
+        value_grad[i] = value_coef * d_value * inv_m;
+
+        // Estimator loss (eq. 7).
+        let e = &estimate[i * ESTIMATE_DIM..][..ESTIMATE_DIM];
+        let privileged = &inputs.privileged[i * PRIVILEGED_DIM..][..PRIVILEGED_DIM];
+        let e_grad = &mut estimate_grad[i * ESTIMATE_DIM..][..ESTIMATE_DIM];
+        for (k, (logit, &c)) in e[ESTIMATE_COLLISION_LOGITS]
+            .iter()
+            .zip(&privileged[PRIVILEGED_COLLISION])
+            .enumerate()
+        {
+            bce += logit.softplus() - *logit * c;
+            e_grad[ESTIMATE_COLLISION_LOGITS.start + k] = collision_weight * (logit.sigmoid() - c);
+        }
+        for (k, (&v_hat, &v)) in e[ESTIMATE_VELOCITY]
+            .iter()
+            .zip(&privileged[PRIVILEGED_BASE_LIN_VEL])
+            .enumerate()
+        {
+            let d = v_hat - v;
+            velocity_se += d * d;
+            e_grad[ESTIMATE_VELOCITY.start + k] = velocity_weight * two * d;
+        }
+        let z_l = &latent[i * LATENT_DIM..][..LATENT_DIM];
+        let l_grad = &mut latent_grad[i * LATENT_DIM..][..LATENT_DIM];
+        let (mut norm_hat, mut norm_l, mut dot) = (0.0, 0.0, 0.0);
+        for (k, (&z_hat, &z)) in e[ESTIMATE_LATENT].iter().zip(z_l).enumerate() {
+            let d = z_hat - z;
+            latent_se += d * d;
+            let g = latent_weight * two * d;
+            e_grad[ESTIMATE_LATENT.start + k] = g;
+            l_grad[k] = if joint_latent { -g } else { T::ZERO };
+            norm_hat += z_hat.to_f64() * z_hat.to_f64();
+            norm_l += z.to_f64() * z.to_f64();
+            dot += z_hat.to_f64() * z.to_f64();
+        }
+        let (norm_hat, norm_l) = (norm_hat.sqrt(), norm_l.sqrt());
+        terms.latent_norm_sum += norm_l;
+        terms.latent_norm_ratio_sum += norm_hat / norm_l.max(1e-12);
+        terms.latent_cosine_sum += dot / (norm_hat * norm_l).max(1e-12);
+        let o_hat = &reconstruction[i * PROPRIO_DIM..][..PROPRIO_DIM];
+        let o_next = &inputs.next_proprio[i * PROPRIO_DIM..][..PROPRIO_DIM];
+        let o_grad = &mut decoder_output_grad[i * PROPRIO_DIM..][..PROPRIO_DIM];
+        for ((g, &o_hat), &o) in o_grad.iter_mut().zip(o_hat).zip(o_next) {
+            let d = o_hat - o;
+            reconstruction_se += d * d;
+            *g = reconstruction_weight * two * d;
+        }
+    }
+    // Entropy bonus: −c_H · mean H, with ∂H/∂s_j = 1 for every sample.
+    let entropy = gaussian_entropy(log_std);
+    let entropy_coef = T::from_f64(settings.entropy_coef);
+    let fraction = T::from_f64(n as f64) * inv_m;
+    for g in &mut log_std_grad {
+        *g -= entropy_coef * fraction;
+    }
+    for (total, g) in parts[Network::ALL.len()].iter_mut().zip(&log_std_grad) {
+        *total += *g;
+    }
+    let inv_m64 = 1.0 / minibatch_size as f64;
+    terms.surrogate = surrogate.to_f64() * inv_m64;
+    terms.value = value_loss.to_f64() * inv_m64;
+    terms.entropy = entropy.to_f64() * n as f64 * inv_m64;
+    terms.collision_bce = bce.to_f64() * inv_m64 / ESTIMATE_COLLISION_LOGITS.len() as f64;
+    terms.velocity_mse = velocity_se.to_f64() * inv_m64 / ESTIMATE_VELOCITY.len() as f64;
+    terms.latent_mse = latent_se.to_f64() * inv_m64 / LATENT_DIM as f64;
+    terms.reconstruction_mse = reconstruction_se.to_f64() * inv_m64 / PROPRIO_DIM as f64;
+    terms.total = terms.surrogate + settings.value_coef * terms.value
+        - settings.entropy_coef * terms.entropy
+        + settings.estimator_coef
+            * (terms.collision_bce
+                + terms.velocity_mse
+                + terms.latent_mse
+                + terms.reconstruction_mse);
+
+    // ---- Backward: actor and decoder into the estimate, estimator; critic and feature
+    // encoder into z_g and z_o, ground and space encoders.
+    let [est_grad, dec_grad, ground_grad_p, space_grad_p, feat_grad, actor_grad, critic_grad, _] =
+        &mut parts[..]
+    else {
+        unreachable!("eight parameter groups")
+    };
+    let scratch = &mut ws.scratch;
+    let actor_input_grad = &mut ws.actor_input_grad[..n * ACTOR_INPUT_DIM];
+    mlp_backward(
+        shape(Network::Actor),
+        params(Network::Actor),
+        actor_input,
+        actor_ws,
+        mean_grad,
+        actor_grad,
+        Some(actor_input_grad),
+        scratch,
+    );
+    let decoder_input_grad = &mut ws.decoder_input_grad[..n * ESTIMATE_DIM];
+    mlp_backward(
+        shape(Network::Decoder),
+        params(Network::Decoder),
+        decoder_input,
+        dec_ws,
+        decoder_output_grad,
+        dec_grad,
+        Some(decoder_input_grad),
+        scratch,
+    );
+    for i in 0..n {
+        let e_grad = &mut estimate_grad[i * ESTIMATE_DIM..][..ESTIMATE_DIM];
+        let from_actor = &actor_input_grad[i * ACTOR_INPUT_DIM..][ACTOR_INPUT_ESTIMATE];
+        let from_decoder = &decoder_input_grad[i * ESTIMATE_DIM..][..ESTIMATE_DIM];
+        let seen = &decoder_input[i * ESTIMATE_DIM..][..ESTIMATE_DIM];
+        for k in 0..ESTIMATE_DIM {
+            let mut g = from_actor[k] + from_decoder[k];
+            if ESTIMATE_COLLISION_LOGITS.contains(&k) {
+                let s = seen[k];
+                g *= s * (T::ONE - s);
+            }
+            e_grad[k] += g;
+        }
+    }
+    mlp_backward(
+        shape(Network::Estimator),
+        params(Network::Estimator),
+        inputs.history,
+        est_ws,
+        estimate_grad,
+        est_grad,
+        None,
+        scratch,
+    );
+
+    let critic_input_grad = &mut ws.critic_input_grad[..n * CRITIC_INPUT_DIM];
+    mlp_backward(
+        shape(Network::Critic),
+        params(Network::Critic),
+        critic_input,
+        critic_ws,
+        value_grad,
+        critic_grad,
+        Some(critic_input_grad),
+        scratch,
+    );
+    let ground_grad = &mut ws.ground_grad[..n * GROUND_LATENT_DIM];
+    let space_grad = &mut ws.space_grad[..n * SPACE_LATENT_DIM];
+    for i in 0..n {
+        let row = &critic_input_grad[i * CRITIC_INPUT_DIM..][..CRITIC_INPUT_DIM];
+        ground_grad[i * GROUND_LATENT_DIM..][..GROUND_LATENT_DIM]
+            .copy_from_slice(&row[critic_input::GROUND_LATENT]);
+        space_grad[i * SPACE_LATENT_DIM..][..SPACE_LATENT_DIM]
+            .copy_from_slice(&row[critic_input::SPACE_LATENT]);
+    }
+    if joint_latent {
+        let width = GROUND_LATENT_DIM + SPACE_LATENT_DIM;
+        let feature_input_grad = &mut ws.feature_input_grad[..n * width];
+        mlp_backward(
+            shape(Network::FeatureEncoder),
+            params(Network::FeatureEncoder),
+            feature_input,
+            feat_ws,
+            latent_grad,
+            feat_grad,
+            Some(feature_input_grad),
+            scratch,
+        );
+        for i in 0..n {
+            let row = &feature_input_grad[i * width..][..width];
+            for (g, &f) in ground_grad[i * GROUND_LATENT_DIM..][..GROUND_LATENT_DIM]
+                .iter_mut()
+                .zip(&row[..GROUND_LATENT_DIM])
+            {
+                *g += f;
+            }
+            for (g, &f) in space_grad[i * SPACE_LATENT_DIM..][..SPACE_LATENT_DIM]
+                .iter_mut()
+                .zip(&row[GROUND_LATENT_DIM..])
+            {
+                *g += f;
+            }
+        }
+    }
+    mlp_backward(
+        shape(Network::GroundEncoder),
+        params(Network::GroundEncoder),
+        inputs.ground_scan,
+        ground_ws,
+        ground_grad,
+        ground_grad_p,
+        None,
+        scratch,
+    );
+    mlp_backward(
+        shape(Network::SpaceEncoder),
+        params(Network::SpaceEncoder),
+        inputs.space_scan,
+        space_ws,
+        space_grad,
+        space_grad_p,
+        None,
+        scratch,
+    );
+    debug_assert_eq!(inputs.history.len(), n * HISTORY_DIM);
+    debug_assert_eq!(inputs.ground_scan.len(), n * SCAN_HALF_DIM);
+    terms
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use common::config::NetworkConfig;
+    use rand::{Rng, SeedableRng};
+    use rand_chacha::ChaCha8Rng;
+
+    /// Owned f64 inputs for a tiny problem.
+    struct Data {
+        len: usize,
+        fields: Vec<Vec<f64>>,
+    }
+
+    impl Data {
+        fn random(networks: &PplNetworks<f64>, len: usize, rng: &mut ChaCha8Rng) -> Self {
+            let mut uniform = |count: usize, low: f64, high: f64| -> Vec<f64> {
+                (0..count).map(|_| rng.random_range(low..high)).collect()
+            };
+            let history = uniform(len * HISTORY_DIM, -1.0, 1.0);
+            let proprio = history[..]
+                .chunks(HISTORY_DIM)
+                .flat_map(|h| h[HISTORY_DIM - PROPRIO_DIM..].to_vec())
+                .collect();
+            let command = uniform(len * COMMAND_DIM, -1.0, 1.0);
+            let mut privileged = uniform(len * PRIVILEGED_DIM, -1.0, 1.0);
+            for (i, value) in privileged.iter_mut().enumerate() {
+                if PRIVILEGED_COLLISION.contains(&(i % PRIVILEGED_DIM)) {
+                    *value = if *value > 0.0 { 1.0 } else { 0.0 };
+                }
+            }
+            let ground_scan = uniform(len * SCAN_HALF_DIM, 0.0, 1.0);
+            let space_scan = uniform(len * SCAN_HALF_DIM, 0.0, 1.0);
+            let actions = uniform(len * NUM_JOINTS, -1.5, 1.5);
+            let old_action_means = uniform(len * NUM_JOINTS, -0.5, 0.5);
+            let old_action_stds = uniform(len * NUM_JOINTS, 0.6, 1.4);
+            let advantages = uniform(len, -2.0, 2.0);
+            let returns = uniform(len, -1.0, 1.0);
+            let next_proprio = uniform(len * PROPRIO_DIM, -1.0, 1.0);
+            // Old log-probs and values spread around the current ones so that both clipping
+            // branches of the surrogate and of the value loss occur.
+            let mut data = Self {
+                len,
+                fields: vec![
+                    history,
+                    proprio,
+                    command,
+                    privileged,
+                    ground_scan,
+                    space_scan,
+                    actions,
+                    vec![0.0; len],
+                    old_action_means,
+                    old_action_stds,
+                    advantages,
+                    returns,
+                    vec![0.0; len],
+                    next_proprio,
+                ],
+            };
+            let mut workspace = LossWorkspace::new(networks.layout(), len);
+            let mut values = vec![0.0; len];
+            {
+                let inputs = data.inputs();
+                critic_values(
+                    networks,
+                    len,
+                    inputs.proprio,
+                    inputs.privileged,
+                    inputs.ground_scan,
+                    inputs.space_scan,
+                    inputs.command,
+                    &mut workspace,
+                    &mut values,
+                );
+            }
+            let log_probs: Vec<f64> = {
+                let inputs = data.inputs();
+                let mut est_ws =
+                    MlpWorkspace::new(networks.layout().shape(Network::Estimator), len);
+                let estimate = networks
+                    .layout()
+                    .shape(Network::Estimator)
+                    .forward(
+                        networks.network(Network::Estimator),
+                        inputs.history,
+                        len,
+                        &mut est_ws,
+                    )
+                    .to_vec();
+                let mut actor_input = vec![0.0; len * ACTOR_INPUT_DIM];
+                for i in 0..len {
+                    assemble_actor_input(
+                        &inputs.proprio[i * PROPRIO_DIM..][..PROPRIO_DIM],
+                        &inputs.command[i * 3..][..3],
+                        &estimate[i * ESTIMATE_DIM..][..ESTIMATE_DIM],
+                        &mut actor_input[i * ACTOR_INPUT_DIM..][..ACTOR_INPUT_DIM],
+                    );
+                }
+                let mut actor_ws = MlpWorkspace::new(networks.layout().shape(Network::Actor), len);
+                let means = networks
+                    .layout()
+                    .shape(Network::Actor)
+                    .forward(
+                        networks.network(Network::Actor),
+                        &actor_input,
+                        len,
+                        &mut actor_ws,
+                    )
+                    .to_vec();
+                (0..len)
+                    .map(|i| {
+                        gaussian_log_prob(
+                            &inputs.actions[i * 12..][..12],
+                            &means[i * 12..][..12],
+                            networks.log_std(),
+                        )
+                    })
+                    .collect()
+            };
+            let shifts = [-0.5, -0.1, 0.05, 0.4, 0.0, -0.3, 0.1, 0.6];
+            for i in 0..len {
+                data.fields[7][i] = log_probs[i] + shifts[i % shifts.len()];
+                data.fields[12][i] = values[i] + [0.5, -0.05, -0.4, 0.1][i % 4];
+            }
+            data
+        }
+
+        fn inputs(&self) -> MinibatchInputs<'_, f64> {
+            let f = &self.fields;
+            MinibatchInputs {
+                len: self.len,
+                history: &f[0],
+                proprio: &f[1],
+                command: &f[2],
+                privileged: &f[3],
+                ground_scan: &f[4],
+                space_scan: &f[5],
+                actions: &f[6],
+                old_log_probs: &f[7],
+                old_action_means: &f[8],
+                old_action_stds: &f[9],
+                advantages: &f[10],
+                returns: &f[11],
+                old_values: &f[12],
+                next_proprio: &f[13],
+            }
+        }
+    }
+
+    fn tiny_config() -> NetworkConfig {
+        NetworkConfig {
+            proprio_encoder_hidden: vec![8],
+            proprio_decoder_hidden: vec![5],
+            ground_encoder_hidden: vec![4],
+            space_encoder_hidden: vec![4],
+            feature_encoder_hidden: vec![6],
+            actor_hidden: vec![8, 6],
+            critic_hidden: vec![5],
+        }
+    }
+
+    fn settings(
+        feature_encoder_training: FeatureEncoderTraining,
+        clip_value_loss: bool,
+    ) -> LossSettings {
+        LossSettings {
+            clip: 0.2,
+            clip_value_loss,
+            value_coef: 1.0,
+            entropy_coef: 0.01,
+            estimator_coef: 1.0,
+            feature_encoder_training,
+        }
+    }
+
+    /// Checks the analytic gradient of the networks in `checked` against central differences
+    /// of the total loss.
+    fn check_composite_gradient(settings: LossSettings, seed: u64, checked: &[Network]) {
+        let mut rng = ChaCha8Rng::seed_from_u64(seed);
+        let mut networks: PplNetworks<f64> = PplNetworks::new(&tiny_config(), 0.8, &mut rng);
+        // Larger weights than the default init, so ELUs sit on both sides of zero and the
+        // latents are not negligible.
+        networks.parameters_mut().iter_mut().for_each(|p| *p *= 2.5);
+        let len = 8;
+        let minibatch = 11; // a chunk of a larger minibatch
+        let data = Data::random(&networks, len, &mut rng);
+        let mut workspace = LossWorkspace::new(networks.layout(), len);
+        let mut gradient = vec![0.0; networks.parameters().len()];
+        let terms = loss_and_gradient(
+            &networks,
+            &data.inputs(),
+            &settings,
+            minibatch,
+            &mut workspace,
+            &mut gradient,
+        );
+        assert!(
+            terms.clipped_count >= 1.0,
+            "a ratio must leave the clip range"
+        );
+        assert!(
+            terms.clipped_count < len as f64,
+            "a ratio must stay inside the clip range"
+        );
+        let layout = networks.layout().clone();
+        let mut indices: Vec<usize> = layout.log_std_range().collect();
+        for &network in checked {
+            let range = layout.range(network);
+            indices.extend((0..60).map(|_| rng.random_range(range.clone())));
+            // Every bias of the output layer, where each loss term enters.
+            let shape = layout.shape(network);
+            indices.extend(
+                shape
+                    .bias_range(shape.num_layers() - 1)
+                    .map(|i| i + range.start),
+            );
+        }
+        let h = 1e-6;
+        let mut scratch = vec![0.0; gradient.len()];
+        let mut max_error = 0.0_f64;
+        for &index in &indices {
+            let saved = networks.parameters()[index];
+            networks.parameters_mut()[index] = saved + h;
+            let plus = loss_and_gradient(
+                &networks,
+                &data.inputs(),
+                &settings,
+                minibatch,
+                &mut workspace,
+                &mut scratch,
+            )
+            .total;
+            networks.parameters_mut()[index] = saved - h;
+            let minus = loss_and_gradient(
+                &networks,
+                &data.inputs(),
+                &settings,
+                minibatch,
+                &mut workspace,
+                &mut scratch,
+            )
+            .total;
+            networks.parameters_mut()[index] = saved;
+            let numeric = (plus - minus) / (2.0 * h);
+            let error = (numeric - gradient[index]).abs()
+                / (1e-6 + numeric.abs().max(gradient[index].abs()));
+            max_error = max_error.max(error.min((numeric - gradient[index]).abs() * 1e4));
+            assert!(
+                (numeric - gradient[index]).abs() < 1e-7 + 1e-5 * numeric.abs(),
+                "parameter {index}: numeric {numeric:e}, analytic {:e}",
+                gradient[index]
+            );
+        }
+        assert!(max_error < 1e-3);
+    }
+
+    #[test]
+    fn composite_loss_gradient_matches_finite_differences() {
+        check_composite_gradient(
+            settings(FeatureEncoderTraining::Joint, true),
+            11,
+            &Network::ALL,
+        );
+    }
+
+    #[test]
+    fn composite_gradient_with_detached_latent_and_plain_value_loss() {
+        // With z_l detached the update is no longer the gradient of L for the networks
+        // upstream of z_l; those are checked against the critic-only path below.
+        let detached = settings(FeatureEncoderTraining::DetachTarget, false);
+        check_composite_gradient(
+            detached,
+            12,
+            &[
+                Network::Estimator,
+                Network::Decoder,
+                Network::Actor,
+                Network::Critic,
+            ],
+        );
+        // Ground and space encoders then learn through the value loss alone: the same
+        // gradient as the joint mode with the estimator loss switched off.
+        let mut rng = ChaCha8Rng::seed_from_u64(13);
+        let networks: PplNetworks<f64> = PplNetworks::new(&tiny_config(), 1.0, &mut rng);
+        let data = Data::random(&networks, 5, &mut rng);
+        let mut workspace = LossWorkspace::new(networks.layout(), 5);
+        let mut detached_gradient = vec![0.0; networks.parameters().len()];
+        loss_and_gradient(
+            &networks,
+            &data.inputs(),
+            &detached,
+            5,
+            &mut workspace,
+            &mut detached_gradient,
+        );
+        let critic_only = LossSettings {
+            estimator_coef: 0.0,
+            ..settings(FeatureEncoderTraining::Joint, false)
+        };
+        let mut critic_gradient = vec![0.0; networks.parameters().len()];
+        loss_and_gradient(
+            &networks,
+            &data.inputs(),
+            &critic_only,
+            5,
+            &mut workspace,
+            &mut critic_gradient,
+        );
+        for network in [Network::GroundEncoder, Network::SpaceEncoder] {
+            for i in networks.layout().range(network) {
+                assert!(
+                    (detached_gradient[i] - critic_gradient[i]).abs() < 1e-12,
+                    "{network:?} {i}"
+                );
+            }
+        }
+    }
+
+    #[test]
+    fn detached_latent_leaves_the_feature_encoder_without_gradient() {
+        let mut rng = ChaCha8Rng::seed_from_u64(4);
+        let networks: PplNetworks<f64> = PplNetworks::new(&tiny_config(), 1.0, &mut rng);
+        let data = Data::random(&networks, 4, &mut rng);
+        let mut workspace = LossWorkspace::new(networks.layout(), 4);
+        let range = networks.layout().range(Network::FeatureEncoder);
+        for (mode, expect_zero) in [
+            (FeatureEncoderTraining::DetachTarget, true),
+            (FeatureEncoderTraining::Joint, false),
+        ] {
+            let mut gradient = vec![0.0; networks.parameters().len()];
+            loss_and_gradient(
+                &networks,
+                &data.inputs(),
+                &settings(mode, true),
+                4,
+                &mut workspace,
+                &mut gradient,
+            );
+            let norm: f64 = gradient[range.clone()].iter().map(|g| g * g).sum();
+            assert_eq!(norm == 0.0, expect_zero, "{mode:?}");
+        }
+    }
+
+    #[test]
+    fn surrogate_clipping_branches() {
+        // One sample, one action dimension: check the surrogate and its μ-gradient for a
+        // positive and a negative advantage inside and outside the clip range.
+        let mut rng = ChaCha8Rng::seed_from_u64(6);
+        let networks: PplNetworks<f64> = PplNetworks::new(&tiny_config(), 1.0, &mut rng);
+        let base = Data::random(&networks, 1, &mut rng);
+        let current_log_prob = base.fields[7][0] + 0.5; // shifts[0] = −0.5 was added
+        let layout = networks.layout();
+        let actor_bias =
+            layout.range(Network::Actor).start + layout.shape(Network::Actor).bias_range(2).start;
+        let cases = [
+            // (advantage, log r, expect gradient, expected surrogate)
+            (1.0, 0.1, true, -(0.1_f64).exp()),
+            (1.0, 0.5, false, -1.2),
+            (1.0, -0.5, true, -(-0.5_f64).exp()),
+            (-1.0, 0.5, true, (0.5_f64).exp()),
+            (-1.0, -0.5, false, 0.8),
+        ];
+        for (advantage, log_ratio, expect_gradient, expected) in cases {
+            let mut data = Data {
+                len: 1,
+                fields: base.fields.clone(),
+            };
+            data.fields[10][0] = advantage;
+            data.fields[7][0] = current_log_prob - log_ratio;
+            let mut workspace = LossWorkspace::new(layout, 1);
+            let mut gradient = vec![0.0; networks.parameters().len()];
+            let no_value = LossSettings {
+                value_coef: 0.0,
+                entropy_coef: 0.0,
+                estimator_coef: 0.0,
+                ..settings(FeatureEncoderTraining::Joint, true)
+            };
+            let terms = loss_and_gradient(
+                &networks,
+                &data.inputs(),
+                &no_value,
+                1,
+                &mut workspace,
+                &mut gradient,
+            );
+            assert!(
+                (terms.surrogate - expected).abs() < 1e-9,
+                "A {advantage}, log r {log_ratio}: {}",
+                terms.surrogate
+            );
+            let actor_gradient: f64 = gradient[actor_bias..actor_bias + 12]
+                .iter()
+                .map(|g| g.abs())
+                .sum();
+            assert_eq!(
+                actor_gradient > 0.0,
+                expect_gradient,
+                "A {advantage}, log r {log_ratio}"
+            );
+            assert_eq!(
+                terms.clipped_count,
+                if log_ratio.abs() > 0.2_f64.ln_1p() {
+                    1.0
+                } else {
+                    0.0
+                }
+            );
+        }
+    }
+}

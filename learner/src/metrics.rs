@@ -1,0 +1,198 @@
+//! Per-iteration metrics: one JSON object per line in `runs/<name>/metrics.jsonl`, the same
+//! values on the `metrics` key, and the progress line on the terminal.
+//!
+//! Top-level keys (always present): `iteration`, `wall_s`, `env_steps`, `tracking_lin_vel`,
+//! `mean_reward`, `policy_lag`, `collect_s`, `learn_s`. Namespaced keys follow CleanRL:
+//! `losses/…` (PPO and estimator losses), `charts/…`, `episode/…` (per-term reward rates over
+//! the recent-episode window), `bus/…` (refused and lost messages).
+//!
+//! `tracking_lin_vel` is the per-step exp(−4‖v_xy − v_cmd‖²) (issue 5 §8) averaged over every
+//! environment step of the iteration's batch, computed from the privileged base velocity and
+//! the command in the chunks; `episode/tracking_lin_vel` is the same term averaged per episode
+//! over the last ≥ 100 finished episodes (it lags: an episode lasts 20 s).
+
+use crate::link::ReceiveCounters;
+use crate::ppo::UpdateStats;
+use common::layout::{COMMAND_DIM, COMMAND_SEGMENTS, PRIVILEGED_BASE_LIN_VEL, PRIVILEGED_DIM, PRIVILEGED_SEGMENTS};
+use common::wire::{EpisodeStatistics, TrajectoryChunk};
+use std::collections::BTreeMap;
+use std::io::Write;
+use std::path::Path;
+
+/// Mean over every step of the chunks of exp(−4‖v_xy − v_cmd‖²), the state after each action
+/// against the command it was taken under (frames 1..=T against frames 0..T).
+pub fn batch_tracking_lin_vel<'a>(chunks: impl IntoIterator<Item = &'a TrajectoryChunk>) -> f64 {
+    let velocity_scale = PRIVILEGED_SEGMENTS[0].scale;
+    let command_scale = COMMAND_SEGMENTS[0].scale;
+    let mut sum = 0.0f64;
+    let mut count = 0usize;
+    for chunk in chunks {
+        let n = chunk.num_envs as usize;
+        for step in 0..chunk.num_steps as usize {
+            for env in 0..n {
+                let after = (step + 1) * n + env;
+                // After a done, frame t+1 is already the next episode's first state.
+                if chunk.dones[step * n + env] != 0 {
+                    continue;
+                }
+                let velocity = &chunk.privileged[after * PRIVILEGED_DIM..][PRIVILEGED_BASE_LIN_VEL];
+                let command = &chunk.command[(step * n + env) * COMMAND_DIM..][..2];
+                let dx = velocity[0] / velocity_scale - command[0] / command_scale;
+                let dy = velocity[1] / velocity_scale - command[1] / command_scale;
+                sum += f64::from((-4.0 * (dx * dx + dy * dy)).exp());
+                count += 1;
+            }
+        }
+    }
+    if count == 0 {
+        f64::NAN
+    } else {
+        sum / count as f64
+    }
+}
+
+/// One line of `metrics.jsonl`.
+#[derive(Debug, Clone)]
+pub struct IterationRecord {
+    /// Every value by name (top-level and namespaced).
+    pub values: BTreeMap<String, f64>,
+}
+
+/// What one iteration measured, gathered for [`IterationRecord::new`].
+#[derive(Debug, Clone, Copy)]
+pub struct IterationInputs<'a> {
+    /// Learner iteration (1-based after the first update).
+    pub iteration: u64,
+    /// Wall time since the run started (s), resumes included.
+    pub wall_s: f64,
+    /// Environment steps consumed so far.
+    pub env_steps: u64,
+    /// Time spent waiting for the batch (s).
+    pub collect_s: f64,
+    /// Time spent in the update (s).
+    pub learn_s: f64,
+    /// Mean versions behind of the batch's chunks.
+    pub policy_lag: f64,
+    /// Per-step tracking over the batch ([`batch_tracking_lin_vel`]).
+    pub tracking_lin_vel: f64,
+    /// Workers alive.
+    pub live_workers: usize,
+    /// Recent-episode window.
+    pub episodes: &'a EpisodeStatistics,
+    /// The update's statistics.
+    pub update: &'a UpdateStats,
+    /// The link's counters.
+    pub counters: &'a ReceiveCounters,
+    /// Env steps in this iteration's batch.
+    pub batch_env_steps: usize,
+}
+
+impl IterationRecord {
+    /// Gathers an iteration's values.
+    pub fn new(inputs: IterationInputs<'_>) -> Self {
+        let mut values = BTreeMap::new();
+        let mut put = |name: &str, value: f64| {
+            values.insert(name.to_owned(), value);
+        };
+        put("iteration", inputs.iteration as f64);
+        put("wall_s", inputs.wall_s);
+        put("env_steps", inputs.env_steps as f64);
+        put("collect_s", inputs.collect_s);
+        put("learn_s", inputs.learn_s);
+        put("policy_lag", inputs.policy_lag);
+        put("tracking_lin_vel", inputs.tracking_lin_vel);
+        let episodes = inputs.episodes;
+        let per_episode = |sum: f64| {
+            if episodes.episodes == 0 {
+                f64::NAN
+            } else {
+                sum / f64::from(episodes.episodes)
+            }
+        };
+        put("mean_reward", per_episode(episodes.return_sum));
+        put("episode/tracking_lin_vel", per_episode(episodes.tracking_lin_vel_sum));
+        put("episode/length_steps", per_episode(episodes.length_steps_sum as f64));
+        put("episode/timeout_fraction", per_episode(f64::from(episodes.timeouts)));
+        put("episode/count_in_window", f64::from(episodes.episodes));
+        for (reason, count) in &episodes.end_counts {
+            put(&format!("episode/end_{reason}_fraction"), per_episode(f64::from(*count)));
+        }
+        for (term, sum) in &episodes.reward_term_rate_sums {
+            put(&format!("episode/reward_{term}_per_s"), per_episode(*sum));
+        }
+        let step_time = inputs.collect_s + inputs.learn_s;
+        put("charts/env_steps_per_s", inputs.batch_env_steps as f64 / step_time.max(1e-9));
+        put("charts/live_workers", inputs.live_workers as f64);
+        for (name, value) in inputs.update.metrics() {
+            put(name, value);
+        }
+        let counters = inputs.counters;
+        put("bus/accepted_chunks", counters.accepted as f64);
+        put("bus/malformed", counters.malformed as f64);
+        put("bus/foreign_run", counters.foreign_run as f64);
+        put("bus/stale", counters.stale as f64);
+        put("bus/lost", counters.lost as f64);
+        Self { values }
+    }
+
+    fn value(&self, name: &str) -> f64 {
+        self.values.get(name).copied().unwrap_or(f64::NAN)
+    }
+
+    /// The terminal line: iteration, throughput, reward, tracking, lag, time split.
+    pub fn progress_line(&self) -> String {
+        format!(
+            "it {:>5} | {:>9.0} steps | {:>6.0} steps/s | reward {:>7.3} | tracking {:.3} (episodes {:.3}) | lag {:.2} | collect {:.2}s learn {:.2}s | kl {:.4} lr {:.1e}",
+            self.value("iteration"),
+            self.value("env_steps"),
+            self.value("charts/env_steps_per_s"),
+            self.value("mean_reward"),
+            self.value("tracking_lin_vel"),
+            self.value("episode/tracking_lin_vel"),
+            self.value("policy_lag"),
+            self.value("collect_s"),
+            self.value("learn_s"),
+            self.value("losses/approx_kl"),
+            self.value("charts/learning_rate"),
+        )
+    }
+
+    /// The JSON line (non-finite values are written as `null`).
+    pub fn to_json_line(&self) -> String {
+        let object: serde_json::Map<String, serde_json::Value> = self
+            .values
+            .iter()
+            .map(|(name, &value)| {
+                let json = serde_json::Number::from_f64(value)
+                    .map_or(serde_json::Value::Null, serde_json::Value::Number);
+                (name.clone(), json)
+            })
+            .collect();
+        serde_json::Value::Object(object).to_string()
+    }
+}
+
+/// Appends records to `metrics.jsonl`, flushing each line so a crash loses nothing.
+pub struct MetricsLog {
+    file: std::fs::File,
+}
+
+impl MetricsLog {
+    /// Opens (appending) the log at `path`.
+    ///
+    /// # Errors
+    /// When the file cannot be opened.
+    pub fn open(path: &Path) -> std::io::Result<Self> {
+        let file = std::fs::OpenOptions::new().create(true).append(true).open(path)?;
+        Ok(Self { file })
+    }
+
+    /// Appends one record.
+    ///
+    /// # Errors
+    /// When the write fails.
+    pub fn append(&mut self, record: &IterationRecord) -> std::io::Result<()> {
+        writeln!(self.file, "{}", record.to_json_line())?;
+        self.file.flush()
+    }
+}

@@ -1,0 +1,1097 @@
+//! PPO with the PPL-Net estimator loss: the trainer the training loop drives.
+//!
+//! [`PplTrainer::update`] is one learning iteration in named steps, as rsl_rl's `PPO.update`:
+//! 1. [`PplTrainer::evaluate_values`] — V(s_t) of every transition and V(s_T) per env with the
+//!    current critic (the workers do not run the critic);
+//! 2. [`PplTrainer::compute_returns`] — GAE with time-out bootstrapping, advantages
+//!    normalised over the batch;
+//! 3. epochs × minibatches of the composite loss ([`crate::losses`]): adaptive-KL learning
+//!    rate, gradient-norm clipping, Adam;
+//! 4. statistics ([`UpdateStats`]) and the normaliser update.
+//!
+//! Threading: each minibatch is cut into chunks that a private rayon pool of `threads`
+//! threads runs with single-threaded GEMMs, each thread into its own gradient buffer, summed
+//! at the end. Chunks outnumber threads, so a core slowed by a neighbour (the local worker)
+//! takes fewer chunks instead of stalling the other.
+
+use crate::buffer::{BatchError, RolloutBatch};
+use crate::gae::{compute_gae, normalize_in_place};
+use crate::losses::{
+    critic_values, loss_and_gradient, LossSettings, LossTerms, LossWorkspace, MinibatchInputs,
+};
+use crate::optim::{clip_gradient_norm, Adam, AdamState};
+use common::config::{NetworkConfig, PpoConfig};
+use common::layout::{
+    COMMAND_DIM, HISTORY_DIM, NUM_JOINTS, PRIVILEGED_DIM, PROPRIO_DIM, SCAN_HALF_DIM,
+};
+use common::nn::{PolicyNetworks, PplNetworks, ProprioNormalizer, WeightsError};
+use rand::seq::SliceRandom;
+use rand::SeedableRng;
+use rand_chacha::ChaCha8Rng;
+use rayon::prelude::*;
+use std::sync::Mutex;
+use std::time::Instant;
+
+/// How the update uses the CPU.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct ComputeOptions {
+    /// Threads of the trainer's pool. Default 2 (the two cores of the target machine).
+    pub threads: usize,
+    /// Chunks each minibatch is cut into, per thread. Default 2.
+    pub chunks_per_thread: usize,
+}
+
+impl Default for ComputeOptions {
+    fn default() -> Self {
+        Self {
+            threads: 2,
+            chunks_per_thread: 2,
+        }
+    }
+}
+
+/// Errors of the trainer.
+#[derive(Debug, thiserror::Error)]
+pub enum TrainerError {
+    /// The rollout is malformed.
+    #[error(transparent)]
+    Batch(#[from] BatchError),
+    /// A checkpoint could not be read or written.
+    #[error(transparent)]
+    Weights(#[from] WeightsError),
+    /// A checkpoint's metadata is missing or invalid.
+    #[error("checkpoint metadata `{key}`: {message}")]
+    Checkpoint {
+        /// The key.
+        key: &'static str,
+        /// What is wrong.
+        message: String,
+    },
+    /// The thread pool could not be built.
+    #[error("cannot start the trainer's thread pool: {0}")]
+    ThreadPool(String),
+}
+
+/// What one update did: every metric PPO users look at (CleanRL names in [`UpdateStats::metrics`]).
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct UpdateStats {
+    /// Iteration number after this update.
+    pub iteration: u64,
+    /// Transitions in the batch.
+    pub samples: usize,
+    /// Mean clipped surrogate loss over minibatches.
+    pub policy_loss: f64,
+    /// Mean value loss.
+    pub value_loss: f64,
+    /// Mean policy entropy.
+    pub entropy: f64,
+    /// Mean KL(π_old ‖ π) over minibatches (measured before each step).
+    pub approx_kl: f64,
+    /// Fraction of samples whose ratio left [1 − ε, 1 + ε].
+    pub clip_fraction: f64,
+    /// 1 − Var(R − V) / Var(R) of the values before the update.
+    pub explained_variance: f64,
+    /// Learning rate after the update.
+    pub learning_rate: f64,
+    /// L_c, collision BCE.
+    pub collision_bce: f64,
+    /// L_v, velocity MSE.
+    pub velocity_mse: f64,
+    /// L_z, latent MSE.
+    pub latent_mse: f64,
+    /// L_o, reconstruction MSE.
+    pub reconstruction_mse: f64,
+    /// Mean total loss.
+    pub total_loss: f64,
+    /// Mean gradient norm before clipping.
+    pub grad_norm: f64,
+    /// Mean ‖z_l‖ (collapse watch, SPEC §4).
+    pub latent_norm: f64,
+    /// Mean ‖ẑ‖ / ‖z_l‖ (paper: 0.998).
+    pub latent_norm_ratio: f64,
+    /// Mean cos(ẑ, z_l) (paper: 0.998).
+    pub latent_cosine: f64,
+    /// Mean return target.
+    pub mean_return: f64,
+    /// Mean V(s_t) before the update.
+    pub mean_value: f64,
+    /// Mean action σ after the update.
+    pub action_std: f64,
+    /// Wall time of the update, s.
+    pub update_s: f64,
+}
+
+impl UpdateStats {
+    /// The stats as namespaced metrics (`losses/…`, `charts/…`), CleanRL's names.
+    pub fn metrics(&self) -> Vec<(&'static str, f64)> {
+        vec![
+            ("losses/policy_loss", self.policy_loss),
+            ("losses/value_loss", self.value_loss),
+            ("losses/entropy", self.entropy),
+            ("losses/approx_kl", self.approx_kl),
+            ("losses/clipfrac", self.clip_fraction),
+            ("losses/explained_variance", self.explained_variance),
+            ("losses/total_loss", self.total_loss),
+            ("losses/grad_norm", self.grad_norm),
+            ("estimator/collision_bce", self.collision_bce),
+            ("estimator/velocity_mse", self.velocity_mse),
+            ("estimator/latent_mse", self.latent_mse),
+            ("estimator/reconstruction_mse", self.reconstruction_mse),
+            ("estimator/latent_norm", self.latent_norm),
+            ("estimator/latent_norm_ratio", self.latent_norm_ratio),
+            ("estimator/latent_cosine", self.latent_cosine),
+            ("charts/learning_rate", self.learning_rate),
+            ("charts/mean_return", self.mean_return),
+            ("charts/mean_value", self.mean_value),
+            ("charts/action_std", self.action_std),
+            ("perf/update_s", self.update_s),
+        ]
+    }
+}
+
+/// The learning-rate rule of rsl_rl's adaptive schedule: ÷1.5 when KL > 2·target, ×1.5 when
+/// 0 < KL < target/2, clamped to the bounds; unchanged when the target is 0.
+pub fn adapt_learning_rate(learning_rate: f64, kl: f64, config: &PpoConfig) -> f64 {
+    let target = f64::from(config.desired_kl);
+    if target <= 0.0 {
+        return learning_rate;
+    }
+    let next = if kl > 2.0 * target {
+        learning_rate / 1.5
+    } else if kl > 0.0 && kl < 0.5 * target {
+        learning_rate * 1.5
+    } else {
+        learning_rate
+    };
+    next.clamp(
+        f64::from(config.min_learning_rate),
+        f64::from(config.max_learning_rate),
+    )
+}
+
+/// Buffers of one pool thread: gathered inputs and the loss workspace.
+struct ChunkWorker {
+    gathered: Vec<Vec<f32>>,
+    workspace: LossWorkspace<f32>,
+}
+
+/// What one chunk of a minibatch produced. Kept per chunk, not per thread, and summed in
+/// chunk order, so the update does not depend on which thread ran which chunk.
+struct ChunkOutput {
+    gradient: Vec<f32>,
+    terms: LossTerms,
+}
+
+/// Field order in [`ChunkWorker::gathered`].
+const GATHERED_WIDTHS: [usize; 14] = [
+    HISTORY_DIM,
+    PROPRIO_DIM,
+    COMMAND_DIM,
+    PRIVILEGED_DIM,
+    SCAN_HALF_DIM,
+    SCAN_HALF_DIM,
+    NUM_JOINTS,
+    1,
+    NUM_JOINTS,
+    NUM_JOINTS,
+    1,
+    1,
+    1,
+    PROPRIO_DIM,
+];
+
+/// Per-transition arrays the update derives from the batch.
+struct Derived<'a> {
+    advantages: &'a [f32],
+    returns: &'a [f32],
+    values: &'a [f32],
+}
+
+impl ChunkWorker {
+    fn gather(
+        &mut self,
+        batch: &RolloutBatch,
+        derived: &Derived<'_>,
+        indices: &[usize],
+        normalizer: Option<&ProprioNormalizer>,
+    ) {
+        let sources: [&[f32]; 14] = [
+            &batch.history,
+            &batch.proprio,
+            &batch.command,
+            &batch.privileged,
+            &batch.ground_scan,
+            &batch.space_scan,
+            &batch.actions,
+            &batch.action_log_probs,
+            &batch.action_means,
+            &batch.action_stds,
+            derived.advantages,
+            derived.returns,
+            derived.values,
+            &batch.next_proprio,
+        ];
+        for ((buffer, source), &width) in
+            self.gathered.iter_mut().zip(sources).zip(&GATHERED_WIDTHS)
+        {
+            buffer.resize(indices.len() * width, 0.0);
+            for (row, &index) in buffer.chunks_exact_mut(width).zip(indices) {
+                row.copy_from_slice(&source[index * width..][..width]);
+            }
+        }
+        if let Some(normalizer) = normalizer {
+            normalizer.normalize(&mut self.gathered[0]);
+            normalizer.normalize(&mut self.gathered[1]);
+        }
+    }
+}
+
+/// The gathered buffers as loss inputs.
+fn gathered_inputs(g: &[Vec<f32>], len: usize) -> MinibatchInputs<'_, f32> {
+    MinibatchInputs {
+        len,
+        history: &g[0],
+        proprio: &g[1],
+        command: &g[2],
+        privileged: &g[3],
+        ground_scan: &g[4],
+        space_scan: &g[5],
+        actions: &g[6],
+        old_log_probs: &g[7],
+        old_action_means: &g[8],
+        old_action_stds: &g[9],
+        advantages: &g[10],
+        returns: &g[11],
+        old_values: &g[12],
+        next_proprio: &g[13],
+    }
+}
+
+/// PPO + PPL-Net trainer: networks, Adam state, learning rate, iteration, normaliser, RNG.
+pub struct PplTrainer {
+    config: PpoConfig,
+    networks: PplNetworks<f32>,
+    adam: Adam,
+    adam_state: AdamState,
+    learning_rate: f64,
+    iteration: u64,
+    rng: ChaCha8Rng,
+    normalizer: Option<ProprioNormalizer>,
+    compute: ComputeOptions,
+    pool: rayon::ThreadPool,
+    workers: Vec<Mutex<ChunkWorker>>,
+    chunk_outputs: Vec<Mutex<ChunkOutput>>,
+    gradient: Vec<f32>,
+}
+
+impl std::fmt::Debug for PplTrainer {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("PplTrainer")
+            .field("iteration", &self.iteration)
+            .field("learning_rate", &self.learning_rate)
+            .field("parameters", &self.networks.parameters().len())
+            .finish_non_exhaustive()
+    }
+}
+
+impl PplTrainer {
+    /// Fresh networks (PyTorch init, seeded), zero Adam state, default compute options.
+    ///
+    /// # Errors
+    /// [`TrainerError::ThreadPool`] if the pool cannot start.
+    pub fn new(
+        network: &NetworkConfig,
+        config: &PpoConfig,
+        seed: u64,
+    ) -> Result<Self, TrainerError> {
+        Self::with_compute(network, config, seed, ComputeOptions::default())
+    }
+
+    /// As [`PplTrainer::new`] with explicit compute options.
+    ///
+    /// # Errors
+    /// [`TrainerError::ThreadPool`] if the pool cannot start.
+    pub fn with_compute(
+        network: &NetworkConfig,
+        config: &PpoConfig,
+        seed: u64,
+        compute: ComputeOptions,
+    ) -> Result<Self, TrainerError> {
+        let mut rng = ChaCha8Rng::seed_from_u64(seed);
+        let networks = PplNetworks::new(network, f64::from(config.initial_action_std), &mut rng);
+        let normalizer = config
+            .observation_normalizer
+            .then(ProprioNormalizer::default);
+        Self::from_parts(
+            config,
+            networks,
+            AdamState::new(0),
+            f64::from(config.learning_rate),
+            0,
+            rng,
+            normalizer,
+            compute,
+        )
+    }
+
+    /// The parts a checkpoint stores.
+    pub(crate) fn state_parts(
+        &self,
+    ) -> (
+        &PplNetworks<f32>,
+        &AdamState,
+        f64,
+        u64,
+        &ChaCha8Rng,
+        Option<&ProprioNormalizer>,
+    ) {
+        (
+            &self.networks,
+            &self.adam_state,
+            self.learning_rate,
+            self.iteration,
+            &self.rng,
+            self.normalizer.as_ref(),
+        )
+    }
+
+    /// A trainer from stored parts (a checkpoint).
+    #[allow(clippy::too_many_arguments)]
+    pub(crate) fn from_parts(
+        config: &PpoConfig,
+        networks: PplNetworks<f32>,
+        adam_state: AdamState,
+        learning_rate: f64,
+        iteration: u64,
+        rng: ChaCha8Rng,
+        normalizer: Option<ProprioNormalizer>,
+        compute: ComputeOptions,
+    ) -> Result<Self, TrainerError> {
+        let threads = compute.threads.max(1);
+        let pool = rayon::ThreadPoolBuilder::new()
+            .num_threads(threads)
+            .thread_name(|i| format!("ppo-{i}"))
+            .build()
+            .map_err(|e| TrainerError::ThreadPool(e.to_string()))?;
+        let count = networks.parameters().len();
+        let adam_state = if adam_state.first_moment.len() == count {
+            adam_state
+        } else {
+            AdamState::new(count)
+        };
+        let workers = (0..threads)
+            .map(|_| {
+                Mutex::new(ChunkWorker {
+                    gathered: vec![Vec::new(); GATHERED_WIDTHS.len()],
+                    workspace: LossWorkspace::new(networks.layout(), 1),
+                })
+            })
+            .collect();
+        let chunk_outputs = (0..threads * compute.chunks_per_thread.max(1))
+            .map(|_| {
+                Mutex::new(ChunkOutput {
+                    gradient: vec![0.0; count],
+                    terms: LossTerms::default(),
+                })
+            })
+            .collect();
+        Ok(Self {
+            config: config.clone(),
+            networks,
+            adam: Adam::default(),
+            adam_state,
+            learning_rate,
+            iteration,
+            rng,
+            normalizer,
+            compute: ComputeOptions { threads, ..compute },
+            pool,
+            workers,
+            chunk_outputs,
+            gradient: vec![0.0; count],
+        })
+    }
+
+    /// The PPO settings.
+    pub fn config(&self) -> &PpoConfig {
+        &self.config
+    }
+
+    /// All networks (flat parameters inside).
+    pub fn networks(&self) -> &PplNetworks<f32> {
+        &self.networks
+    }
+
+    /// Current learning rate.
+    pub fn learning_rate(&self) -> f64 {
+        self.learning_rate
+    }
+
+    /// Updates done.
+    pub fn iteration(&self) -> u64 {
+        self.iteration
+    }
+
+    /// The observation normaliser, if enabled.
+    pub fn normalizer(&self) -> Option<&ProprioNormalizer> {
+        self.normalizer.as_ref()
+    }
+
+    /// The acting networks for workers and deploy.
+    pub fn to_policy_networks(&self) -> PolicyNetworks {
+        self.networks.to_policy_networks(self.normalizer.clone())
+    }
+
+    /// The weights message: safetensors bytes of the acting networks.
+    ///
+    /// # Errors
+    /// Never for a consistent layout.
+    pub fn policy_safetensors(&self) -> Result<Vec<u8>, WeightsError> {
+        self.to_policy_networks().to_safetensors()
+    }
+
+    /// Runs `task(worker, chunk)` for every chunk on the pool, each on a free worker.
+    fn run_chunks<F>(&self, chunks: usize, task: F)
+    where
+        F: Fn(&mut ChunkWorker, usize) + Sync,
+    {
+        let workers = &self.workers;
+        self.pool.install(|| {
+            (0..chunks).into_par_iter().for_each(|chunk| {
+                // A pool thread runs one task at a time and there are as many workers as
+                // threads, so a free one exists; fall back to waiting only if not.
+                let mut guard = workers
+                    .iter()
+                    .find_map(|w| w.try_lock().ok())
+                    .unwrap_or_else(|| lock(&workers[chunk % workers.len()]));
+                task(&mut guard, chunk);
+            });
+        });
+    }
+
+    /// Step 1: V(s_t) for every transition and V(s_T) for every env, with the current critic.
+    pub fn evaluate_values(&self, batch: &RolloutBatch) -> (Vec<f32>, Vec<f32>) {
+        let mut values = vec![0.0; batch.len()];
+        let mut bootstrap = vec![0.0; batch.num_envs];
+        let piece = 2048;
+        let networks = &self.networks;
+        let normalizer = self.normalizer.as_ref();
+        for (out, len, proprio, privileged, ground, space, command) in [
+            (
+                &mut values,
+                batch.len(),
+                &batch.proprio,
+                &batch.privileged,
+                &batch.ground_scan,
+                &batch.space_scan,
+                &batch.command,
+            ),
+            (
+                &mut bootstrap,
+                batch.num_envs,
+                &batch.bootstrap.proprio,
+                &batch.bootstrap.privileged,
+                &batch.bootstrap.ground_scan,
+                &batch.bootstrap.space_scan,
+                &batch.bootstrap.command,
+            ),
+        ] {
+            let pieces = len.div_ceil(piece);
+            let results: Vec<Mutex<Vec<f32>>> =
+                (0..pieces).map(|_| Mutex::new(Vec::new())).collect();
+            self.run_chunks(pieces, |worker, p| {
+                let start = p * piece;
+                let n = piece.min(len - start);
+                let mut normalized;
+                let proprio_rows = &proprio[start * PROPRIO_DIM..][..n * PROPRIO_DIM];
+                let proprio_input: &[f32] = match normalizer {
+                    Some(normalizer) => {
+                        normalized = proprio_rows.to_vec();
+                        normalizer.normalize(&mut normalized);
+                        &normalized
+                    }
+                    None => proprio_rows,
+                };
+                let mut piece_values = vec![0.0; n];
+                critic_values(
+                    networks,
+                    n,
+                    proprio_input,
+                    &privileged[start * PRIVILEGED_DIM..][..n * PRIVILEGED_DIM],
+                    &ground[start * SCAN_HALF_DIM..][..n * SCAN_HALF_DIM],
+                    &space[start * SCAN_HALF_DIM..][..n * SCAN_HALF_DIM],
+                    &command[start * COMMAND_DIM..][..n * COMMAND_DIM],
+                    &mut worker.workspace,
+                    &mut piece_values,
+                );
+                if let Ok(mut slot) = results[p].lock() {
+                    *slot = piece_values;
+                }
+            });
+            for (p, result) in results.into_iter().enumerate() {
+                let piece_values = result
+                    .into_inner()
+                    .unwrap_or_else(|poisoned| poisoned.into_inner());
+                out[p * piece..][..piece_values.len()].copy_from_slice(&piece_values);
+            }
+        }
+        (values, bootstrap)
+    }
+
+    /// Step 2: GAE advantages and returns (advantages normalised over the batch when the
+    /// config says so; returns use the raw advantages).
+    pub fn compute_returns(
+        &self,
+        batch: &RolloutBatch,
+        values: &[f32],
+        bootstrap_values: &[f32],
+    ) -> (Vec<f32>, Vec<f32>) {
+        let mut advantages = vec![0.0; batch.len()];
+        let mut returns = vec![0.0; batch.len()];
+        compute_gae(
+            batch.shape(),
+            &batch.rewards,
+            values,
+            bootstrap_values,
+            &batch.dones,
+            &batch.timeouts,
+            self.config.gamma,
+            self.config.lambda,
+            &mut advantages,
+            &mut returns,
+        );
+        if self.config.normalize_advantages {
+            normalize_in_place(&mut advantages);
+        }
+        (advantages, returns)
+    }
+
+    /// One learning iteration on `batch` (steps 1–4 of the module docs).
+    ///
+    /// # Errors
+    /// [`TrainerError::Batch`] for a malformed batch (nothing is changed then).
+    pub fn update(&mut self, batch: &RolloutBatch) -> Result<UpdateStats, TrainerError> {
+        let started = Instant::now();
+        batch.validate()?;
+        let minibatches = self.config.minibatches;
+        let minibatch_size = batch.len() / minibatches;
+        if minibatch_size == 0 {
+            return Err(BatchError::TooSmall {
+                samples: batch.len(),
+                minibatches,
+            }
+            .into());
+        }
+
+        let (values, bootstrap_values) = self.evaluate_values(batch);
+        let (advantages, returns) = self.compute_returns(batch, &values, &bootstrap_values);
+        let derived = Derived {
+            advantages: &advantages,
+            returns: &returns,
+            values: &values,
+        };
+        let settings = LossSettings::from_config(&self.config);
+        let chunks =
+            (self.compute.threads * self.compute.chunks_per_thread).clamp(1, minibatch_size);
+        let chunk_size = minibatch_size.div_ceil(chunks);
+
+        let mut sums = LossTerms::default();
+        let (mut kl_sum, mut grad_norm_sum, mut steps) = (0.0, 0.0, 0usize);
+        let mut order: Vec<usize> = (0..batch.len()).collect();
+        for _epoch in 0..self.config.epochs {
+            order.shuffle(&mut self.rng);
+            for minibatch in order.chunks_exact(minibatch_size).take(minibatches) {
+                let terms =
+                    self.minibatch_gradient(batch, &derived, minibatch, chunk_size, &settings);
+                // Adaptive KL schedule on this minibatch's KL, before the step (rsl_rl).
+                let kl = terms.kl_sum / minibatch_size as f64;
+                self.learning_rate = adapt_learning_rate(self.learning_rate, kl, &self.config);
+                let grad_norm = clip_gradient_norm(&mut self.gradient, self.config.max_grad_norm);
+                self.adam.step(
+                    self.learning_rate,
+                    self.networks.parameters_mut(),
+                    &self.gradient,
+                    &mut self.adam_state,
+                );
+                sums += terms;
+                kl_sum += kl;
+                grad_norm_sum += f64::from(grad_norm);
+                steps += 1;
+            }
+        }
+
+        if let Some(normalizer) = &mut self.normalizer {
+            normalizer.update(&batch.proprio);
+        }
+        self.iteration += 1;
+        let per_step = 1.0 / steps as f64;
+        let log_std = self.networks.log_std();
+        Ok(UpdateStats {
+            iteration: self.iteration,
+            samples: batch.len(),
+            policy_loss: sums.surrogate * per_step,
+            value_loss: sums.value * per_step,
+            entropy: sums.entropy * per_step,
+            approx_kl: kl_sum * per_step,
+            clip_fraction: sums.clipped_count / sums.samples.max(1.0),
+            explained_variance: explained_variance(&values, &returns),
+            learning_rate: self.learning_rate,
+            collision_bce: sums.collision_bce * per_step,
+            velocity_mse: sums.velocity_mse * per_step,
+            latent_mse: sums.latent_mse * per_step,
+            reconstruction_mse: sums.reconstruction_mse * per_step,
+            total_loss: sums.total * per_step,
+            grad_norm: grad_norm_sum * per_step,
+            latent_norm: sums.latent_norm_sum / sums.samples.max(1.0),
+            latent_norm_ratio: sums.latent_norm_ratio_sum / sums.samples.max(1.0),
+            latent_cosine: sums.latent_cosine_sum / sums.samples.max(1.0),
+            mean_return: mean(&returns),
+            mean_value: mean(&values),
+            action_std: log_std.iter().map(|s| f64::from(s.exp())).sum::<f64>()
+                / log_std.len() as f64,
+            update_s: started.elapsed().as_secs_f64(),
+        })
+    }
+
+    /// Gradient of one minibatch into `self.gradient`; returns its loss terms.
+    fn minibatch_gradient(
+        &mut self,
+        batch: &RolloutBatch,
+        derived: &Derived<'_>,
+        indices: &[usize],
+        chunk_size: usize,
+        settings: &LossSettings,
+    ) -> LossTerms {
+        let networks = &self.networks;
+        let normalizer = self.normalizer.as_ref();
+        let minibatch_size = indices.len();
+        let chunks = indices
+            .len()
+            .div_ceil(chunk_size)
+            .min(self.chunk_outputs.len());
+        let chunk_size = indices.len().div_ceil(chunks);
+        let outputs = &self.chunk_outputs;
+        self.run_chunks(chunks, |worker, chunk| {
+            let rows = &indices[chunk * chunk_size..((chunk + 1) * chunk_size).min(indices.len())];
+            worker.gather(batch, derived, rows, normalizer);
+            let ChunkWorker {
+                gathered,
+                workspace,
+            } = &mut *worker;
+            let inputs = gathered_inputs(gathered, rows.len());
+            let mut output = lock(&outputs[chunk]);
+            let ChunkOutput { gradient, terms } = &mut *output;
+            gradient.fill(0.0);
+            *terms = loss_and_gradient(
+                networks,
+                &inputs,
+                settings,
+                minibatch_size,
+                workspace,
+                gradient,
+            );
+        });
+        // Sum in chunk order (deterministic), in parallel over parameter ranges.
+        let outputs: Vec<_> = self.chunk_outputs[..chunks].iter().map(lock).collect();
+        let mut terms = LossTerms::default();
+        for output in &outputs {
+            terms += output.terms;
+        }
+        let span = 1 << 16;
+        self.pool.install(|| {
+            self.gradient
+                .par_chunks_mut(span)
+                .enumerate()
+                .for_each(|(block, total)| {
+                    let range = block * span..block * span + total.len();
+                    total.copy_from_slice(&outputs[0].gradient[range.clone()]);
+                    for output in &outputs[1..] {
+                        for (t, &g) in total.iter_mut().zip(&output.gradient[range.clone()]) {
+                            *t += g;
+                        }
+                    }
+                });
+        });
+        terms
+    }
+}
+
+/// Locks a mutex, taking the data even if a panicking thread poisoned it.
+fn lock<T>(mutex: &Mutex<T>) -> std::sync::MutexGuard<'_, T> {
+    mutex
+        .lock()
+        .unwrap_or_else(|poisoned| poisoned.into_inner())
+}
+
+fn mean(values: &[f32]) -> f64 {
+    values.iter().map(|&v| f64::from(v)).sum::<f64>() / values.len().max(1) as f64
+}
+
+/// 1 − Var(R − V) / Var(R) (NaN-free: 0 when Var(R) = 0).
+pub fn explained_variance(values: &[f32], returns: &[f32]) -> f64 {
+    let variance = |xs: &mut dyn Iterator<Item = f64>| {
+        let xs: Vec<f64> = xs.collect();
+        let m = xs.iter().sum::<f64>() / xs.len().max(1) as f64;
+        xs.iter().map(|x| (x - m).powi(2)).sum::<f64>() / xs.len().max(1) as f64
+    };
+    let var_returns = variance(&mut returns.iter().map(|&r| f64::from(r)));
+    if var_returns == 0.0 {
+        return 0.0;
+    }
+    let var_residual = variance(&mut returns.iter().zip(values).map(|(&r, &v)| f64::from(r - v)));
+    1.0 - var_residual / var_returns
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use common::layout::{HISTORY_LEN, PRIVILEGED_BASE_LIN_VEL};
+    use common::nn::{sample_gaussian_actions, PolicyWorkspace, TensorFile};
+    use rand::Rng;
+
+    /// A point mass on a plane whose velocity is set by the first two action dimensions,
+    /// v = clip(a, ±1) m/s, p ← p + v·dt, dt = 0.1 s; reward −0.1·‖p‖² per step; episodes of
+    /// 50 steps end by time-out, or by termination (reward −1) when ‖p‖ > 3 m. The other ten
+    /// action dimensions do nothing. o_p holds p and v; the privileged velocity is v.
+    struct PointMass {
+        position: Vec<[f32; 2]>,
+        velocity: Vec<[f32; 2]>,
+        steps: Vec<usize>,
+        history: Vec<f32>,
+    }
+
+    const EPISODE_STEPS: usize = 50;
+    const DT: f32 = 0.1;
+
+    impl PointMass {
+        fn new(num_envs: usize, rng: &mut ChaCha8Rng) -> Self {
+            let mut env = Self {
+                position: vec![[0.0; 2]; num_envs],
+                velocity: vec![[0.0; 2]; num_envs],
+                steps: vec![0; num_envs],
+                history: vec![0.0; num_envs * HISTORY_DIM],
+            };
+            for i in 0..num_envs {
+                env.reset(i, rng);
+                env.steps[i] = rng.random_range(0..EPISODE_STEPS);
+            }
+            env
+        }
+
+        fn reset(&mut self, i: usize, rng: &mut ChaCha8Rng) {
+            self.position[i] = [rng.random_range(-1.0..1.0), rng.random_range(-1.0..1.0)];
+            self.velocity[i] = [0.0; 2];
+            self.steps[i] = 0;
+            let frame = self.frame(i);
+            for k in 0..HISTORY_LEN {
+                self.history[i * HISTORY_DIM + k * PROPRIO_DIM..][..PROPRIO_DIM]
+                    .copy_from_slice(&frame);
+            }
+        }
+
+        fn frame(&self, i: usize) -> [f32; PROPRIO_DIM] {
+            let mut frame = [0.0; PROPRIO_DIM];
+            frame[..2].copy_from_slice(&self.position[i]);
+            frame[2..4].copy_from_slice(&self.velocity[i]);
+            frame
+        }
+
+        fn push_frame(&mut self, i: usize) {
+            let frame = self.frame(i);
+            let history = &mut self.history[i * HISTORY_DIM..][..HISTORY_DIM];
+            history.copy_within(PROPRIO_DIM.., 0);
+            history[HISTORY_DIM - PROPRIO_DIM..].copy_from_slice(&frame);
+        }
+
+        fn write_critic_observation(
+            &self,
+            i: usize,
+            proprio: &mut [f32],
+            privileged: &mut [f32],
+            scans: [&mut [f32]; 2],
+        ) {
+            proprio.copy_from_slice(&self.frame(i));
+            privileged.fill(0.0);
+            privileged[PRIVILEGED_BASE_LIN_VEL.start] = self.velocity[i][0];
+            privileged[PRIVILEGED_BASE_LIN_VEL.start + 1] = self.velocity[i][1];
+            for scan in scans {
+                scan.fill(1.0);
+            }
+        }
+
+        /// Applies one action; returns (reward, terminated, timed out).
+        #[allow(clippy::needless_range_loop)]
+        fn step(&mut self, i: usize, action: &[f32]) -> (f32, bool, bool) {
+            for axis in 0..2 {
+                self.velocity[i][axis] = action[axis].clamp(-1.0, 1.0);
+                self.position[i][axis] += self.velocity[i][axis] * DT;
+            }
+            self.steps[i] += 1;
+            let [x, y] = self.position[i];
+            let distance_sq = x * x + y * y;
+            if distance_sq > 9.0 {
+                return (-1.0, true, false);
+            }
+            (-0.1 * distance_sq, false, self.steps[i] >= EPISODE_STEPS)
+        }
+    }
+
+    fn collect(
+        env: &mut PointMass,
+        policy: &PolicyNetworks,
+        num_steps: usize,
+        rng: &mut ChaCha8Rng,
+    ) -> RolloutBatch {
+        let n = env.position.len();
+        let mut batch = RolloutBatch::zeros(n, num_steps);
+        let mut workspace = PolicyWorkspace::new(policy, n);
+        let command = vec![0.0; n * COMMAND_DIM];
+        for step in 0..num_steps {
+            let base = step * n;
+            let mut proprio = vec![0.0; n * PROPRIO_DIM];
+            for i in 0..n {
+                let row = base + i;
+                batch.history[row * HISTORY_DIM..][..HISTORY_DIM]
+                    .copy_from_slice(&env.history[i * HISTORY_DIM..][..HISTORY_DIM]);
+                let (ground, space) = (
+                    &mut batch.ground_scan[row * SCAN_HALF_DIM..][..SCAN_HALF_DIM],
+                    &mut batch.space_scan[row * SCAN_HALF_DIM..][..SCAN_HALF_DIM],
+                );
+                env.write_critic_observation(
+                    i,
+                    &mut batch.proprio[row * PROPRIO_DIM..][..PROPRIO_DIM],
+                    &mut batch.privileged[row * PRIVILEGED_DIM..][..PRIVILEGED_DIM],
+                    [ground, space],
+                );
+                proprio[i * PROPRIO_DIM..][..PROPRIO_DIM]
+                    .copy_from_slice(&batch.proprio[row * PROPRIO_DIM..][..PROPRIO_DIM]);
+            }
+            let history = batch.history[base * HISTORY_DIM..][..n * HISTORY_DIM].to_vec();
+            let output = policy.forward(&history, &proprio, &command, n, &mut workspace);
+            let means = output.action_mean.to_vec();
+            let mut actions = vec![0.0; n * NUM_JOINTS];
+            let mut log_probs = vec![0.0; n];
+            sample_gaussian_actions(&means, policy.log_std(), rng, &mut actions, &mut log_probs);
+            let stds: Vec<f32> = policy.log_std().iter().map(|s| s.exp()).collect();
+            for i in 0..n {
+                let row = base + i;
+                let action = &actions[i * NUM_JOINTS..][..NUM_JOINTS];
+                batch.actions[row * NUM_JOINTS..][..NUM_JOINTS].copy_from_slice(action);
+                batch.action_means[row * NUM_JOINTS..][..NUM_JOINTS]
+                    .copy_from_slice(&means[i * NUM_JOINTS..][..NUM_JOINTS]);
+                batch.action_stds[row * NUM_JOINTS..][..NUM_JOINTS].copy_from_slice(&stds);
+                batch.action_log_probs[row] = log_probs[i];
+                let (reward, terminated, timed_out) = env.step(i, action);
+                batch.rewards[row] = reward;
+                batch.dones[row] = terminated || timed_out;
+                batch.timeouts[row] = timed_out;
+                batch.next_proprio[row * PROPRIO_DIM..][..PROPRIO_DIM]
+                    .copy_from_slice(&env.frame(i));
+                if terminated || timed_out {
+                    env.reset(i, rng);
+                } else {
+                    env.push_frame(i);
+                }
+            }
+        }
+        for i in 0..n {
+            let b = &mut batch.bootstrap;
+            env.write_critic_observation(
+                i,
+                &mut b.proprio[i * PROPRIO_DIM..][..PROPRIO_DIM],
+                &mut b.privileged[i * PRIVILEGED_DIM..][..PRIVILEGED_DIM],
+                [
+                    &mut b.ground_scan[i * SCAN_HALF_DIM..][..SCAN_HALF_DIM],
+                    &mut b.space_scan[i * SCAN_HALF_DIM..][..SCAN_HALF_DIM],
+                ],
+            );
+        }
+        batch
+    }
+
+    /// Mean return of the deterministic policy (μ) over fixed starts, whole episodes.
+    fn evaluate(policy: &PolicyNetworks) -> f64 {
+        let mut rng = ChaCha8Rng::seed_from_u64(999);
+        let n = 32;
+        let mut env = PointMass::new(n, &mut rng);
+        for i in 0..n {
+            env.reset(i, &mut rng);
+        }
+        let mut workspace = PolicyWorkspace::new(policy, 1);
+        let mut total = 0.0;
+        for i in 0..n {
+            for _ in 0..EPISODE_STEPS {
+                let frame = env.frame(i);
+                let (action, _) = policy.act_deterministic(
+                    &env.history[i * HISTORY_DIM..][..HISTORY_DIM],
+                    &frame,
+                    &[0.0; 3],
+                    &mut workspace,
+                );
+                let (reward, terminated, _) = env.step(i, &action);
+                total += f64::from(reward);
+                if terminated {
+                    break;
+                }
+                env.push_frame(i);
+            }
+        }
+        total / n as f64
+    }
+
+    fn small_networks() -> NetworkConfig {
+        NetworkConfig {
+            proprio_encoder_hidden: vec![32],
+            proprio_decoder_hidden: vec![16],
+            ground_encoder_hidden: vec![8],
+            space_encoder_hidden: vec![8],
+            feature_encoder_hidden: vec![8],
+            actor_hidden: vec![64, 64],
+            critic_hidden: vec![64, 64],
+        }
+    }
+
+    #[test]
+    fn ppo_learns_to_drive_a_point_mass_to_the_target() {
+        let config = PpoConfig::default();
+        let mut trainer = PplTrainer::new(&small_networks(), &config, 7).expect("trainer");
+        let mut rng = ChaCha8Rng::seed_from_u64(8);
+        let mut env = PointMass::new(64, &mut rng);
+        let untrained = evaluate(&trainer.to_policy_networks());
+        let mut last = UpdateStats::default();
+        for _ in 0..40 {
+            let batch = collect(
+                &mut env,
+                &trainer.to_policy_networks(),
+                config.steps_per_env,
+                &mut rng,
+            );
+            last = trainer.update(&batch).expect("update");
+            assert!(last.total_loss.is_finite());
+        }
+        let trained = evaluate(&trainer.to_policy_networks());
+        // Standing still from these starts returns about −3.3; a policy that steers onto
+        // the target within about a second returns better than −1.0.
+        eprintln!("untrained {untrained:.3}, trained {trained:.3}, stats {last:?}");
+        assert!(
+            trained > -1.0,
+            "trained return {trained:.3} (untrained {untrained:.3})"
+        );
+        assert!(last.value_loss < 0.05, "value loss {:.3}", last.value_loss);
+        assert!(
+            last.velocity_mse < 0.05,
+            "velocity estimate MSE {:.3}",
+            last.velocity_mse
+        );
+    }
+
+    #[test]
+    fn checkpoints_resume_bit_exactly() {
+        let mut config = PpoConfig {
+            observation_normalizer: true,
+            ..PpoConfig::default()
+        };
+        config.minibatches = 2;
+        config.epochs = 2;
+        let mut trainer = PplTrainer::new(&small_networks(), &config, 3).expect("trainer");
+        let mut rng = ChaCha8Rng::seed_from_u64(4);
+        let mut env = PointMass::new(8, &mut rng);
+        let batch = collect(&mut env, &trainer.to_policy_networks(), 6, &mut rng);
+        trainer.update(&batch).expect("first update");
+        let bytes = trainer.checkpoint_bytes().expect("checkpoint");
+        let mut resumed = PplTrainer::from_checkpoint(&bytes, &config, ComputeOptions::default())
+            .expect("resume");
+        assert_eq!(resumed.iteration(), 1);
+        assert_eq!(resumed.learning_rate(), trainer.learning_rate());
+        assert_eq!(resumed.normalizer(), trainer.normalizer());
+        let batch = collect(&mut env, &trainer.to_policy_networks(), 6, &mut rng);
+        let a = trainer.update(&batch).expect("original");
+        let b = resumed.update(&batch).expect("resumed");
+        assert_eq!(
+            trainer.networks(),
+            resumed.networks(),
+            "parameters diverged after resume"
+        );
+        assert_eq!(trainer.adam_state, resumed.adam_state);
+        assert_eq!(
+            (a.policy_loss, a.value_loss, a.approx_kl),
+            (b.policy_loss, b.value_loss, b.approx_kl)
+        );
+        // (The bytes themselves may differ: safetensors writes metadata in hash-map order.)
+        let decode = |t: &PplTrainer| {
+            TensorFile::from_bytes(&t.checkpoint_bytes().expect("bytes")).expect("decode")
+        };
+        assert_eq!(decode(&trainer), decode(&resumed));
+        let mut damaged = bytes.clone();
+        damaged.truncate(bytes.len() / 2);
+        assert!(matches!(
+            PplTrainer::from_checkpoint(&damaged, &config, ComputeOptions::default()),
+            Err(TrainerError::Weights(_))
+        ));
+    }
+
+    #[test]
+    fn a_malformed_batch_changes_nothing() {
+        let config = PpoConfig::default();
+        let mut trainer = PplTrainer::new(&small_networks(), &config, 1).expect("trainer");
+        let before = trainer.networks().clone();
+        let mut batch = RolloutBatch::zeros(4, 2);
+        batch.rewards[3] = f32::INFINITY;
+        assert!(matches!(
+            trainer.update(&batch),
+            Err(TrainerError::Batch(BatchError::NonFinite("rewards")))
+        ));
+        let tiny = RolloutBatch::zeros(1, 2);
+        assert!(matches!(
+            trainer.update(&tiny),
+            Err(TrainerError::Batch(BatchError::TooSmall { .. }))
+        ));
+        assert_eq!(trainer.networks(), &before);
+        assert_eq!(trainer.iteration(), 0);
+    }
+
+    #[test]
+    fn adaptive_kl_schedule() {
+        let config = PpoConfig::default(); // target 0.01, bounds [1e-5, 1e-2]
+        assert!(
+            (adapt_learning_rate(1e-3, 0.05, &config) - 1e-3 / 1.5).abs() < 1e-12,
+            "KL > 2·target: ÷1.5"
+        );
+        assert!(
+            (adapt_learning_rate(1e-3, 0.001, &config) - 1.5e-3).abs() < 1e-12,
+            "KL < target/2: ×1.5"
+        );
+        assert_eq!(
+            adapt_learning_rate(1e-3, 0.01, &config),
+            1e-3,
+            "inside the band"
+        );
+        assert_eq!(
+            adapt_learning_rate(1e-3, 0.0, &config),
+            1e-3,
+            "zero KL leaves it"
+        );
+        let (low, high) = (
+            f64::from(config.min_learning_rate),
+            f64::from(config.max_learning_rate),
+        );
+        assert_eq!(
+            adapt_learning_rate(high, 0.0001, &config),
+            high,
+            "upper bound"
+        );
+        assert_eq!(adapt_learning_rate(low, 1.0, &config), low, "lower bound");
+        let fixed = PpoConfig {
+            desired_kl: 0.0,
+            ..PpoConfig::default()
+        };
+        assert_eq!(adapt_learning_rate(1e-3, 1.0, &fixed), 1e-3, "schedule off");
+    }
+
+    #[test]
+    fn explained_variance_of_perfect_and_useless_critics() {
+        let returns = [1.0, 2.0, 3.0];
+        assert_eq!(explained_variance(&returns, &returns), 1.0);
+        assert!(explained_variance(&[2.0; 3], &returns).abs() < 1e-12);
+    }
+}

@@ -1,0 +1,457 @@
+//! The training loop of the learner process, in the order a reader expects (rsl_rl's
+//! `learn()`): collect chunks from the workers → returns → update → stats, then publish the
+//! new weights. `--local` also starts the rollout workers on this machine.
+
+use crate::buffer::RolloutBatch;
+use crate::link::{LearnerLink, ReceivedChunk};
+use crate::run_checkpoint::RunCheckpoint;
+use crate::metrics::{batch_tracking_lin_vel, IterationInputs, IterationRecord, MetricsLog};
+use crate::ppo::{ComputeOptions, PplTrainer};
+use anyhow::{bail, Context};
+use common::config::{BusMode, RunConfig};
+use common::keys::RunKeys;
+use common::layout::{
+    COMMAND_DIM, HISTORY_DIM, NUM_JOINTS, PRIVILEGED_DIM, PROPRIO_DIM, SCAN_HALF_DIM,
+    SCAN_MAX_RANGE_M,
+};
+use common::wire::{EpisodeStatistics, MetricsMessage, TrajectoryChunk};
+use std::collections::VecDeque;
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, Stdio};
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::Arc;
+use std::time::{Duration, Instant};
+
+/// How `learner train` was asked to run.
+#[derive(Debug, Clone)]
+pub struct TrainOptions {
+    /// The resolved run configuration.
+    pub config: RunConfig,
+    /// Start the workers on this machine (Zenoh peers on loopback).
+    pub local: bool,
+    /// Stop after this many iterations (counted from the start of the run, resumes included).
+    pub max_iterations: Option<u64>,
+    /// Stop after this many minutes of this process's wall time.
+    pub max_minutes: Option<f64>,
+    /// Continue from the run's checkpoint.
+    pub resume: bool,
+}
+
+/// Episode statistics over a window of at least this many recent episodes (rsl_rl keeps 100).
+const EPISODE_WINDOW: u32 = 100;
+
+/// Trains until a limit is reached or Ctrl-C; writes metrics and checkpoints under
+/// `runs/<name>/`.
+///
+/// # Errors
+/// When the run folder, the checkpoint, the bus or a local worker cannot be set up. Bad
+/// messages from workers are counted, never fatal.
+pub fn run(options: TrainOptions) -> anyhow::Result<()> {
+    let TrainOptions { config, local, max_iterations, max_minutes, resume } = options;
+    let run_dir = Path::new(&config.run.output_dir).join(&config.run.name);
+    std::fs::create_dir_all(&run_dir)
+        .with_context(|| format!("creating the run folder {}", run_dir.display()))?;
+    let checkpoint_path = RunCheckpoint::latest_path(&run_dir);
+
+    let (mut trainer, mut progress) = if resume {
+        let checkpoint = RunCheckpoint::read(&checkpoint_path)?;
+        let trainer = PplTrainer::from_checkpoint(
+            &checkpoint.trainer_state,
+            &config.ppo,
+            ComputeOptions::default(),
+        )
+        .context("restoring the trainer from the checkpoint")?;
+        tracing::info!(iteration = checkpoint.iteration, "resuming");
+        (trainer, Progress::from_checkpoint(&checkpoint))
+    } else {
+        if checkpoint_path.exists() {
+            bail!(
+                "{} already holds a run: pass --resume to continue it, or choose another --run-name",
+                run_dir.display()
+            );
+        }
+        let trainer = PplTrainer::new(&config.network, &config.ppo, config.run.seed)?;
+        (trainer, Progress::fresh(config.run.seed))
+    };
+
+    // config.toml is what the workers read: it keeps the `[bus]` listen endpoints of the
+    // file (any free port by default), while the learner itself listens where its workers
+    // are told to connect.
+    let config_path = run_dir.join("config.toml");
+    std::fs::write(&config_path, config.to_toml_string()?)
+        .with_context(|| format!("writing {}", config_path.display()))?;
+    let mut learner_bus = config.bus.clone();
+    let local_endpoint = if local {
+        let port = free_loopback_port()?;
+        let endpoint = format!("tcp/127.0.0.1:{port}");
+        learner_bus.mode = BusMode::Peer;
+        learner_bus.listen = vec![endpoint.clone()];
+        Some(endpoint)
+    } else {
+        None
+    };
+    let session = common::bus::open_session(&learner_bus, &[])?;
+    let keys = RunKeys::new(&config.run.name);
+    let mut link = LearnerLink::new(session, keys, progress.run_id)?;
+    link.publish_weights(progress.policy_version, trainer.policy_safetensors()?)?;
+
+    let mut workers = match &local_endpoint {
+        Some(endpoint) => LocalWorkers::spawn(&config, &config_path, &run_dir, endpoint)?,
+        None => LocalWorkers::none(),
+    };
+    let stop = Arc::new(AtomicBool::new(false));
+    let flag = Arc::clone(&stop);
+    ctrlc::set_handler(move || flag.store(true, Ordering::SeqCst))?;
+
+    let mut metrics = MetricsLog::open(&run_dir.join("metrics.jsonl"))?;
+    let mut window: VecDeque<EpisodeStatistics> = VecDeque::new();
+    let started = Instant::now();
+    let wall_offset_s = progress.wall_s;
+    let batch_env_steps = config.ppo.batch_env_steps;
+    println!(
+        "training run `{}` ({}), {} env steps per update, outputs in {}",
+        config.run.name,
+        if local { "local" } else { "cluster" },
+        batch_env_steps,
+        run_dir.display()
+    );
+    let stop_reason = loop {
+        if stop.load(Ordering::SeqCst) {
+            break "interrupted";
+        }
+        if max_iterations.is_some_and(|max| progress.iteration >= max) {
+            break "iteration limit reached";
+        }
+        if max_minutes.is_some_and(|max| started.elapsed().as_secs_f64() >= max * 60.0) {
+            break "time limit reached";
+        }
+
+        // 1. Collect: whole chunks from any workers, within the policy-lag bound.
+        let collect_started = Instant::now();
+        let oldest = progress.policy_version.saturating_sub(config.bus.max_policy_lag);
+        let mut chunks: Vec<ReceivedChunk> = Vec::new();
+        let mut samples = 0usize;
+        let mut last_notice = Instant::now();
+        while samples < batch_env_steps {
+            if stop.load(Ordering::SeqCst) {
+                break;
+            }
+            workers.restart_dead(&config_path, &run_dir)?;
+            match link.receive_chunk(Duration::from_millis(500), oldest) {
+                Some(received) => {
+                    samples += (received.chunk.num_envs * received.chunk.num_steps) as usize;
+                    chunks.push(received);
+                }
+                None if last_notice.elapsed() > Duration::from_secs(10) => {
+                    let alive = link.live_workers().len();
+                    println!("waiting for trajectories: {samples}/{batch_env_steps} env steps, {alive} workers alive");
+                    last_notice = Instant::now();
+                }
+                None => {}
+            }
+        }
+        if samples < batch_env_steps {
+            break "interrupted";
+        }
+        let collect_s = collect_started.elapsed().as_secs_f64();
+
+        // 2–3. Returns and update (GAE, PPO + PPL-Net losses).
+        let learn_started = Instant::now();
+        let policy_lag = chunks
+            .iter()
+            .map(|c| (progress.policy_version - c.policy_version) as f64)
+            .sum::<f64>()
+            / chunks.len() as f64;
+        let parts: Vec<RolloutBatch> = chunks.iter().map(|c| rollout_from_chunk(&c.chunk)).collect();
+        let batch = RolloutBatch::concat_envs(&parts)?;
+        let stats = trainer.update(&batch)?;
+        progress.iteration += 1;
+        progress.policy_version += 1;
+        progress.env_steps += samples as u64;
+        link.publish_weights(progress.policy_version, trainer.policy_safetensors()?)?;
+        let learn_s = learn_started.elapsed().as_secs_f64();
+
+        // 4. Stats.
+        for received in &chunks {
+            window.push_back(received.chunk.episodes.clone());
+        }
+        while window.len() > 1
+            && window.iter().skip(1).map(|s| s.episodes).sum::<u32>() >= EPISODE_WINDOW
+        {
+            window.pop_front();
+        }
+        let mut episodes = EpisodeStatistics::default();
+        window.iter().for_each(|s| episodes.merge(s));
+        let wall_s = wall_offset_s + started.elapsed().as_secs_f64();
+        let live_workers = link.live_workers().len();
+        let record = IterationRecord::new(IterationInputs {
+            iteration: progress.iteration,
+            wall_s,
+            env_steps: progress.env_steps,
+            collect_s,
+            learn_s,
+            policy_lag,
+            tracking_lin_vel: batch_tracking_lin_vel(chunks.iter().map(|c| &c.chunk)),
+            live_workers,
+            episodes: &episodes,
+            update: &stats,
+            counters: &link.counters,
+            batch_env_steps: samples,
+        });
+        println!("{}", record.progress_line());
+        metrics.append(&record)?;
+        if let Err(error) = link.publish_metrics(MetricsMessage {
+            iteration: progress.iteration,
+            values: record.values.clone(),
+        }) {
+            tracing::warn!(%error, "could not publish metrics");
+        }
+        progress.wall_s = wall_s;
+        if progress.iteration % config.bus.checkpoint_every == 0 {
+            write_checkpoint(&trainer, &progress, &checkpoint_path)?;
+        }
+    };
+    progress.wall_s = wall_offset_s + started.elapsed().as_secs_f64();
+    write_checkpoint(&trainer, &progress, &checkpoint_path)?;
+    println!(
+        "stopped ({stop_reason}) after iteration {}; checkpoint {}",
+        progress.iteration,
+        checkpoint_path.display()
+    );
+    if let Err(error) = link.publish_stop(stop_reason) {
+        tracing::warn!(%error, "could not tell the workers to stop");
+    }
+    workers.shut_down(Duration::from_secs(5));
+    Ok(())
+}
+
+fn write_checkpoint(trainer: &PplTrainer, progress: &Progress, path: &Path) -> anyhow::Result<()> {
+    let checkpoint = RunCheckpoint {
+        run_id: progress.run_id,
+        iteration: progress.iteration,
+        policy_version: progress.policy_version,
+        env_steps: progress.env_steps,
+        wall_s: progress.wall_s,
+        trainer_state: trainer.checkpoint_bytes()?,
+    };
+    checkpoint.write_atomically(path)?;
+    Ok(())
+}
+
+/// Counters of the run that a checkpoint carries.
+#[derive(Debug, Clone)]
+struct Progress {
+    run_id: u64,
+    iteration: u64,
+    policy_version: u64,
+    env_steps: u64,
+    wall_s: f64,
+}
+
+impl Progress {
+    fn fresh(seed: u64) -> Self {
+        // The run id only has to differ between runs that could meet on one bus: the seed
+        // mixed with the start time does.
+        let nanos = std::time::SystemTime::now()
+            .duration_since(std::time::UNIX_EPOCH)
+            .map_or(0, |d| d.as_nanos() as u64);
+        let run_id = (seed.rotate_left(32) ^ nanos ^ u64::from(std::process::id())) | 1;
+        Self { run_id, iteration: 0, policy_version: 0, env_steps: 0, wall_s: 0.0 }
+    }
+
+    fn from_checkpoint(checkpoint: &RunCheckpoint) -> Self {
+        Self {
+            run_id: checkpoint.run_id,
+            iteration: checkpoint.iteration,
+            policy_version: checkpoint.policy_version,
+            env_steps: checkpoint.env_steps,
+            wall_s: checkpoint.wall_s,
+        }
+    }
+}
+
+/// A free TCP port on loopback (bound, read, released: the learner listens on it next).
+fn free_loopback_port() -> anyhow::Result<u16> {
+    let listener = std::net::TcpListener::bind("127.0.0.1:0").context("finding a free port")?;
+    Ok(listener.local_addr()?.port())
+}
+
+/// The worker processes of local mode: this binary re-run as `learner worker`.
+struct LocalWorkers {
+    endpoint: String,
+    children: Vec<LocalWorker>,
+}
+
+/// One local worker process.
+struct LocalWorker {
+    worker_id: u32,
+    child: Child,
+    started: Instant,
+    quick_failures: u32,
+}
+
+/// A worker that exits sooner than this after its start counts as failing to start.
+const QUICK_FAILURE: Duration = Duration::from_secs(10);
+
+impl LocalWorkers {
+    fn none() -> Self {
+        Self { endpoint: String::new(), children: Vec::new() }
+    }
+
+    fn spawn(
+        config: &RunConfig,
+        config_path: &Path,
+        run_dir: &Path,
+        endpoint: &str,
+    ) -> anyhow::Result<Self> {
+        let mut workers = Self { endpoint: endpoint.to_owned(), children: Vec::new() };
+        for worker_id in 1..=config.bus.local_workers as u32 {
+            let child = workers.spawn_one(worker_id, config_path, run_dir)?;
+            workers.children.push(LocalWorker {
+                worker_id,
+                child,
+                started: Instant::now(),
+                quick_failures: 0,
+            });
+        }
+        Ok(workers)
+    }
+
+    fn spawn_one(&self, worker_id: u32, config_path: &Path, run_dir: &Path) -> anyhow::Result<Child> {
+        let exe = std::env::current_exe().context("locating the learner binary")?;
+        let log_path: PathBuf = run_dir.join(format!("worker-{worker_id}.log"));
+        let log = std::fs::File::create(&log_path)
+            .with_context(|| format!("creating {}", log_path.display()))?;
+        let child = Command::new(exe)
+            .arg("worker")
+            .arg("--config")
+            .arg(config_path)
+            .arg("--connect")
+            .arg(&self.endpoint)
+            .arg("--worker-id")
+            .arg(worker_id.to_string())
+            .stdin(Stdio::null())
+            .stdout(log.try_clone()?)
+            .stderr(log)
+            .spawn()
+            .context("starting a local worker")?;
+        tracing::info!(worker_id, pid = child.id(), log = %log_path.display(), "local worker started");
+        Ok(child)
+    }
+
+    /// Restarts local workers that exited (a crash must not stall the run); a worker that
+    /// fails three times in a row within seconds of its start stops the run with its log.
+    fn restart_dead(&mut self, config_path: &Path, run_dir: &Path) -> anyhow::Result<()> {
+        for index in 0..self.children.len() {
+            let worker = &mut self.children[index];
+            let Ok(Some(status)) = worker.child.try_wait() else {
+                continue;
+            };
+            let worker_id = worker.worker_id;
+            if worker.started.elapsed() < QUICK_FAILURE {
+                worker.quick_failures += 1;
+            } else {
+                worker.quick_failures = 0;
+            }
+            if worker.quick_failures >= 3 {
+                let log_path = run_dir.join(format!("worker-{worker_id}.log"));
+                let log = std::fs::read_to_string(&log_path).unwrap_or_default();
+                let tail: Vec<&str> = log.lines().rev().take(5).collect();
+                bail!(
+                    "local worker {worker_id} keeps failing ({status}); last lines of {}:\n{}",
+                    log_path.display(),
+                    tail.into_iter().rev().collect::<Vec<_>>().join("\n")
+                );
+            }
+            tracing::warn!(worker_id, %status, "local worker exited; restarting it");
+            let quick_failures = worker.quick_failures;
+            let child = self.spawn_one(worker_id, config_path, run_dir)?;
+            self.children[index] =
+                LocalWorker { worker_id, child, started: Instant::now(), quick_failures };
+        }
+        Ok(())
+    }
+
+    /// Waits up to `grace` for the workers to exit after the stop message, then kills them.
+    fn shut_down(&mut self, grace: Duration) {
+        let deadline = Instant::now() + grace;
+        for LocalWorker { worker_id, child, .. } in &mut self.children {
+            loop {
+                match child.try_wait() {
+                    Ok(Some(_)) => break,
+                    Ok(None) if Instant::now() < deadline => {
+                        std::thread::sleep(Duration::from_millis(50));
+                    }
+                    _ => {
+                        tracing::warn!(worker_id = *worker_id, "worker did not stop: killing it");
+                        let _ = child.kill();
+                        let _ = child.wait();
+                        break;
+                    }
+                }
+            }
+        }
+        self.children.clear();
+    }
+}
+
+impl Drop for LocalWorkers {
+    fn drop(&mut self) {
+        for LocalWorker { child, .. } in &mut self.children {
+            let _ = child.kill();
+            let _ = child.wait();
+        }
+    }
+}
+
+/// The learner's view of one worker chunk: step-major rows, o_p split off the history, the
+/// last frame as the bootstrap observation, and empty scans (a worker that takes none) read
+/// as "nothing within range" (1 m), what the ray casts return on open ground.
+pub fn rollout_from_chunk(chunk: &TrajectoryChunk) -> RolloutBatch {
+    let n = chunk.num_envs as usize;
+    let t = chunk.num_steps as usize;
+    let rows = n * t;
+    let mut batch = RolloutBatch::zeros(n, t);
+    batch.history.copy_from_slice(&chunk.history[..rows * HISTORY_DIM]);
+    for (proprio, history) in
+        batch.proprio.chunks_exact_mut(PROPRIO_DIM).zip(chunk.history.chunks_exact(HISTORY_DIM))
+    {
+        proprio.copy_from_slice(&history[HISTORY_DIM - PROPRIO_DIM..]);
+    }
+    batch.command.copy_from_slice(&chunk.command[..rows * COMMAND_DIM]);
+    batch.privileged.copy_from_slice(&chunk.privileged[..rows * PRIVILEGED_DIM]);
+    let scans = |scan: &[f32], out: &mut Vec<f32>, bootstrap: &mut Vec<f32>| {
+        if scan.is_empty() {
+            out.fill(SCAN_MAX_RANGE_M);
+            bootstrap.fill(SCAN_MAX_RANGE_M);
+        } else {
+            out.copy_from_slice(&scan[..rows * SCAN_HALF_DIM]);
+            bootstrap.copy_from_slice(&scan[rows * SCAN_HALF_DIM..]);
+        }
+    };
+    scans(&chunk.ground_scan, &mut batch.ground_scan, &mut batch.bootstrap.ground_scan);
+    scans(&chunk.space_scan, &mut batch.space_scan, &mut batch.bootstrap.space_scan);
+    batch.actions.copy_from_slice(&chunk.actions);
+    batch.action_log_probs.copy_from_slice(&chunk.log_prob);
+    batch.action_means.copy_from_slice(&chunk.action_mean);
+    for stds in batch.action_stds.chunks_exact_mut(NUM_JOINTS) {
+        stds.copy_from_slice(&chunk.action_std);
+    }
+    batch.rewards.copy_from_slice(&chunk.rewards);
+    for (flag, &value) in batch.dones.iter_mut().zip(&chunk.dones) {
+        *flag = value != 0;
+    }
+    for (flag, &value) in batch.timeouts.iter_mut().zip(&chunk.timeouts) {
+        *flag = value != 0;
+    }
+    batch.next_proprio.copy_from_slice(&chunk.next_proprio);
+    let last = &chunk.history[rows * HISTORY_DIM..];
+    for (proprio, history) in
+        batch.bootstrap.proprio.chunks_exact_mut(PROPRIO_DIM).zip(last.chunks_exact(HISTORY_DIM))
+    {
+        proprio.copy_from_slice(&history[HISTORY_DIM - PROPRIO_DIM..]);
+    }
+    batch.bootstrap.privileged.copy_from_slice(&chunk.privileged[rows * PRIVILEGED_DIM..]);
+    batch.bootstrap.command.copy_from_slice(&chunk.command[rows * COMMAND_DIM..]);
+    batch
+}
