@@ -7,7 +7,8 @@
 #[cfg(feature = "bus")]
 pub mod bus;
 pub mod config;
+pub mod keys;
 pub mod layout;
 pub mod nn;
-pub mod keys;
+pub mod unitree;
 pub mod wire;

@@ -1,16 +1,22 @@
 //! PPL-rs deployment: the estimator and actor at 50 Hz on a Go2 over Zenoh (SPEC §7).
 //!
-//! This library is the part without I/O, shared by the robot, the simulated robot and log
+//! Most of this library has no I/O and is shared by the robot, the simulated robot and log
 //! replay:
-//! - [`unitree`]: the Go2's `LowState_` / `LowCmd_` DDS messages (XCDR1, Unitree's CRC32),
-//!   the joint ↔ motor table and the wireless remote;
+//! - [`unitree`]: the Go2's `LowState_` / `LowCmd_` DDS messages ([`common::unitree`]:
+//!   XCDR1, Unitree's CRC32, the joint ↔ motor table, the wireless remote) and their
+//!   conversions to the controller's types;
 //! - [`controller`]: the 50 Hz policy controller with an injected clock;
 //! - [`safety`]: watchdog, soft start, clamps, e-stop and the fault record;
 //! - [`weights`]: signed weights, version pinning and rollback;
 //! - [`config`]: the deploy section of the run config.
+//!
+//! and the I/O around it: [`link`] (the Zenoh link to the robot's keys) and [`run`] (the
+//! deploy process loop on a real clock).
 
 pub mod config;
 pub mod controller;
+pub mod link;
+pub mod run;
 pub mod safety;
 pub mod unitree;
 pub mod weights;

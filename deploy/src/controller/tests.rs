@@ -442,7 +442,7 @@ fn replay_is_deterministic() {
 
 #[test]
 fn wire_to_wire_through_the_controller() {
-    use crate::unitree::{LowCmd, LowState};
+    use crate::unitree::{LowCmd, LowCmdExt, LowState, LowStateExt};
     // The robot side: a LowState_ payload of a standing Go2.
     let mut robot = LowState::default();
     robot.set_robot_low_state(&standing());

@@ -5,7 +5,6 @@
 //! bit field), lx, rx, ry, L2, ly (`f32` each, sticks in [−1, 1]), 16 idle bytes.
 
 use super::messages::WIRELESS_REMOTE_LEN;
-use crate::controller::VelocityCommand;
 
 /// A remote button; the value is its bit in the `u16` button field.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -92,18 +91,6 @@ impl WirelessRemote {
     pub fn is_pressed(&self, button: RemoteButton) -> bool {
         self.buttons & (1 << button as u16) != 0
     }
-
-    /// The velocity command of Unitree's convention: left stick forward → +v_x, left stick
-    /// left → +v_y, right stick left → +ω_z (counter-clockwise), each scaled by `max` and
-    /// zero inside `dead_zone` (fraction of full deflection).
-    pub fn velocity_command(&self, max: &VelocityCommand, dead_zone: f32) -> VelocityCommand {
-        let shape = |value: f32| if value.abs() < dead_zone { 0.0 } else { value };
-        VelocityCommand {
-            lin_vel_x_m_s: shape(self.left_stick_y) * max.lin_vel_x_m_s,
-            lin_vel_y_m_s: -shape(self.left_stick_x) * max.lin_vel_y_m_s,
-            ang_vel_z_rad_s: -shape(self.right_stick_x) * max.ang_vel_z_rad_s,
-        }
-    }
 }
 
 #[cfg(test)]
@@ -136,25 +123,5 @@ mod tests {
             ),
             (0.5, -0.25, 0.0, 1.0, 1.0)
         );
-        let max = VelocityCommand {
-            lin_vel_x_m_s: 1.0,
-            lin_vel_y_m_s: 0.5,
-            ang_vel_z_rad_s: 1.0,
-        };
-        let command = remote.velocity_command(&max, 0.05);
-        assert_eq!(
-            command,
-            VelocityCommand {
-                lin_vel_x_m_s: 1.0,
-                lin_vel_y_m_s: -0.25,
-                ang_vel_z_rad_s: 0.25
-            }
-        );
-        let centred = WirelessRemote {
-            left_stick_y: 0.01,
-            ..remote
-        }
-        .velocity_command(&max, 0.05);
-        assert_eq!(centred.lin_vel_x_m_s, 0.0);
     }
 }

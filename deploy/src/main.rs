@@ -1,0 +1,147 @@
+//! `deploy`: run the policy on a Go2 (or the simulated one) over Zenoh, and manage the
+//! signing keys of its weights.
+//!
+//! - `deploy run --config deploy.toml [--weights policy.signed] [--duration-s S]`
+//! - `deploy sign --key-seed-hex HEX --version N --in policy.safetensors --out policy.signed`
+//! - `deploy keygen`: a fresh signing seed and its public key (for the deploy config).
+
+use anyhow::Context;
+use clap::{Parser, Subcommand};
+use deploy::run::{run, DeployOptions, DeployRunConfig};
+use deploy::weights::WeightsSigningKey;
+use rand::TryRngCore;
+use std::path::PathBuf;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::Arc;
+
+#[derive(Parser)]
+#[command(name = "deploy", about = "PPL-rs deployment on a Go2 over Zenoh")]
+struct Cli {
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Subcommand)]
+enum Command {
+    /// Runs the controller against the robot's keys until Ctrl-C.
+    Run {
+        /// The deploy config (bus, robot, network, deploy sections).
+        #[arg(long)]
+        config: PathBuf,
+        /// A signed weights file to start with; otherwise waits for weights on the bus.
+        #[arg(long)]
+        weights: Option<PathBuf>,
+        /// Stop after this many seconds.
+        #[arg(long)]
+        duration_s: Option<f64>,
+    },
+    /// Signs a safetensors policy file as a given version.
+    Sign {
+        /// The 32-byte signing seed, 64 hex digits (keep it secret).
+        #[arg(long)]
+        key_seed_hex: String,
+        /// Policy version to sign as (must grow from one release to the next).
+        #[arg(long)]
+        version: u64,
+        /// The policy networks (safetensors).
+        #[arg(long = "in")]
+        input: PathBuf,
+        /// The signed envelope to write.
+        #[arg(long = "out")]
+        output: PathBuf,
+    },
+    /// Prints a fresh signing seed (secret) and its public key (for the deploy config).
+    Keygen,
+}
+
+fn parse_seed(hex: &str) -> anyhow::Result<[u8; 32]> {
+    let hex = hex.trim();
+    anyhow::ensure!(
+        hex.len() == 64 && hex.is_ascii(),
+        "the key seed must be 64 hex digits"
+    );
+    let mut seed = [0u8; 32];
+    for (i, byte) in seed.iter_mut().enumerate() {
+        *byte = u8::from_str_radix(&hex[2 * i..2 * i + 2], 16)
+            .context("the key seed must be 64 hex digits")?;
+    }
+    Ok(seed)
+}
+
+fn main() -> anyhow::Result<()> {
+    tracing_subscriber::fmt()
+        .with_env_filter(
+            tracing_subscriber::EnvFilter::try_from_default_env()
+                .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("info")),
+        )
+        .init();
+    match Cli::parse().command {
+        Command::Run {
+            config,
+            weights,
+            duration_s,
+        } => {
+            let config = DeployRunConfig::load(&config)?;
+            let initial_weights = weights
+                .map(|path| {
+                    std::fs::read(&path).with_context(|| format!("reading {}", path.display()))
+                })
+                .transpose()?;
+            let stop = Arc::new(AtomicBool::new(false));
+            let handler_stop = Arc::clone(&stop);
+            ctrlc::set_handler(move || handler_stop.store(true, Ordering::Relaxed))
+                .context("installing the Ctrl-C handler")?;
+            let report = run(DeployOptions {
+                config,
+                initial_weights,
+                duration_s,
+                stop,
+            })?;
+            println!(
+                "ticks {} (without state {}), policy steps {}, LowCmd_ {}, weights accepted {} refused {}, final mode {:?}",
+                report.ticks,
+                report.ticks_without_state,
+                report.policy_steps,
+                report.link.low_cmds_published,
+                report.weights_accepted,
+                report.weights_refused.len(),
+                report.final_mode
+            );
+        }
+        Command::Sign {
+            key_seed_hex,
+            version,
+            input,
+            output,
+        } => {
+            let key = WeightsSigningKey::from_seed(&parse_seed(&key_seed_hex)?);
+            let safetensors =
+                std::fs::read(&input).with_context(|| format!("reading {}", input.display()))?;
+            // Refuse to sign something deploy would not load.
+            common::nn::PolicyNetworks::from_safetensors(&safetensors)
+                .with_context(|| format!("{} is not a policy safetensors file", input.display()))?;
+            let envelope = key.sign(version, safetensors).to_bytes();
+            std::fs::write(&output, envelope)
+                .with_context(|| format!("writing {}", output.display()))?;
+            println!(
+                "signed version {version} with key {} into {}",
+                key.verifying_key().fingerprint(),
+                output.display()
+            );
+        }
+        Command::Keygen => {
+            let mut seed = [0u8; 32];
+            rand::rngs::OsRng
+                .try_fill_bytes(&mut seed)
+                .context("reading the operating system's random source")?;
+            let key = WeightsSigningKey::from_seed(&seed);
+            let seed_hex: String = seed.iter().map(|b| format!("{b:02x}")).collect();
+            println!("signing seed (secret): {seed_hex}");
+            println!(
+                "public key (deploy.trusted_weights_public_keys): {}",
+                key.verifying_key().to_hex()
+            );
+        }
+    }
+    Ok(())
+}
