@@ -8,6 +8,8 @@ const PHYSICS_SIMULATED_S: f32 = 20.0;
 /// Environments and policy steps of the environment benchmark.
 const ENV_BENCH_ENVS: usize = 64;
 const ENV_BENCH_POLICY_STEPS: usize = 200;
+/// Scans per pose of the scan benchmark (7 courses × 5 poses).
+const SCAN_BENCH_REPEATS: usize = 200;
 
 /// Runs every benchmark and prints the figures.
 ///
@@ -18,6 +20,9 @@ pub fn run(json: bool) -> anyhow::Result<()> {
     let explicit = physics_steps_per_s_for(ActuatorModel::ExplicitTorque, seed);
     let implicit = physics_steps_per_s_for(ActuatorModel::ImplicitMotor, seed);
     let env_steps = crate::env::env_steps_per_s(ENV_BENCH_ENVS, ENV_BENCH_POLICY_STEPS, seed);
+    let scan_us = crate::env::scan_us(SCAN_BENCH_REPEATS, seed);
+    let crawl_steps =
+        crate::env::env_steps_per_s_crawl(ENV_BENCH_ENVS, ENV_BENCH_POLICY_STEPS, seed);
     let rows = [
         (
             "physics_steps_per_s",
@@ -33,6 +38,16 @@ pub fn run(json: bool) -> anyhow::Result<()> {
             "env_steps_per_s",
             env_steps,
             "1 thread, 64 envs, policy steps incl. observations and rewards",
+        ),
+        (
+            "scan_us",
+            scan_us,
+            "one 1440-ray polar scan, hardest course of each Table II kind (µs)",
+        ),
+        (
+            "env_steps_per_s_crawl",
+            crawl_steps,
+            "1 thread, 64 envs, crawl mix (levels 0-9) + curriculum + polar scans",
         ),
     ];
     println!("{:<38} {:>12}  what", "figure", "value");

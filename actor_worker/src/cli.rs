@@ -24,6 +24,44 @@ enum Command {
         #[arg(long)]
         json: bool,
     },
+    /// A simulated Go2 on the Unitree low-level messages: publishes `LowState_` at 200 Hz and
+    /// applies `LowCmd_` as the Go2 motor drivers do (the sim-in-the-loop target of deploy).
+    SimRobot(SimRobotArgs),
+}
+
+/// Arguments of `sim-robot`.
+#[derive(Debug, Clone, Args)]
+pub struct SimRobotArgs {
+    #[command(flatten)]
+    /// The `[bus]` and `[sim]` sections are used.
+    pub config: ConfigArgs,
+    /// Robot name in the deploy keys (`ppl/deploy/<robot>/…`).
+    #[arg(long, default_value = "go2")]
+    pub robot: String,
+    /// Scope prefix of the DDS-bridge keys (`<scope>/rt/lowstate`); empty for none.
+    #[arg(long, default_value = "")]
+    pub scope: String,
+    /// Extra endpoints to connect to (deploy's), e.g. `tcp/127.0.0.1:7447`.
+    #[arg(long)]
+    pub connect: Vec<String>,
+    /// Stop after this many seconds.
+    #[arg(long)]
+    pub duration_s: Option<f64>,
+}
+
+fn sim_robot(args: SimRobotArgs) -> anyhow::Result<()> {
+    let config = args.config.resolve()?;
+    let keys = common::keys::RobotKeys::new(&args.robot, &args.scope)?;
+    let mut bus = config.bus.clone();
+    bus.connect.extend(args.connect);
+    let mut options = crate::sim_robot::SimRobotOptions::new(bus, keys);
+    options.sim = config.sim;
+    options.duration_s = args.duration_s;
+    let flag = std::sync::Arc::clone(&options.stop);
+    let _ = ctrlc::set_handler(move || flag.store(true, std::sync::atomic::Ordering::SeqCst));
+    let counters = crate::sim_robot::run(options)?;
+    tracing::info!(?counters, "simulated Go2 stopped");
+    Ok(())
 }
 
 /// The run's configuration: a file plus single-key overrides.
@@ -94,6 +132,7 @@ pub fn main() -> ExitCode {
     let result = match Cli::parse().command {
         Command::Work(args) => work(args),
         Command::Bench { json } => crate::bench::run(json),
+        Command::SimRobot(args) => sim_robot(args),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,

@@ -1,8 +1,10 @@
 //! The PPL-rs rollout worker: rapier Go2 worlds, observations, rewards, batched environments,
 //! and the link to the learner over Zenoh.
 //!
-//! - [`sim`]: robot description, rapier world, PD actuators.
-//! - [`env`]: commands, observations, rewards, batched environments.
+//! - [`sim`]: robot description, rapier world, PD actuators; [`sim_robot`]: the simulated Go2
+//!   on the robot's own low-level messages (SPEC §7).
+//! - [`env`]: commands, observations, rewards, batched environments, scans, curriculum,
+//!   domain randomization; [`terrain`]: the crawl-space courses of Table II.
 //! - [`worker`]: the worker process loop; [`link`]: its Zenoh entities.
 //! - [`cli`]: the `actor_worker` command line; [`bench`]: its benchmark.
 
@@ -11,4 +13,6 @@ pub mod cli;
 pub mod env;
 pub mod link;
 pub mod sim;
+pub mod sim_robot;
+pub mod terrain;
 pub mod worker;

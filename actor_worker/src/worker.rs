@@ -12,7 +12,9 @@ use crate::sim::RobotDescription;
 use anyhow::Context;
 use common::config::RunConfig;
 use common::keys::RunKeys;
-use common::layout::{COMMAND_DIM, HISTORY_DIM, NUM_JOINTS, PRIVILEGED_DIM, PROPRIO_DIM};
+use common::layout::{
+    COMMAND_DIM, HISTORY_DIM, NUM_JOINTS, PRIVILEGED_DIM, PROPRIO_DIM, SCAN_HALF_DIM,
+};
 use common::nn::{sample_gaussian_actions, PolicyNetworks, PolicyWorkspace};
 use common::wire::{EpisodeStatistics, TrajectoryChunk};
 use rand::SeedableRng;
@@ -130,7 +132,12 @@ pub fn run(options: WorkerOptions) -> anyhow::Result<WorkerSummary> {
     tracing::info!(worker_id, version = policy.version, "acting");
 
     let steps = config.ppo.steps_per_env;
-    let mut recorder = ChunkRecorder::new(num_envs, steps);
+    // The wire carries the polar view (720 + 720); other views stay in the worker.
+    let scan_dim = match env.scan_dims() {
+        (SCAN_HALF_DIM, SCAN_HALF_DIM) => SCAN_HALF_DIM,
+        _ => 0,
+    };
+    let mut recorder = ChunkRecorder::new(num_envs, steps, scan_dim);
     let mut workspace = PolicyWorkspace::new(&policy.networks, num_envs);
     let mut rng = ChaCha8Rng::seed_from_u64(seed ^ 0x5eed);
     let mut actions = vec![0.0f32; num_envs * NUM_JOINTS];
@@ -221,7 +228,7 @@ struct ChunkRecorder {
 }
 
 impl ChunkRecorder {
-    fn new(num_envs: usize, steps: usize) -> Self {
+    fn new(num_envs: usize, steps: usize, scan_dim: usize) -> Self {
         let frames = (steps + 1) * num_envs;
         let transitions = steps * num_envs;
         Self {
@@ -229,12 +236,12 @@ impl ChunkRecorder {
             chunk: TrajectoryChunk {
                 num_envs: num_envs as u32,
                 num_steps: steps as u32,
-                scan_dim: 0,
+                scan_dim: scan_dim as u32,
                 history: vec![0.0; frames * HISTORY_DIM],
                 command: vec![0.0; frames * COMMAND_DIM],
                 privileged: vec![0.0; frames * PRIVILEGED_DIM],
-                ground_scan: Vec::new(),
-                space_scan: Vec::new(),
+                ground_scan: vec![0.0; frames * scan_dim],
+                space_scan: vec![0.0; frames * scan_dim],
                 next_proprio: vec![0.0; transitions * PROPRIO_DIM],
                 actions: vec![0.0; transitions * NUM_JOINTS],
                 action_mean: vec![0.0; transitions * NUM_JOINTS],
@@ -257,6 +264,13 @@ impl ChunkRecorder {
             .copy_from_slice(observation.command);
         chunk.privileged[frame * n * PRIVILEGED_DIM..][..n * PRIVILEGED_DIM]
             .copy_from_slice(observation.privileged);
+        let scan = chunk.scan_dim as usize;
+        if scan > 0 {
+            chunk.ground_scan[frame * n * scan..][..n * scan]
+                .copy_from_slice(observation.ground_scan);
+            chunk.space_scan[frame * n * scan..][..n * scan]
+                .copy_from_slice(observation.space_scan);
+        }
     }
 
     fn record_action(&mut self, step: usize, mean: &[f32], actions: &[f32], log_probs: &[f32]) {
@@ -309,7 +323,7 @@ fn episode_statistics(summary: &EpisodeSummary) -> EpisodeStatistics {
             .iter()
             .map(|&end| (episode_end_name(end).to_owned(), summary.ended_by(end)))
             .collect(),
-        terrain_levels: Default::default(),
+        terrain_levels: summary.terrain_level_counts().collect(),
     }
 }
 

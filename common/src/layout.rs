@@ -52,19 +52,54 @@ impl Segment {
 /// projected gravity (base frame, unit vector), joint positions minus defaults (rad), joint
 /// velocities (rad/s), last action. Scales follow legged_gym (ang vel 0.25, dof vel 0.05).
 pub const PROPRIO_SEGMENTS: [Segment; 5] = [
-    Segment { name: "base_ang_vel_rad_s", start: 0, len: 3, scale: 0.25 },
-    Segment { name: "projected_gravity", start: 3, len: 3, scale: 1.0 },
-    Segment { name: "joint_pos_offset_rad", start: 6, len: NUM_JOINTS, scale: 1.0 },
-    Segment { name: "joint_vel_rad_s", start: 18, len: NUM_JOINTS, scale: 0.05 },
-    Segment { name: "last_action", start: 30, len: NUM_JOINTS, scale: 1.0 },
+    Segment {
+        name: "base_ang_vel_rad_s",
+        start: 0,
+        len: 3,
+        scale: 0.25,
+    },
+    Segment {
+        name: "projected_gravity",
+        start: 3,
+        len: 3,
+        scale: 1.0,
+    },
+    Segment {
+        name: "joint_pos_offset_rad",
+        start: 6,
+        len: NUM_JOINTS,
+        scale: 1.0,
+    },
+    Segment {
+        name: "joint_vel_rad_s",
+        start: 18,
+        len: NUM_JOINTS,
+        scale: 0.05,
+    },
+    Segment {
+        name: "last_action",
+        start: 30,
+        len: NUM_JOINTS,
+        scale: 1.0,
+    },
 ];
 /// Length of o_p.
 pub const PROPRIO_DIM: usize = 42;
 
 /// Command (v_x m/s, v_y m/s, ω_z rad/s) and its network scales (legged_gym: 2.0, 2.0, 0.25).
 pub const COMMAND_SEGMENTS: [Segment; 2] = [
-    Segment { name: "lin_vel_xy_m_s", start: 0, len: 2, scale: 2.0 },
-    Segment { name: "ang_vel_z_rad_s", start: 2, len: 1, scale: 0.25 },
+    Segment {
+        name: "lin_vel_xy_m_s",
+        start: 0,
+        len: 2,
+        scale: 2.0,
+    },
+    Segment {
+        name: "ang_vel_z_rad_s",
+        start: 2,
+        len: 1,
+        scale: 0.25,
+    },
 ];
 /// Length of the command vector.
 pub const COMMAND_DIM: usize = 3;
@@ -98,12 +133,42 @@ pub const ACTOR_INPUT_DIM: usize = PROPRIO_DIM + COMMAND_DIM + ESTIMATE_DIM;
 /// worker applies each segment's scale before the state leaves it; the names give the
 /// physical unit before scaling.
 pub const PRIVILEGED_SEGMENTS: [Segment; 6] = [
-    Segment { name: "base_lin_vel_m_s", start: 0, len: 3, scale: 2.0 },
-    Segment { name: "collision_states", start: 3, len: COLLISION_DIM, scale: 1.0 },
-    Segment { name: "base_height_m", start: 9, len: 1, scale: 1.0 },
-    Segment { name: "foot_contact_forces_n", start: 10, len: 12, scale: 0.01 },
-    Segment { name: "external_force_n", start: 22, len: 3, scale: 0.01 },
-    Segment { name: "external_force_point_m", start: 25, len: 3, scale: 1.0 },
+    Segment {
+        name: "base_lin_vel_m_s",
+        start: 0,
+        len: 3,
+        scale: 2.0,
+    },
+    Segment {
+        name: "collision_states",
+        start: 3,
+        len: COLLISION_DIM,
+        scale: 1.0,
+    },
+    Segment {
+        name: "base_height_m",
+        start: 9,
+        len: 1,
+        scale: 1.0,
+    },
+    Segment {
+        name: "foot_contact_forces_n",
+        start: 10,
+        len: 12,
+        scale: 0.01,
+    },
+    Segment {
+        name: "external_force_n",
+        start: 22,
+        len: 3,
+        scale: 0.01,
+    },
+    Segment {
+        name: "external_force_point_m",
+        start: 25,
+        len: 3,
+        scale: 1.0,
+    },
 ];
 /// Length of the measured privileged state.
 pub const PRIVILEGED_DIM: usize = 28;
@@ -113,6 +178,18 @@ pub const PRIVILEGED_BASE_LIN_VEL: Range<usize> = 0..3;
 pub const PRIVILEGED_COLLISION: Range<usize> = 3..9;
 
 /// Rays per half of the polar point cloud: 30 polar angles (3°) × 24 azimuths (15°).
+///
+/// Index order (both halves, eq. 4–6, base frame, rays from the base centre):
+/// `index = polar_index × SCAN_AZIMUTH_STEPS + azimuth_index`, every angle a bin centre.
+/// - Ground half: α = −88.5° + 3°·polar_index, so index 0 is 1.5° below the horizontal and
+///   polar index 29 is 1.5° from straight down (α is the angle from the vertical, negative
+///   below the horizontal: SPEC §3).
+/// - Space half: α = 1.5° + 3°·polar_index, index 0 is 1.5° from straight up, polar index 29
+///   1.5° above the horizontal.
+/// - Azimuth β = 15°·azimuth_index counter-clockwise from base +x (0° ahead, 90° left).
+///
+/// Values are ranges in metres to the first terrain surface, clipped to
+/// [`SCAN_MAX_RANGE_M`] (misses read 1 m). The worker's `actor_worker::env::scan` casts them.
 pub const SCAN_HALF_DIM: usize = 720;
 /// Polar angles per half.
 pub const SCAN_POLAR_STEPS: usize = 30;

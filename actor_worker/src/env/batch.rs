@@ -13,18 +13,28 @@
 //! 6. auto-reset of ended episodes (their statistics go to the [`EpisodeSummary`]);
 //! 7. the observations the policy acts on next: history, o_p, command, privileged state.
 //!
-//! The point-cloud scans (2 × 720 ranges, SPEC §3) are not part of this API yet: the ray
-//! casts come with issue 6 and will add their own buffers to [`StepOutput`].
+//! With `sim.terrain = "crawl_mix"` every environment runs courses of one Table II kind
+//! ([`TerrainKind::for_env`]) at its own curriculum level: each reset builds a fresh course
+//! (and world) at the level the last episode earned ([`super::curriculum`]), turns the robot
+//! forward, backward or sideways to the course ([`Traversal`]) and points the linear command
+//! along the course, with legged_gym's heading control holding the yaw (ω_z command =
+//! 0.5 × yaw error, clipped to the ω_z range). The privileged scans (`sim.privileged_view`)
+//! are taken with the observations when `sim.scans` or crawl_mix is on; domain randomization
+//! (`sim.domain_randomization`) draws Table III at every reset and pushes the robot.
 
 use super::command::{Command, CommandSampler};
+use super::curriculum::{level_change, next_level};
 use super::episode::{EpisodeEnd, EpisodeSummary, FinishedEpisode};
 use super::observe::{write_privileged, write_proprioception, BaseFrameMotion, ProprioHistory};
+use super::randomize::{delay_observation, PushSchedule, RobotRandomization};
 use super::reward::{
     RewardInputs, RewardTracker, TermValues, NUM_REWARD_TERMS, TRACKING_METRIC_SHARPNESS,
 };
+use super::scan::{view_dims, write_view, ScanPattern};
 use super::EnvError;
-use crate::sim::{Go2World, RobotDescription, RobotState, TerrainCollider};
-use common::config::{RewardConfig, SimConfig, TerrainPreset};
+use crate::sim::{Go2World, RobotDescription, RobotState};
+use crate::terrain::{TerrainCourse, TerrainKind, Traversal};
+use common::config::{PrivilegedView, RewardConfig, SimConfig, TerrainPreset};
 use common::layout::{
     ACTION_SCALE, COMMAND_DIM, HISTORY_DIM, NUM_JOINTS, POLICY_DT_S, PRIVILEGED_DIM, PROPRIO_DIM,
 };
@@ -39,6 +49,9 @@ pub const ACTION_CLIP: f32 = 100.0;
 /// At reset the robot is placed this high above the point where its lowest foot would touch
 /// the ground (m), then drops onto its feet.
 pub const RESET_DROP_HEIGHT_M: f32 = 0.02;
+
+/// Gain of the heading control on crawl courses: ω_z command = gain × yaw error (legged_gym).
+pub const HEADING_GAIN: f32 = 0.5;
 
 /// Everything one step writes, as row-major slices over the N environments.
 #[derive(Debug, Clone, Copy)]
@@ -56,6 +69,13 @@ pub struct StepOutput<'a> {
     /// o_p right after this step and before any reset, N × 42: the decoder target o_{t+1} of
     /// the transition just taken (differs from `proprio` where the env was reset).
     pub next_proprio: &'a [f32],
+    /// Ground half of the privileged view at the instant of `privileged`, N × ground dim
+    /// ([`BatchedEnv::scan_dims`]: 720 polar ranges in m, [`super::scan`] order, for the
+    /// default view); empty when scans are off.
+    pub ground_scan: &'a [f32],
+    /// Space half of the privileged view, N × space dim (720 for the polar view, 0 for the
+    /// elevation map); empty when scans are off.
+    pub space_scan: &'a [f32],
     /// Step reward Σ weight × term × dt, N.
     pub rewards: &'a [f32],
     /// The episode ended at this step (terminated or timed out) and the env was reset, N.
@@ -72,19 +92,28 @@ struct StepBuffers {
     command: Vec<[f32; COMMAND_DIM]>,
     privileged: Vec<[f32; PRIVILEGED_DIM]>,
     next_proprio: Vec<[f32; PROPRIO_DIM]>,
+    /// N × max(ground dim, 1): a row per env even when scans are off (rows of 1 unused value).
+    ground_scan: Vec<f32>,
+    space_scan: Vec<f32>,
+    ground_dim: usize,
+    space_dim: usize,
     rewards: Vec<f32>,
     dones: Vec<bool>,
     timeouts: Vec<bool>,
 }
 
 impl StepBuffers {
-    fn new(num_envs: usize) -> Self {
+    fn new(num_envs: usize, (ground_dim, space_dim): (usize, usize)) -> Self {
         Self {
             history: vec![[0.0; HISTORY_DIM]; num_envs],
             proprio: vec![[0.0; PROPRIO_DIM]; num_envs],
             command: vec![[0.0; COMMAND_DIM]; num_envs],
             privileged: vec![[0.0; PRIVILEGED_DIM]; num_envs],
             next_proprio: vec![[0.0; PROPRIO_DIM]; num_envs],
+            ground_scan: vec![0.0; num_envs * ground_dim.max(1)],
+            space_scan: vec![0.0; num_envs * space_dim.max(1)],
+            ground_dim,
+            space_dim,
             rewards: vec![0.0; num_envs],
             dones: vec![false; num_envs],
             timeouts: vec![false; num_envs],
@@ -98,6 +127,8 @@ impl StepBuffers {
             command: self.command.as_flattened(),
             privileged: self.privileged.as_flattened(),
             next_proprio: self.next_proprio.as_flattened(),
+            ground_scan: &self.ground_scan[..self.rewards.len() * self.ground_dim],
+            space_scan: &self.space_scan[..self.rewards.len() * self.space_dim],
             rewards: &self.rewards,
             dones: &self.dones,
             timeouts: &self.timeouts,
@@ -111,6 +142,8 @@ struct ObservationOut<'a> {
     proprio: &'a mut [f32; PROPRIO_DIM],
     command: &'a mut [f32; COMMAND_DIM],
     privileged: &'a mut [f32; PRIVILEGED_DIM],
+    ground_scan: &'a mut [f32],
+    space_scan: &'a mut [f32],
 }
 
 /// One environment's outputs for one step.
@@ -124,12 +157,16 @@ struct RowOut<'a> {
 
 impl StepBuffers {
     fn row(&mut self, env: usize) -> RowOut<'_> {
+        let ground_stride = self.ground_dim.max(1);
+        let space_stride = self.space_dim.max(1);
         RowOut {
             observation: ObservationOut {
                 history: &mut self.history[env],
                 proprio: &mut self.proprio[env],
                 command: &mut self.command[env],
                 privileged: &mut self.privileged[env],
+                ground_scan: &mut self.ground_scan[env * ground_stride..][..self.ground_dim],
+                space_scan: &mut self.space_scan[env * space_stride..][..self.space_dim],
             },
             next_proprio: &mut self.next_proprio[env],
             reward: &mut self.rewards[env],
@@ -143,7 +180,12 @@ impl StepBuffers {
 #[derive(Debug, Clone)]
 struct Shared {
     sim: SimConfig,
-    terrain: Vec<TerrainCollider>,
+    /// Crawl-mix courses with the curriculum (else flat ground).
+    crawl: bool,
+    /// The privileged view taken with the observations, if scans are on.
+    view: Option<PrivilegedView>,
+    pattern: ScanPattern,
+    domain_randomization: bool,
     reward: RewardConfig,
     sampler: CommandSampler,
     robot: RobotDescription,
@@ -169,6 +211,19 @@ struct EpisodeAccumulator {
 /// One environment: a world and everything an episode remembers.
 struct EnvSlot {
     world: Go2World,
+    /// The course the world was built on.
+    course: TerrainCourse,
+    /// The terrain kind this environment trains on (fixed) and its curriculum level.
+    kind: TerrainKind,
+    level: usize,
+    /// How the robot is turned to the course (crawl mix only).
+    traversal: Option<Traversal>,
+    /// Commanded speed along the course (m/s), for the curriculum's commanded distance.
+    course_speed_m_s: f32,
+    randomization: RobotRandomization,
+    push: PushSchedule,
+    /// Undelayed o_p of the previous step (the observation delay interpolates from it).
+    previous_proprio: [f32; PROPRIO_DIM],
     rng: ChaCha8Rng,
     command: Command,
     tracker: RewardTracker,
@@ -187,10 +242,10 @@ pub struct BatchedEnv {
     summary: EpisodeSummary,
 }
 
-/// Height of the ground under the base (m). Flat ground is z = 0; the terrain generators
-/// (Table II) will provide a height query.
-fn ground_height_m(_state: &RobotState) -> f32 {
-    0.0
+/// Height of the ground under the base (m), from the course's exact profile.
+fn ground_height_m(course: &TerrainCourse, state: &RobotState) -> f32 {
+    let [x, y, _] = state.base_position_m;
+    course.ground.height_m(x, y)
 }
 
 /// Base height above the ground at which the lowest foot sphere of a level robot with joint
@@ -227,8 +282,7 @@ impl BatchedEnv {
     ///
     /// # Errors
     /// [`EnvError::NoEnvironments`] for `num_envs == 0`, [`EnvError::Config`] for an invalid
-    /// configuration, [`EnvError::TerrainUnavailable`] for a terrain preset whose generators do
-    /// not exist yet, [`EnvError::Sim`] when a world cannot be built.
+    /// configuration, [`EnvError::Sim`] when a world cannot be built.
     pub fn new(
         num_envs: usize,
         sim_config: &SimConfig,
@@ -241,14 +295,15 @@ impl BatchedEnv {
         }
         sim_config.validate()?;
         reward_config.validate()?;
-        let terrain = match sim_config.terrain {
-            TerrainPreset::Flat => vec![TerrainCollider::flat_ground()],
-            TerrainPreset::CrawlMix => return Err(EnvError::TerrainUnavailable("crawl_mix")),
-        };
+        let crawl = sim_config.terrain == TerrainPreset::CrawlMix;
+        let scans = sim_config.scans || crawl;
         let steps = |seconds: f32| ((seconds / POLICY_DT_S).round() as u32).max(1);
         let shared = Shared {
             sim: sim_config.clone(),
-            terrain: terrain.clone(),
+            crawl,
+            view: scans.then_some(sim_config.privileged_view),
+            pattern: ScanPattern::new(),
+            domain_randomization: sim_config.domain_randomization,
             reward: reward_config.clone(),
             sampler: CommandSampler::new(sim_config),
             robot: robot.clone(),
@@ -265,8 +320,24 @@ impl BatchedEnv {
         for env in 0..num_envs {
             let mut rng = ChaCha8Rng::seed_from_u64(seed);
             rng.set_stream(env as u64);
+            let (kind, level) = if crawl {
+                let level = rng.random_range(0..=sim_config.curriculum_initial_max_level);
+                (TerrainKind::for_env(env, num_envs), level)
+            } else {
+                (TerrainKind::Flat, 0)
+            };
+            let course =
+                TerrainCourse::generate(kind, level, sim_config.curriculum_levels, &mut rng);
             slots.push(EnvSlot {
-                world: Go2World::new(robot, sim_config, &terrain)?,
+                world: Go2World::new(robot, sim_config, &course.colliders)?,
+                course,
+                kind,
+                level,
+                traversal: None,
+                course_speed_m_s: 0.0,
+                randomization: RobotRandomization::nominal(robot, sim_config),
+                push: PushSchedule::new(sim_config),
+                previous_proprio: [0.0; PROPRIO_DIM],
                 rng,
                 command: Command::default(),
                 tracker: RewardTracker::default(),
@@ -285,10 +356,11 @@ impl BatchedEnv {
         } else {
             None
         };
+        let dims = shared_view_dims(&shared);
         let mut batch = Self {
             shared,
             slots,
-            buffers: StepBuffers::new(num_envs),
+            buffers: StepBuffers::new(num_envs, dims),
             pool,
             summary: EpisodeSummary::default(),
         };
@@ -299,6 +371,23 @@ impl BatchedEnv {
     /// Number of environments N.
     pub fn num_envs(&self) -> usize {
         self.slots.len()
+    }
+
+    /// Values per environment of [`StepOutput::ground_scan`] and [`StepOutput::space_scan`]:
+    /// (720, 720) for the polar view, (2160, 2160) Cartesian, (187, 0) elevation map, (0, 0)
+    /// with scans off.
+    pub fn scan_dims(&self) -> (usize, usize) {
+        shared_view_dims(&self.shared)
+    }
+
+    /// The terrain kind and curriculum level of every environment.
+    pub fn terrain_levels(&self) -> impl ExactSizeIterator<Item = (TerrainKind, usize)> + '_ {
+        self.slots.iter().map(|slot| (slot.kind, slot.level))
+    }
+
+    /// The course environment `env` is on, if it exists.
+    pub fn course(&self, env: usize) -> Option<&TerrainCourse> {
+        self.slots.get(env).map(|slot| &slot.course)
     }
 
     /// Resets every environment to a new episode (new pose, command, empty history) and
@@ -355,6 +444,7 @@ impl BatchedEnv {
         }
         let shared = &self.shared;
         let buffers = &mut self.buffers;
+        let (ground_dim, space_dim) = (buffers.ground_dim, buffers.space_dim);
         match &self.pool {
             None => {
                 for (env, (slot, action)) in self
@@ -375,9 +465,13 @@ impl BatchedEnv {
                     buffers.command.par_iter_mut(),
                     buffers.privileged.par_iter_mut(),
                     buffers.next_proprio.par_iter_mut(),
+                    buffers.ground_scan.par_chunks_mut(ground_dim.max(1)),
+                    buffers.space_scan.par_chunks_mut(space_dim.max(1)),
                     buffers.rewards.par_iter_mut(),
-                    buffers.dones.par_iter_mut(),
-                    buffers.timeouts.par_iter_mut(),
+                    (
+                        buffers.dones.par_iter_mut(),
+                        buffers.timeouts.par_iter_mut(),
+                    ),
                 )
                     .into_par_iter()
                     .for_each(
@@ -389,15 +483,18 @@ impl BatchedEnv {
                             command,
                             privileged,
                             next_proprio,
+                            ground_scan,
+                            space_scan,
                             reward,
-                            done,
-                            timeout,
+                            (done, timeout),
                         )| {
                             let observation = ObservationOut {
                                 history,
                                 proprio,
                                 command,
                                 privileged,
+                                ground_scan: &mut ground_scan[..ground_dim],
+                                space_scan: &mut space_scan[..space_dim],
                             };
                             let row = RowOut {
                                 observation,
@@ -441,9 +538,105 @@ impl BatchedEnv {
     }
 }
 
-/// New episode: random yaw, joints at the default pose plus uniform noise (within range),
-/// dropped from just above the ground; new command; reward memory cleared.
+/// The base's yaw (rad) from its world-from-base quaternion.
+fn yaw_of(state: &RobotState) -> f32 {
+    let [x, y, z, w] = state.base_orientation_xyzw;
+    (2.0 * (w * z + x * y)).atan2(1.0 - 2.0 * (y * y + z * z))
+}
+
+/// The dims of the scan buffers per environment.
+fn shared_view_dims(shared: &Shared) -> (usize, usize) {
+    shared.view.map_or((0, 0), view_dims)
+}
+
+/// A command for a crawl course: with probability `zero_command_fraction` none, else a speed
+/// along the traversal axis (|v_x| range forward/backward, |v_y| range sideways, at least
+/// `command_min_lin_vel_m_s`) pointing through the course; ω_z comes from the heading control.
+fn course_command(traversal: Traversal, sim: &SimConfig, rng: &mut ChaCha8Rng) -> (Command, f32) {
+    if rng.random::<f32>() < sim.zero_command_fraction {
+        return (Command::default(), 0.0);
+    }
+    let range = match traversal {
+        Traversal::Forward | Traversal::Backward => sim.command_lin_vel_x_m_s,
+        Traversal::LeftSideFirst | Traversal::RightSideFirst => sim.command_lin_vel_y_m_s,
+    };
+    let fastest = range[0].abs().max(range[1].abs());
+    let slowest = sim.command_min_lin_vel_m_s.min(fastest);
+    let speed = if fastest > slowest {
+        rng.random_range(slowest..=fastest)
+    } else {
+        fastest
+    };
+    let [dx, dy] = traversal.command_direction_base();
+    let command = Command {
+        lin_vel_xy_m_s: [speed * dx, speed * dy],
+        ang_vel_z_rad_s: 0.0,
+    };
+    (command, speed)
+}
+
+/// A new command for `slot` (course-directed on crawl courses).
+fn sample_command(slot: &mut EnvSlot, shared: &Shared) {
+    match slot.traversal {
+        Some(traversal) => {
+            let (command, speed) = course_command(traversal, &shared.sim, &mut slot.rng);
+            slot.command = command;
+            slot.course_speed_m_s = speed;
+        }
+        None => slot.command = shared.sampler.sample(&mut slot.rng),
+    }
+}
+
+/// legged_gym's heading command on crawl courses: ω_z = 0.5 × (target yaw − yaw), wrapped
+/// and clipped to the ω_z range.
+fn hold_heading(slot: &mut EnvSlot, shared: &Shared, yaw_rad: f32) {
+    let Some(traversal) = slot.traversal else {
+        return;
+    };
+    let error = (traversal.yaw_rad() - yaw_rad + std::f32::consts::PI)
+        .rem_euclid(std::f32::consts::TAU)
+        - std::f32::consts::PI;
+    let [low, high] = shared.sim.command_ang_vel_z_rad_s;
+    slot.command.ang_vel_z_rad_s = (HEADING_GAIN * error).clamp(low.min(0.0), high.max(0.0));
+}
+
+/// The curriculum step at the end of an episode (crawl mix only): the level the next
+/// course is built at.
+fn update_curriculum(slot: &mut EnvSlot, shared: &Shared) {
+    if !shared.crawl {
+        return;
+    }
+    let walked_m = slot.world.state().base_position_m[0];
+    let commanded_m = slot.course_speed_m_s * shared.sim.episode_length_s;
+    let change = level_change(walked_m, slot.course.length_m, commanded_m);
+    slot.level = next_level(
+        slot.level,
+        shared.sim.curriculum_levels,
+        change,
+        &mut slot.rng,
+    );
+}
+
+/// New episode: on crawl courses a fresh course at the env's level, the robot turned to one
+/// of the four traversals and a course-directed command; on flat ground a random yaw and a
+/// free command. Joints at the default pose plus uniform noise (within range), dropped from
+/// just above the ground; Table III drawn and applied with domain randomization; reward
+/// memory cleared.
 fn reset_slot(slot: &mut EnvSlot, shared: &Shared) {
+    if shared.crawl {
+        let course = TerrainCourse::generate(
+            slot.kind,
+            slot.level,
+            shared.sim.curriculum_levels,
+            &mut slot.rng,
+        );
+        // The generators' colliders are valid by construction (tested); should a world still
+        // fail to build, the env keeps its last course.
+        if let Ok(world) = Go2World::new(&shared.robot, &shared.sim, &course.colliders) {
+            slot.world = world;
+            slot.course = course;
+        }
+    }
     let rng = &mut slot.rng;
     let noise = shared.reset_joint_noise_rad;
     let mut joint_pos_rad = shared.default_joint_pos_rad;
@@ -453,13 +646,39 @@ fn reset_slot(slot: &mut EnvSlot, shared: &Shared) {
         }
         *q = q.clamp(range[0], range[1]);
     }
-    let yaw_rad = rng.random_range(-std::f32::consts::PI..std::f32::consts::PI);
-    let height_m = standing_base_height_m(&shared.robot, &joint_pos_rad) + RESET_DROP_HEIGHT_M;
+    slot.traversal = shared.crawl.then(|| Traversal::sample(rng));
+    let yaw_rad = match slot.traversal {
+        Some(traversal) => traversal.yaw_rad(),
+        None => rng.random_range(-std::f32::consts::PI..std::f32::consts::PI),
+    };
+    if shared.domain_randomization {
+        slot.randomization = RobotRandomization::sample(rng);
+        slot.randomization
+            .apply(&mut slot.world, &shared.robot, &shared.sim);
+        slot.push.reset(rng);
+    }
+    let height_m = slot.course.ground.height_m(0.0, 0.0)
+        + standing_base_height_m(&shared.robot, &joint_pos_rad)
+        + RESET_DROP_HEIGHT_M;
     slot.world
         .reset([0.0, 0.0, height_m], yaw_rad, &joint_pos_rad);
-    slot.command = shared.sampler.sample(rng);
+    sample_command(slot, shared);
     slot.tracker.reset(&slot.world.state().joint_vel_rad_s);
     slot.episode = EpisodeAccumulator::default();
+}
+
+/// Writes the privileged view of `slot`'s current state, if scans are on.
+fn write_scans(slot: &EnvSlot, shared: &Shared, ground_out: &mut [f32], space_out: &mut [f32]) {
+    if let Some(view) = shared.view {
+        write_view(
+            view,
+            &shared.pattern,
+            &slot.world,
+            &slot.course.ground,
+            ground_out,
+            space_out,
+        );
+    }
 }
 
 /// Writes the observation of a freshly reset env (history filled with its first frame) and
@@ -479,11 +698,16 @@ fn write_first_observation(
         last_action,
         out.proprio,
     );
+    slot.previous_proprio = *out.proprio;
     slot.history.fill(out.proprio);
     out.history.copy_from_slice(slot.history.as_slice());
+    let yaw_rad = yaw_of(state);
+    hold_heading(slot, shared, yaw_rad);
     slot.command.write_observation(out.command);
-    let base_height_m = state.base_position_m[2] - ground_height_m(state);
+    let state = slot.world.state();
+    let base_height_m = state.base_position_m[2] - ground_height_m(&slot.course, state);
     write_privileged(state, &motion, base_height_m, out.privileged);
+    write_scans(slot, shared, out.ground_scan, out.space_scan);
     *out.proprio
 }
 
@@ -536,13 +760,16 @@ where
         clipped[j] = action[j].clamp(-ACTION_CLIP, ACTION_CLIP);
         targets_rad[j] = shared.default_joint_pos_rad[j] + ACTION_SCALE * clipped[j];
     }
+    if shared.domain_randomization {
+        slot.push.advance(&mut slot.world, &mut slot.rng);
+    }
     physics(&mut slot.world, &targets_rad);
     let state = slot.world.state();
     slot.episode.steps += 1;
 
     let end = if all_finite(state) {
         let motion = BaseFrameMotion::from_state(state);
-        let base_height_m = state.base_position_m[2] - ground_height_m(state);
+        let base_height_m = state.base_position_m[2] - ground_height_m(&slot.course, state);
         let mut weighted = [0.0; NUM_REWARD_TERMS];
         let inputs = RewardInputs {
             state,
@@ -565,14 +792,23 @@ where
         episode.tracking_metric_sum +=
             (-TRACKING_METRIC_SHARPNESS * (error_x * error_x + error_y * error_y)).exp();
 
-        // o_{t+1}: its last action is a_t (the tracker has just shifted it in).
+        // o_{t+1}: its last action is a_t (the tracker has just shifted it in). With an
+        // observation delay the policy sees it interpolated towards o_t.
+        let mut measured = [0.0; PROPRIO_DIM];
         write_proprioception(
             state,
             &motion,
             &shared.default_joint_pos_rad,
             slot.tracker.last_action(),
+            &mut measured,
+        );
+        delay_observation(
+            &measured,
+            &slot.previous_proprio,
+            slot.randomization.observation_delay_s,
             row.next_proprio,
         );
+        slot.previous_proprio = measured;
         let end = episode_end(state, &motion, base_height_m, episode.steps, shared);
         if end.is_none() {
             slot.history.push(row.next_proprio);
@@ -581,6 +817,14 @@ where
                 .copy_from_slice(slot.history.as_slice());
             *row.observation.proprio = *row.next_proprio;
             write_privileged(state, &motion, base_height_m, row.observation.privileged);
+            let yaw_rad = yaw_of(state);
+            hold_heading(slot, shared, yaw_rad);
+            write_scans(
+                slot,
+                shared,
+                row.observation.ground_scan,
+                row.observation.space_scan,
+            );
         }
         end
     } else {
@@ -598,17 +842,28 @@ where
                 .steps
                 .is_multiple_of(shared.command_resample_steps)
             {
-                slot.command = shared.sampler.sample(&mut slot.rng);
+                let yaw_rad = yaw_of(slot.world.state());
+                sample_command(slot, shared);
+                hold_heading(slot, shared, yaw_rad);
             }
             slot.command.write_observation(row.observation.command);
         }
         Some(end) => {
-            slot.finished = Some(finish_episode(&slot.episode, end));
+            slot.finished = Some(finish_episode(
+                &slot.episode,
+                end,
+                slot.course.kind,
+                slot.course.level,
+            ));
             if end == EpisodeEnd::Diverged {
-                // A world whose state went non-finite is rebuilt rather than trusted again.
-                if let Ok(world) = Go2World::new(&shared.robot, &shared.sim, &shared.terrain) {
+                // A world whose state went non-finite is rebuilt rather than trusted again
+                // (crawl courses rebuild theirs at every reset anyway).
+                if let Ok(world) = Go2World::new(&shared.robot, &shared.sim, &slot.course.colliders)
+                {
                     slot.world = world;
                 }
+            } else {
+                update_curriculum(slot, shared);
             }
             reset_slot(slot, shared);
             write_first_observation(slot, shared, row.observation);
@@ -617,7 +872,12 @@ where
 }
 
 /// The statistics of an episode that just ended.
-fn finish_episode(episode: &EpisodeAccumulator, end: EpisodeEnd) -> FinishedEpisode {
+fn finish_episode(
+    episode: &EpisodeAccumulator,
+    end: EpisodeEnd,
+    terrain: TerrainKind,
+    terrain_level: usize,
+) -> FinishedEpisode {
     let steps = episode.steps.max(1);
     let duration_s = steps as f32 * POLICY_DT_S;
     FinishedEpisode {
@@ -626,6 +886,8 @@ fn finish_episode(episode: &EpisodeAccumulator, end: EpisodeEnd) -> FinishedEpis
         return_sum: episode.return_sum,
         term_rates_per_s: episode.term_sums.map(|sum| sum / duration_s),
         mean_tracking_lin_vel: episode.tracking_metric_sum / steps as f32,
+        terrain,
+        terrain_level,
     }
 }
 
@@ -988,6 +1250,173 @@ mod tests {
         assert_eq!(reference, run(21, 1));
         assert_eq!(reference, run(21, 2));
         assert_ne!(reference, run(22, 1));
+    }
+
+    fn crawl(num_envs: usize, sim: SimConfig, seed: u64) -> BatchedEnv {
+        batch(
+            num_envs,
+            SimConfig {
+                terrain: TerrainPreset::CrawlMix,
+                ..sim
+            },
+            seed,
+        )
+    }
+
+    #[test]
+    fn crawl_mix_points_the_command_through_the_course_and_scans_every_step() {
+        let mut env = crawl(20, SimConfig::default(), 3);
+        assert_eq!(env.scan_dims(), (720, 720));
+        let kinds: Vec<TerrainKind> = env.terrain_levels().map(|(kind, _)| kind).collect();
+        assert_eq!(kinds[0], TerrainKind::SlopeUp);
+        assert_eq!(kinds[19], TerrainKind::FlatTunnel);
+        let zero = vec![0.0; 20 * NUM_JOINTS];
+        for _ in 0..3 {
+            env.step(&zero).expect("steps");
+        }
+        let out = env.output();
+        assert_eq!(out.ground_scan.len(), 20 * 720);
+        assert!(out
+            .ground_scan
+            .iter()
+            .chain(out.space_scan)
+            .all(|r| (0.0..=1.0).contains(r)));
+        // The scan is the one of the state the observation was taken in.
+        let pattern = ScanPattern::new();
+        let (mut ground, mut space) = (vec![0.0; 720], vec![0.0; 720]);
+        for env_index in [0, 12, 19] {
+            let world = env.world(env_index).expect("env");
+            let state = world.state();
+            pattern.polar_scan(
+                world,
+                state.base_position_m,
+                state.base_orientation_xyzw,
+                &mut ground,
+                &mut space,
+            );
+            assert_eq!(&out.ground_scan[env_index * 720..][..720], &ground[..]);
+            assert_eq!(&out.space_scan[env_index * 720..][..720], &space[..]);
+        }
+        // In a tunnel the ground is close below and, at the spawn point, the space is open
+        // straight up; the linear command points along the course (+x) in the world.
+        let flat_tunnel = 19;
+        assert!(out.ground_scan[flat_tunnel * 720 + 719] < 0.4);
+        for (env_index, command) in env.commands().enumerate() {
+            let state = env.world(env_index).expect("env").state();
+            let yaw = yaw_of(state);
+            let [vx, vy] = command.lin_vel_xy_m_s;
+            let world_x = yaw.cos() * vx - yaw.sin() * vy;
+            let world_y = yaw.sin() * vx + yaw.cos() * vy;
+            if command.lin_speed_m_s() > 0.0 {
+                assert!(world_x > 0.9 * command.lin_speed_m_s(), "env {env_index}");
+                assert!(
+                    world_y.abs() < 0.2 * command.lin_speed_m_s(),
+                    "env {env_index}"
+                );
+            }
+        }
+    }
+
+    #[test]
+    fn the_curriculum_promotes_crossers_and_demotes_stallers() {
+        let sim = SimConfig {
+            episode_length_s: 0.1,
+            curriculum_initial_max_level: 5,
+            zero_command_fraction: 0.0,
+            ..SimConfig::default()
+        };
+        let mut env = crawl(10, sim, 4);
+        let before: Vec<usize> = env.terrain_levels().map(|(_, level)| level).collect();
+        let first_kind = env.terrain_levels().next().expect("env").0;
+        let zero = vec![0.0; 10 * NUM_JOINTS];
+        for _ in 0..4 {
+            env.step(&zero).expect("steps");
+        }
+        // Even environments are carried past their course's end before the last step.
+        for env_index in (0..10).step_by(2) {
+            let length = env.course(env_index).expect("env").length_m;
+            let world = env.world_mut(env_index).expect("env");
+            let joints = world.state().joint_pos_rad;
+            let z = world.state().base_position_m[2] + 1.0;
+            world.reset([length + 0.5, 0.0, z], 0.0, &joints);
+        }
+        let out = env.step(&zero).expect("steps");
+        assert!(out.timeouts.iter().all(|t| *t), "every episode timed out");
+        let after: Vec<usize> = env.terrain_levels().map(|(_, level)| level).collect();
+        for env_index in 0..10 {
+            if env_index % 2 == 0 {
+                assert_eq!(after[env_index], before[env_index] + 1, "env {env_index}");
+            } else {
+                assert_eq!(after[env_index], before[env_index].saturating_sub(1));
+            }
+            assert_eq!(env.course(env_index).expect("env").level, after[env_index]);
+        }
+        let summary = env.take_episode_summary();
+        let counted: u32 = summary.terrain_level_counts().map(|(_, n)| n).sum();
+        assert_eq!(counted, 10);
+        let first = format!("{}/{}", first_kind.name(), before[0]);
+        assert!(summary
+            .terrain_level_counts()
+            .any(|(name, _)| name == first));
+    }
+
+    #[test]
+    fn domain_randomization_and_views_are_selected_by_config() {
+        let sim = SimConfig {
+            domain_randomization: true,
+            scans: true,
+            privileged_view: PrivilegedView::ElevationMap,
+            ..SimConfig::default()
+        };
+        let mut env = batch(4, sim, 9);
+        assert_eq!(env.scan_dims(), (187, 0));
+        let robot = RobotDescription::go2();
+        let masses: Vec<f32> = (0..4)
+            .map(|i| {
+                env.world(i)
+                    .expect("env")
+                    .body_mass_properties(0)
+                    .expect("base")
+                    .mass()
+            })
+            .collect();
+        assert!(masses.iter().all(|m| (m - robot.base.mass_kg).abs() > 1e-4));
+        assert!(masses.iter().all(|m| *m >= robot.base.mass_kg - 1.0 - 1e-4));
+        env.step(&[0.0; 4 * NUM_JOINTS]).expect("steps");
+        let height = env.world(0).expect("env").state().base_position_m[2];
+        let out = env.output();
+        assert_eq!(out.ground_scan.len(), 4 * 187);
+        assert!(out.space_scan.is_empty());
+        // Flat ground: every point lies a base height below the base.
+        assert!(out.ground_scan[..187]
+            .iter()
+            .all(|h| (h - height).abs() < 1e-5));
+        let plain = batch(1, SimConfig::default(), 9);
+        assert_eq!(plain.scan_dims(), (0, 0));
+        assert!(plain.output().ground_scan.is_empty());
+    }
+
+    #[test]
+    fn a_seeded_crawl_batch_is_deterministic_across_threads() {
+        let run = |threads: usize| {
+            let sim = SimConfig {
+                threads,
+                episode_length_s: 0.2,
+                domain_randomization: true,
+                ..SimConfig::default()
+            };
+            let mut env = crawl(4, sim, 5);
+            let mut trace = Vec::new();
+            for step in 0..15 {
+                let out = env.step(&random_actions(4, step, 0.5)).expect("steps");
+                trace.extend_from_slice(out.history);
+                trace.extend_from_slice(out.ground_scan);
+                trace.extend_from_slice(out.space_scan);
+                trace.extend_from_slice(out.rewards);
+            }
+            trace.into_iter().map(f32::to_bits).collect::<Vec<u32>>()
+        };
+        assert_eq!(run(1), run(2));
     }
 
     #[test]

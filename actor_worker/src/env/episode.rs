@@ -2,6 +2,8 @@
 //! logs (per-term reward rates, return, length, the tracking metric, how episodes ended).
 
 use super::reward::{RewardTerm, TermValues, NUM_REWARD_TERMS};
+use crate::terrain::TerrainKind;
+use common::config::MAX_CURRICULUM_LEVELS;
 
 /// Why an episode ended.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -56,11 +58,15 @@ pub struct FinishedEpisode {
     pub term_rates_per_s: TermValues,
     /// Mean over the episode's steps of exp(−4‖v_xy − v_cmd‖²), unweighted (issue 5 §8).
     pub mean_tracking_lin_vel: f32,
+    /// The terrain kind the episode ran on.
+    pub terrain: TerrainKind,
+    /// Its curriculum level (0 on flat ground).
+    pub terrain_level: usize,
 }
 
 /// Sums over the episodes that ended since the summary was started; the trainer takes one
 /// per iteration ([`crate::env::BatchedEnv::take_episode_summary`]) and reads the means.
-#[derive(Debug, Clone, Copy, PartialEq, Default)]
+#[derive(Debug, Clone, Copy, PartialEq)]
 pub struct EpisodeSummary {
     /// Episodes ended.
     pub episodes: u32,
@@ -75,6 +81,23 @@ pub struct EpisodeSummary {
     pub term_rate_sums: [f64; NUM_REWARD_TERMS],
     /// Σ per-episode mean tracking metrics.
     pub tracking_lin_vel_sum: f64,
+    /// Episodes ended per terrain kind (`TerrainKind as usize`) and curriculum level: the
+    /// level distribution of the curriculum ([`EpisodeSummary::terrain_level_counts`]).
+    pub terrain_levels: [[u32; MAX_CURRICULUM_LEVELS]; TerrainKind::COUNT],
+}
+
+impl Default for EpisodeSummary {
+    fn default() -> Self {
+        Self {
+            episodes: 0,
+            end_counts: [0; EpisodeEnd::ALL.len()],
+            length_steps_sum: 0,
+            return_sum: 0.0,
+            term_rate_sums: [0.0; NUM_REWARD_TERMS],
+            tracking_lin_vel_sum: 0.0,
+            terrain_levels: [[0; MAX_CURRICULUM_LEVELS]; TerrainKind::COUNT],
+        }
+    }
 }
 
 impl EpisodeSummary {
@@ -88,6 +111,20 @@ impl EpisodeSummary {
             *sum += f64::from(rate);
         }
         self.tracking_lin_vel_sum += f64::from(episode.mean_tracking_lin_vel);
+        let level = episode.terrain_level.min(MAX_CURRICULUM_LEVELS - 1);
+        self.terrain_levels[episode.terrain as usize][level] += 1;
+    }
+
+    /// The non-zero level counts as `("<terrain>/<level>", episodes)`, e.g.
+    /// `("flat_tunnel/3", 12)`: the wire's `EpisodeStatistics::terrain_levels`.
+    pub fn terrain_level_counts(&self) -> impl Iterator<Item = (String, u32)> + '_ {
+        TerrainKind::ALL.iter().flat_map(move |kind| {
+            self.terrain_levels[*kind as usize]
+                .iter()
+                .enumerate()
+                .filter(|(_, count)| **count > 0)
+                .map(move |(level, count)| (format!("{}/{level}", kind.name()), *count))
+        })
     }
 
     /// Adds another summary (e.g. from another worker).
@@ -102,6 +139,11 @@ impl EpisodeSummary {
             *sum += value;
         }
         self.tracking_lin_vel_sum += other.tracking_lin_vel_sum;
+        for (mine, theirs) in self.terrain_levels.iter_mut().zip(&other.terrain_levels) {
+            for (count, other_count) in mine.iter_mut().zip(theirs) {
+                *count += other_count;
+            }
+        }
     }
 
     fn mean(&self, sum: f64) -> Option<f64> {
@@ -162,6 +204,8 @@ mod tests {
             return_sum: 10.0,
             term_rates_per_s: rates,
             mean_tracking_lin_vel: 0.8,
+            terrain: TerrainKind::FlatTunnel,
+            terrain_level: 3,
         };
         let second = FinishedEpisode {
             end: EpisodeEnd::Tilt,
@@ -169,6 +213,8 @@ mod tests {
             return_sum: 2.0,
             term_rates_per_s: [0.0; NUM_REWARD_TERMS],
             mean_tracking_lin_vel: 0.4,
+            terrain: TerrainKind::Flat,
+            terrain_level: 0,
         };
         summary.record(&first);
         summary.record(&second);
@@ -190,5 +236,10 @@ mod tests {
         assert_eq!(merged.episodes, 4);
         assert_eq!(merged.ended_by(EpisodeEnd::Tilt), 2);
         assert_eq!(merged.mean_return(), Some(6.0));
+        let levels: Vec<(String, u32)> = merged.terrain_level_counts().collect();
+        assert_eq!(
+            levels,
+            vec![("flat_tunnel/3".to_owned(), 2), ("flat/0".to_owned(), 2)]
+        );
     }
 }

@@ -8,17 +8,24 @@
 //!   [`common::config::RewardConfig`].
 //! - [`CommandSampler`]: velocity commands, resampled within episodes.
 //! - [`EpisodeSummary`]: per-term episode statistics for the trainer's logs.
-//! - [`env_steps_per_s`]: the single-thread environment benchmark.
+//! - [`scan`]: the privileged views (polar point clouds eq. 4–6, Cartesian points, elevation
+//!   map); [`curriculum`]: the terrain curriculum; [`randomize`]: Table III and pushes.
+//! - [`env_steps_per_s`], [`env_steps_per_s_crawl`], [`scan_us`]: single-thread benchmarks.
 
 mod batch;
 mod bench;
 mod command;
+pub mod curriculum;
 mod episode;
 mod observe;
+pub mod randomize;
 pub mod reward;
+pub mod scan;
 
-pub use batch::{standing_base_height_m, BatchedEnv, StepOutput, ACTION_CLIP, RESET_DROP_HEIGHT_M};
-pub use bench::env_steps_per_s;
+pub use batch::{
+    standing_base_height_m, BatchedEnv, StepOutput, ACTION_CLIP, HEADING_GAIN, RESET_DROP_HEIGHT_M,
+};
+pub use bench::{env_steps_per_s, env_steps_per_s_crawl, scan_us};
 pub use command::{Command, CommandSampler};
 pub use episode::{EpisodeEnd, EpisodeSummary, FinishedEpisode};
 pub use observe::{write_privileged, write_proprioception, BaseFrameMotion, ProprioHistory};
@@ -39,9 +46,6 @@ pub enum EnvError {
     /// The simulator could not build a world.
     #[error(transparent)]
     Sim(#[from] SimError),
-    /// The terrain preset's generators are not available.
-    #[error("terrain preset `{0}` is not available yet (its generators come with issue 6)")]
-    TerrainUnavailable(&'static str),
     /// The worker thread pool could not be started.
     #[error("cannot start the environment thread pool: {0}")]
     ThreadPool(String),

@@ -22,6 +22,20 @@ pub enum TerrainCollider {
         /// Rotation about the world z axis (rad).
         yaw_rad: f32,
     },
+    /// A box turned by `yaw_rad` about the world z axis, then pitched by `pitch_rad` about its
+    /// own y axis (rotation = R_z(yaw)·R_y(pitch)): slopes and the sloped ceilings of stairs
+    /// tunnels. Cheaper to ray-cast and collide with than a triangle mesh.
+    TiltedBox {
+        /// Centre (m).
+        center_m: [f32; 3],
+        /// Half extents along the box axes (m).
+        half_extents_m: [f32; 3],
+        /// Rotation about the world z axis (rad).
+        yaw_rad: f32,
+        /// Rotation about the box's y axis after the yaw (rad); positive pitch lowers the
+        /// box's +x end (right-hand rule about +y).
+        pitch_rad: f32,
+    },
     /// A triangle mesh (slopes, arbitrary shapes), vertices in world coordinates.
     TriMesh {
         /// Vertex positions (m).
@@ -85,6 +99,26 @@ impl TerrainCollider {
                     ColliderBuilder::cuboid(hx, hy, hz).position(Pose::from_parts(
                         Vector::from_array(*center_m),
                         Rotation::from_rotation_z(*yaw_rad),
+                    )),
+                )
+            }
+            TerrainCollider::TiltedBox {
+                center_m,
+                half_extents_m,
+                yaw_rad,
+                pitch_rad,
+            } => {
+                if !finite(center_m) || !finite(&[*yaw_rad, *pitch_rad]) {
+                    return Err(bad("tilted box centre, yaw or pitch is not finite"));
+                }
+                if !half_extents_m.iter().all(|h| *h > 0.0 && h.is_finite()) {
+                    return Err(bad("box half extents must be positive"));
+                }
+                let [hx, hy, hz] = *half_extents_m;
+                Ok(
+                    ColliderBuilder::cuboid(hx, hy, hz).position(Pose::from_parts(
+                        Vector::from_array(*center_m),
+                        Rotation::from_rotation_z(*yaw_rad) * Rotation::from_rotation_y(*pitch_rad),
                     )),
                 )
             }

@@ -389,32 +389,7 @@ impl Go2World {
         });
         self.slot_impulse = [Vector::ZERO; ContactSlot::COUNT];
         self.slot_touched = [false; ContactSlot::COUNT];
-        let bodies = &mut self.physics.bodies;
-        for &handle in &self.robot_bodies {
-            if let Some(body) = bodies.get_mut(handle) {
-                body.reset_forces(false);
-                body.reset_torques(false);
-            }
-        }
-        for (joint, torque) in self.joints.iter().zip(torques) {
-            let Some(child) = bodies.get_mut(joint.child) else {
-                continue;
-            };
-            let axis_world = *child.rotation() * joint.axis_child;
-            child.add_torque(axis_world * torque, false);
-            if let Some(parent) = bodies.get_mut(joint.parent) {
-                parent.add_torque(axis_world * -torque, false);
-            }
-        }
-        if self.external_force_world != Vector::ZERO {
-            if let Some(base) = bodies.get_mut(self.base) {
-                let point = base.position().transform_point(self.external_point_base);
-                base.add_force_at_point(self.external_force_world, point, false);
-            }
-        }
-        self.physics.step();
-        self.time_s += f64::from(PHYSICS_DT_S);
-        self.accumulate_contacts();
+        self.apply_forces_and_step(Some(&torques));
         self.refresh_state(&torques);
         // refresh_state divides the impulses by the policy dt; they span one substep here.
         let substeps = POLICY_DT_S / PHYSICS_DT_S;
@@ -424,7 +399,9 @@ impl Go2World {
             .iter_mut()
             .chain(state.body_contact_force_world_n.iter_mut())
         {
-            force.iter_mut().for_each(|component| *component *= substeps);
+            force
+                .iter_mut()
+                .for_each(|component| *component *= substeps);
         }
     }
 
@@ -490,6 +467,60 @@ impl Go2World {
                 }
             }
         }
+    }
+
+    /// Replaces the mass properties of robot body `body` (0 = base, 1 + j = the child link of
+    /// joint j in Unitree order): mass (kg), centre of mass in the body frame (m) and inertia
+    /// about the centre of mass `[ixx, iyy, izz, ixy, ixz, iyz]` (kg·m², body frame) — the
+    /// domain-randomization hook of Table III (base mass and CoM, link mass, CoM and inertia).
+    /// Takes effect at once; an index past the 13 bodies or a non-positive mass is ignored.
+    pub fn set_body_mass_properties(
+        &mut self,
+        body: usize,
+        mass_kg: f32,
+        com_m: [f32; 3],
+        inertia_kg_m2: [f32; 6],
+    ) {
+        let Some(&handle) = self.robot_bodies.get(body) else {
+            return;
+        };
+        if !(mass_kg > 0.0 && mass_kg.is_finite()) {
+            return;
+        }
+        let [ixx, iyy, izz, ixy, ixz, iyz] = inertia_kg_m2;
+        let inertia = Matrix::from_cols(
+            Vector::new(ixx, ixy, ixz),
+            Vector::new(ixy, iyy, iyz),
+            Vector::new(ixz, iyz, izz),
+        );
+        let properties =
+            MassProperties::with_inertia_matrix(Vector::from_array(com_m), mass_kg, inertia);
+        let physics = &mut self.physics;
+        if let Some(rigid_body) = physics.bodies.get_mut(handle) {
+            rigid_body.set_additional_mass_properties(properties, true);
+            rigid_body.recompute_mass_properties_from_colliders(&physics.colliders);
+        }
+    }
+
+    /// The mass properties rapier uses for robot body `body` (numbering of
+    /// [`Go2World::set_body_mass_properties`]), in the body frame.
+    pub fn body_mass_properties(&self, body: usize) -> Option<MassProperties> {
+        let handle = *self.robot_bodies.get(body)?;
+        let rigid_body = self.physics.bodies.get(handle)?;
+        Some(rigid_body.mass_properties().local_mprops)
+    }
+
+    /// Per-joint dry friction (N·m) and armature (kg·m²) in use, Unitree order.
+    pub fn joint_friction_and_armature(&self) -> ([f32; NUM_JOINTS], [f32; NUM_JOINTS]) {
+        let mut friction = [0.0; NUM_JOINTS];
+        let mut armature = [0.0; NUM_JOINTS];
+        if let Some(mb) = self.physics.multibody_joints.get_multibody(self.multibody) {
+            for (i, joint) in self.joints.iter().enumerate() {
+                friction[i] = mb.frictions()[joint.dof];
+                armature[i] = mb.armature()[joint.dof];
+            }
+        }
+        (friction, armature)
     }
 
     /// Foot sphere centres in the world frame (m), legs in Unitree order.
@@ -604,6 +635,15 @@ impl Go2World {
             ),
             ActuatorModel::ImplicitMotor => [0.0; NUM_JOINTS],
         };
+        let explicit = self.actuator == ActuatorModel::ExplicitTorque;
+        self.apply_forces_and_step(explicit.then_some(&torques));
+        torques
+    }
+
+    /// Clears the robot's forces, applies `joint_torques_n_m` (equal and opposite on child
+    /// and parent, `None` under the implicit motor) and the external push, then steps the
+    /// physics by one substep and gathers its contacts.
+    fn apply_forces_and_step(&mut self, joint_torques_n_m: Option<&[f32; NUM_JOINTS]>) {
         let bodies = &mut self.physics.bodies;
         for &handle in &self.robot_bodies {
             if let Some(body) = bodies.get_mut(handle) {
@@ -611,16 +651,18 @@ impl Go2World {
                 body.reset_torques(false);
             }
         }
-        if self.actuator == ActuatorModel::ExplicitTorque {
-            for (joint, torque) in self.joints.iter().zip(torques) {
-                let Some(child) = bodies.get_mut(joint.child) else {
-                    continue;
-                };
-                let axis_world = *child.rotation() * joint.axis_child;
-                child.add_torque(axis_world * torque, false);
-                if let Some(parent) = bodies.get_mut(joint.parent) {
-                    parent.add_torque(axis_world * -torque, false);
-                }
+        for (joint, &torque) in self
+            .joints
+            .iter()
+            .zip(joint_torques_n_m.into_iter().flatten())
+        {
+            let Some(child) = bodies.get_mut(joint.child) else {
+                continue;
+            };
+            let axis_world = *child.rotation() * joint.axis_child;
+            child.add_torque(axis_world * torque, false);
+            if let Some(parent) = bodies.get_mut(joint.parent) {
+                parent.add_torque(axis_world * -torque, false);
             }
         }
         if self.external_force_world != Vector::ZERO {
@@ -632,7 +674,6 @@ impl Go2World {
         self.physics.step();
         self.time_s += f64::from(PHYSICS_DT_S);
         self.accumulate_contacts();
-        torques
     }
 
     /// Hands a joint's limit constraint to the solver only while the joint is past its limit.

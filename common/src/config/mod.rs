@@ -16,7 +16,7 @@ pub use bus::{BusConfig, BusMode};
 pub use network::NetworkConfig;
 pub use ppo::{FeatureEncoderTraining, PpoConfig};
 pub use reward::RewardConfig;
-pub use sim::{ActuatorModel, SimConfig, TerrainPreset};
+pub use sim::{ActuatorModel, PrivilegedView, SimConfig, TerrainPreset, MAX_CURRICULUM_LEVELS};
 
 use serde::{Deserialize, Serialize};
 use std::path::Path;
@@ -229,6 +229,15 @@ mod tests {
         let parsed = RunConfig::from_toml_str(DEFAULT_CONFIG_TOML, "config/default.toml")
             .expect("shipped default config parses");
         assert_eq!(parsed, RunConfig::default());
+    }
+
+    #[test]
+    fn shipped_crawl_preset_is_the_papers_setting() {
+        let text = include_str!("../../../config/crawl.toml");
+        let crawl = RunConfig::from_toml_str(text, "config/crawl.toml").expect("crawl preset");
+        assert_eq!(crawl.network, NetworkConfig::paper());
+        assert_eq!(crawl.sim.terrain, TerrainPreset::CrawlMix);
+        assert!(crawl.sim.domain_randomization);
     }
 
     #[test]

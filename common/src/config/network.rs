@@ -1,30 +1,53 @@
 //! Network sizes (SPEC §4). Input and output widths are fixed by the layout
 //! ([`crate::layout`]); the hidden widths are configurable.
+//!
+//! Two presets: [`NetworkConfig::paper`] (SPEC §4, the crawl-space preset
+//! `config/crawl.toml`) and the default, sized for learning flat walking on two cores
+//! (SPEC §9: Isaac Lab's Go2 flat task uses [128, 128, 128]). On two cores the update of the
+//! paper's networks (6.1 MFLOP per sample) costs about twice the simulation of the sample, so
+//! the learner would starve the worker; the flat preset's cost about a fifth of that.
 
 use serde::{Deserialize, Serialize};
 
-/// Hidden-layer widths of every network; all use ELU.
+/// Hidden-layer widths of every network; all use ELU. Defaults are the flat-walking preset;
+/// the paper's sizes are [`NetworkConfig::paper`].
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct NetworkConfig {
-    /// Proprioception encoder 210 → hidden → 29. Default [256, 128].
+    /// Proprioception encoder 210 → hidden → 29. Default [128, 64] (paper [256, 128]).
     pub proprio_encoder_hidden: Vec<usize>,
     /// Proprioception decoder 29 → hidden → 42. Default [64, 128].
     pub proprio_decoder_hidden: Vec<usize>,
-    /// Ground encoder 720 → hidden → 187. Default [256, 128].
+    /// Ground encoder 720 → hidden → 187. Default [64] (paper [256, 128]).
     pub ground_encoder_hidden: Vec<usize>,
-    /// Space encoder 720 → hidden → 90. Default [256, 128].
+    /// Space encoder 720 → hidden → 90. Default [64] (paper [256, 128]).
     pub space_encoder_hidden: Vec<usize>,
-    /// Feature encoder 277 → hidden → 20. Default [128].
+    /// Feature encoder 277 → hidden → 20. Default [64] (paper [128]).
     pub feature_encoder_hidden: Vec<usize>,
-    /// Actor 74 → hidden → 12. Default [512, 256, 128].
+    /// Actor 74 → hidden → 12. Default [128, 128, 128] (paper [512, 256, 128]).
     pub actor_hidden: Vec<usize>,
-    /// Critic 350 → hidden → 1. Default [512, 256, 128].
+    /// Critic 350 → hidden → 1. Default [128, 128, 128] (paper [512, 256, 128]).
     pub critic_hidden: Vec<usize>,
 }
 
 impl Default for NetworkConfig {
     fn default() -> Self {
+        Self {
+            proprio_encoder_hidden: vec![128, 64],
+            proprio_decoder_hidden: vec![64, 128],
+            ground_encoder_hidden: vec![64],
+            space_encoder_hidden: vec![64],
+            feature_encoder_hidden: vec![64],
+            actor_hidden: vec![128, 128, 128],
+            critic_hidden: vec![128, 128, 128],
+        }
+    }
+}
+
+impl NetworkConfig {
+    /// The sizes of SPEC §4 (the paper's PPL-Net, actor and critic): the crawl-space preset
+    /// and the learner benchmark's graph.
+    pub fn paper() -> Self {
         Self {
             proprio_encoder_hidden: vec![256, 128],
             proprio_decoder_hidden: vec![64, 128],

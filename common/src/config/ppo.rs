@@ -9,7 +9,9 @@ use serde::{Deserialize, Serialize};
 pub enum FeatureEncoderTraining {
     /// L_z reaches both ẑ and z_l (the default).
     Joint,
-    /// z_l is detached in L_z: the feature encoder learns through the critic only.
+    /// z_l is detached in L_z: only ẑ is pulled towards z_l. The critic does not read z_l, so
+    /// the feature encoder then gets no gradient and stays a fixed random projection of the
+    /// (learning) z_g and z_o.
     DetachTarget,
 }
 
@@ -20,7 +22,9 @@ pub struct PpoConfig {
     /// Policy steps per environment per iteration: the length of a worker's chunk. Default 24.
     pub steps_per_env: usize,
     /// Environment steps gathered (in whole chunks, from any workers) before each update.
-    /// Default 6144: one local worker × 256 envs × 24 steps.
+    /// Default 24576: two chunks from each of the two local workers (256 envs × 24 steps);
+    /// minibatches of 6144 keep the adaptive-KL learning rate from collapsing, which it did
+    /// with 1536-sample minibatches.
     pub batch_env_steps: usize,
     /// Passes over each batch. Default 5.
     pub epochs: usize,
@@ -51,7 +55,7 @@ pub struct PpoConfig {
     pub max_learning_rate: f32,
     /// Initial action standard deviation. Default 1.0.
     pub initial_action_std: f32,
-    /// Normalise advantages per minibatch. Default true.
+    /// Normalise advantages over the whole batch after GAE (rsl_rl default). Default true.
     pub normalize_advantages: bool,
     /// Weight of the estimator loss (eq. 7) added to the PPO loss. Default 1.0.
     pub estimator_loss_coef: f32,
@@ -65,7 +69,7 @@ impl Default for PpoConfig {
     fn default() -> Self {
         Self {
             steps_per_env: 24,
-            batch_env_steps: 6144,
+            batch_env_steps: 24576,
             epochs: 5,
             minibatches: 4,
             clip: 0.2,

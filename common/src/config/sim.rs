@@ -13,6 +13,22 @@ pub enum TerrainPreset {
     CrawlMix,
 }
 
+/// Most curriculum levels a configuration may ask for (the episode statistics count episodes
+/// per level in fixed arrays).
+pub const MAX_CURRICULUM_LEVELS: usize = 32;
+
+/// The critic's privileged view of the surroundings (the paper's variants, SPEC §3, §8).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum PrivilegedView {
+    /// PPL: polar point clouds, 720 ground + 720 space ranges (eq. 4–6).
+    PolarPointCloud,
+    /// "w/o PCT": the same rays as Cartesian points (x, y, z in the base frame), 2160 + 2160.
+    CartesianPointCloud,
+    /// The baseline: legged_gym's 17 × 11 = 187 terrain heights under the robot (ground only).
+    ElevationMap,
+}
+
 /// How joint PD torques are applied (issue 3 measures both).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
@@ -76,6 +92,26 @@ pub struct SimConfig {
     pub terminate_base_height_m: f32,
     /// Step worlds on this many threads (1 = the calling thread). Default 1.
     pub threads: usize,
+    /// Take the privileged scans (`privileged_view`) every step. `terrain = "crawl_mix"`
+    /// always takes them; this switch adds them on flat ground. Default false.
+    pub scans: bool,
+    /// What the scans are. Default `polar_point_cloud`.
+    pub privileged_view: PrivilegedView,
+    /// Difficulty levels L of the terrain curriculum (level 0 easiest, L − 1 the hardest of
+    /// Table II). Default 10 (legged_gym).
+    pub curriculum_levels: usize,
+    /// New environments start at a uniform level in 0..=this (legged_gym's
+    /// `max_init_terrain_level`). Default 0.
+    pub curriculum_initial_max_level: usize,
+    /// Sample the robot's parameters of Table III at every reset and push the robot.
+    /// Default false (the flat preset).
+    pub domain_randomization: bool,
+    /// With domain randomization, a new random push starts this often (s). Default 8.
+    pub push_interval_s: f32,
+    /// A push lasts this long (s). Default 0.2.
+    pub push_duration_s: f32,
+    /// Largest horizontal push force (N); the vertical one is a third of it. Default 40.
+    pub push_max_force_n: f32,
 }
 
 impl Default for SimConfig {
@@ -100,6 +136,14 @@ impl Default for SimConfig {
             terminate_tilt_rad: 1.0,
             terminate_base_height_m: 0.08,
             threads: 1,
+            scans: false,
+            privileged_view: PrivilegedView::PolarPointCloud,
+            curriculum_levels: 10,
+            curriculum_initial_max_level: 0,
+            domain_randomization: false,
+            push_interval_s: 8.0,
+            push_duration_s: 0.2,
+            push_max_force_n: 40.0,
         }
     }
 }
@@ -145,6 +189,24 @@ impl SimConfig {
         }
         if self.terminate_tilt_rad.is_nan() || self.terminate_tilt_rad <= 0.0 {
             return bad("terminate_tilt_rad", "must be positive");
+        }
+        if self.curriculum_levels == 0
+            || self.curriculum_levels > MAX_CURRICULUM_LEVELS
+            || self.curriculum_initial_max_level >= self.curriculum_levels
+        {
+            return bad(
+                "curriculum_levels",
+                "needs 1..=32 levels, and curriculum_initial_max_level below it",
+            );
+        }
+        for (key, value) in [
+            ("push_interval_s", self.push_interval_s),
+            ("push_duration_s", self.push_duration_s),
+            ("push_max_force_n", self.push_max_force_n),
+        ] {
+            if !value.is_finite() || value < 0.0 {
+                return bad(key, "must be finite and non-negative");
+            }
         }
         if self.solver_iterations == 0 || self.threads == 0 {
             return bad(

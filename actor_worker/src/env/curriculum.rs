@@ -1,0 +1,86 @@
+//! The terrain curriculum (legged_gym's `_update_terrain_curriculum`, paper §III-D): every
+//! environment keeps a level on its terrain kind; at the end of each episode it moves up when
+//! the robot crossed its course and down when it walked less than half of what it was asked.
+
+use rand::Rng;
+
+/// What an episode's walk did to its level.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum LevelChange {
+    /// Crossed the course: one level harder (past the last level: a random level).
+    Promoted,
+    /// Walked too little: one level easier (not below 0).
+    Demoted,
+    /// Neither.
+    Kept,
+}
+
+/// The rule: `walked_m` is the base's displacement along the course direction over the
+/// episode, `course_length_m` the distance that crosses the obstacle, `commanded_m` the
+/// commanded speed × the maximum episode length (legged_gym's measure, so falling early
+/// counts as walking little).
+///
+/// Promote when `walked_m ≥ course_length_m`. Demote when not promoted and `walked_m` is below
+/// half of min(`commanded_m`, `course_length_m`): legged_gym demotes below half the commanded
+/// distance on 8 m tiles; our courses end 2–3 m from the spawn point, so the commanded
+/// distance is capped at the course. A zero command never demotes.
+pub fn level_change(walked_m: f32, course_length_m: f32, commanded_m: f32) -> LevelChange {
+    if walked_m >= course_length_m {
+        LevelChange::Promoted
+    } else if walked_m < 0.5 * commanded_m.min(course_length_m) {
+        LevelChange::Demoted
+    } else {
+        LevelChange::Kept
+    }
+}
+
+/// The next level of `num_levels` after `change`. Like legged_gym, a robot promoted past
+/// the hardest level goes to a uniformly random level, so that solved terrains keep being
+/// sampled without the batch piling up at the top.
+pub fn next_level(
+    level: usize,
+    num_levels: usize,
+    change: LevelChange,
+    rng: &mut impl Rng,
+) -> usize {
+    match change {
+        LevelChange::Promoted if level + 1 >= num_levels => rng.random_range(0..num_levels.max(1)),
+        LevelChange::Promoted => level + 1,
+        LevelChange::Demoted => level.saturating_sub(1),
+        LevelChange::Kept => level,
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use rand::SeedableRng;
+    use rand_chacha::ChaCha8Rng;
+
+    #[test]
+    fn crossing_promotes_and_stalling_demotes() {
+        // A 2.5 m course, commanded 0.5 m/s for 20 s (10 m).
+        assert_eq!(level_change(2.6, 2.5, 10.0), LevelChange::Promoted);
+        assert_eq!(level_change(1.0, 2.5, 10.0), LevelChange::Demoted);
+        assert_eq!(level_change(1.3, 2.5, 10.0), LevelChange::Kept);
+        assert_eq!(level_change(-0.5, 2.5, 10.0), LevelChange::Demoted);
+        // Standing still under a zero command keeps the level; a slow command asks less.
+        assert_eq!(level_change(0.0, 2.5, 0.0), LevelChange::Kept);
+        assert_eq!(level_change(1.1, 2.5, 2.0), LevelChange::Kept);
+        assert_eq!(level_change(0.6, 2.5, 1.0), LevelChange::Kept);
+    }
+
+    #[test]
+    fn levels_move_by_one_and_wrap_randomly_past_the_top() {
+        let mut rng = ChaCha8Rng::seed_from_u64(1);
+        assert_eq!(next_level(3, 10, LevelChange::Promoted, &mut rng), 4);
+        assert_eq!(next_level(3, 10, LevelChange::Demoted, &mut rng), 2);
+        assert_eq!(next_level(0, 10, LevelChange::Demoted, &mut rng), 0);
+        assert_eq!(next_level(5, 10, LevelChange::Kept, &mut rng), 5);
+        let tops: Vec<usize> = (0..200)
+            .map(|_| next_level(9, 10, LevelChange::Promoted, &mut rng))
+            .collect();
+        assert!(tops.iter().all(|l| *l < 10));
+        assert!(tops.iter().any(|l| *l < 5) && tops.iter().any(|l| *l >= 5));
+    }
+}
