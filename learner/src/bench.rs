@@ -82,7 +82,7 @@ pub fn flops_per_sample(config: &NetworkConfig) -> f64 {
 /// # Errors
 /// If the trainer's thread pool cannot start or an update fails.
 pub fn run_bench() -> anyhow::Result<serde_json::Value> {
-    let network = NetworkConfig::default();
+    let network = NetworkConfig::paper();
     let config = PpoConfig::default();
     let compute = ComputeOptions::default();
     let mut trainer = PplTrainer::with_compute(&network, &config, 1, compute)?;

@@ -1,9 +1,9 @@
 //! The `learner` command line: argument parsing and dispatch, nothing else.
 
 use crate::train::{self, TrainOptions};
+use actor_worker::cli::ConfigArgs;
 use anyhow::Context;
 use clap::{Args, Parser, Subcommand};
-use actor_worker::cli::ConfigArgs;
 use std::process::ExitCode;
 
 /// PPL-rs learner: PPO plus the PPL-Net estimator losses, over Zenoh.
@@ -27,6 +27,17 @@ enum Command {
     /// Run one rollout worker in this process (what `train --local` starts).
     #[command(hide = true)]
     Worker(actor_worker::cli::WorkArgs),
+    /// Write the acting networks (estimator + actor) of a run's checkpoint as safetensors.
+    Export {
+        #[command(flatten)]
+        config: ConfigArgs,
+        /// Run name; overrides `run.name`.
+        #[arg(long)]
+        run_name: Option<String>,
+        /// Where to write the policy.
+        #[arg(long)]
+        out: std::path::PathBuf,
+    },
     /// Run a Zenoh router (what `zenohd` does) for a cluster.
     Router {
         /// Endpoint to listen on.
@@ -102,6 +113,17 @@ fn run(cli: Cli) -> anyhow::Result<()> {
             Ok(())
         }
         Command::Worker(args) => actor_worker::cli::work(args),
+        Command::Export {
+            config,
+            run_name,
+            out,
+        } => {
+            let mut config = config.resolve()?;
+            if let Some(name) = run_name {
+                config.apply_override(&format!("run.name=\"{name}\""))?;
+            }
+            train::export_policy(&config, &out)
+        }
         Command::Router { listen } => crate::router::run(&listen).context("router"),
     }
 }

@@ -6,9 +6,9 @@
 //! [`ppo::UpdateStats`].
 
 pub mod bench;
-pub mod cli;
 pub mod buffer;
 pub mod checkpoint;
+pub mod cli;
 pub mod distribution;
 pub mod gae;
 pub mod link;

@@ -76,8 +76,10 @@ impl LearnerLink {
             .congestion_control(CongestionControl::Block)
             .wait()
             .map_err(zenoh_error)?;
-        let metrics_publisher =
-            session.declare_publisher(keys.metrics()).wait().map_err(zenoh_error)?;
+        let metrics_publisher = session
+            .declare_publisher(keys.metrics())
+            .wait()
+            .map_err(zenoh_error)?;
         let control_publisher = session
             .declare_publisher(keys.control())
             .congestion_control(CongestionControl::Block)
@@ -89,7 +91,10 @@ impl LearnerLink {
         let weights_queryable = session
             .declare_queryable(keys.weights())
             .callback(move |query| {
-                let latest = served.lock().unwrap_or_else(PoisonError::into_inner).clone();
+                let latest = served
+                    .lock()
+                    .unwrap_or_else(PoisonError::into_inner)
+                    .clone();
                 if let Some(bytes) = latest {
                     if let Err(error) = query.reply(weights_key.clone(), bytes).wait() {
                         tracing::warn!(%error, "could not answer a weights query");
@@ -129,7 +134,12 @@ impl LearnerLink {
 
     fn header(&mut self, policy_version: u64) -> Header {
         self.sequence += 1;
-        Header { run_id: self.run_id, sender_id: 0, policy_version, sequence: self.sequence }
+        Header {
+            run_id: self.run_id,
+            sender_id: 0,
+            policy_version,
+            sequence: self.sequence,
+        }
     }
 
     /// Publishes policy weights of `policy_version` and makes them the queryable's answer.
@@ -143,8 +153,14 @@ impl LearnerLink {
     ) -> Result<(), LinkError> {
         let header = self.header(policy_version);
         let bytes = wire::encode(&header, &Message::Weights(WeightsMessage { safetensors }));
-        *self.latest_weights.lock().unwrap_or_else(PoisonError::into_inner) = Some(bytes.clone());
-        self.weights_publisher.put(bytes).wait().map_err(zenoh_error)
+        *self
+            .latest_weights
+            .lock()
+            .unwrap_or_else(PoisonError::into_inner) = Some(bytes.clone());
+        self.weights_publisher
+            .put(bytes)
+            .wait()
+            .map_err(zenoh_error)
     }
 
     /// Publishes one iteration's metrics.
@@ -154,7 +170,10 @@ impl LearnerLink {
     pub fn publish_metrics(&mut self, metrics: MetricsMessage) -> Result<(), LinkError> {
         let header = self.header(0);
         let bytes = wire::encode(&header, &Message::Metrics(metrics));
-        self.metrics_publisher.put(bytes).wait().map_err(zenoh_error)
+        self.metrics_publisher
+            .put(bytes)
+            .wait()
+            .map_err(zenoh_error)
     }
 
     /// Tells every worker to stop.
@@ -163,8 +182,13 @@ impl LearnerLink {
     /// [`LinkError::Zenoh`] when the put fails.
     pub fn publish_stop(&mut self, reason: &str) -> Result<(), LinkError> {
         let header = self.header(0);
-        let message = Message::Control(ControlMessage::Stop { reason: reason.to_owned() });
-        self.control_publisher.put(wire::encode(&header, &message)).wait().map_err(zenoh_error)
+        let message = Message::Control(ControlMessage::Stop {
+            reason: reason.to_owned(),
+        });
+        self.control_publisher
+            .put(wire::encode(&header, &message))
+            .wait()
+            .map_err(zenoh_error)
     }
 
     /// Waits up to `timeout` for the next acceptable chunk, refusing (and counting) what is
@@ -236,7 +260,11 @@ impl LearnerLink {
             });
         }
         self.counters.accepted += 1;
-        Ok(ReceivedChunk { worker_id: header.sender_id, policy_version: header.policy_version, chunk: *chunk })
+        Ok(ReceivedChunk {
+            worker_id: header.sender_id,
+            policy_version: header.policy_version,
+            chunk: *chunk,
+        })
     }
 
     /// Applies pending liveliness changes and returns the workers alive now.
@@ -277,7 +305,9 @@ pub enum Refusal {
     #[error("a {0} message on a trajectory key")]
     UnexpectedKind(&'static str),
     /// Beyond the policy-lag bound.
-    #[error("policy version {policy_version} is older than the oldest accepted, {oldest_acceptable}")]
+    #[error(
+        "policy version {policy_version} is older than the oldest accepted, {oldest_acceptable}"
+    )]
     Stale {
         /// The chunk's version.
         policy_version: u64,

@@ -13,7 +13,9 @@
 
 use crate::link::ReceiveCounters;
 use crate::ppo::UpdateStats;
-use common::layout::{COMMAND_DIM, COMMAND_SEGMENTS, PRIVILEGED_BASE_LIN_VEL, PRIVILEGED_DIM, PRIVILEGED_SEGMENTS};
+use common::layout::{
+    COMMAND_DIM, COMMAND_SEGMENTS, PRIVILEGED_BASE_LIN_VEL, PRIVILEGED_DIM, PRIVILEGED_SEGMENTS,
+};
 use common::wire::{EpisodeStatistics, TrajectoryChunk};
 use std::collections::BTreeMap;
 use std::io::Write;
@@ -110,18 +112,33 @@ impl IterationRecord {
             }
         };
         put("mean_reward", per_episode(episodes.return_sum));
-        put("episode/tracking_lin_vel", per_episode(episodes.tracking_lin_vel_sum));
-        put("episode/length_steps", per_episode(episodes.length_steps_sum as f64));
-        put("episode/timeout_fraction", per_episode(f64::from(episodes.timeouts)));
+        put(
+            "episode/tracking_lin_vel",
+            per_episode(episodes.tracking_lin_vel_sum),
+        );
+        put(
+            "episode/length_steps",
+            per_episode(episodes.length_steps_sum as f64),
+        );
+        put(
+            "episode/timeout_fraction",
+            per_episode(f64::from(episodes.timeouts)),
+        );
         put("episode/count_in_window", f64::from(episodes.episodes));
         for (reason, count) in &episodes.end_counts {
-            put(&format!("episode/end_{reason}_fraction"), per_episode(f64::from(*count)));
+            put(
+                &format!("episode/end_{reason}_fraction"),
+                per_episode(f64::from(*count)),
+            );
         }
         for (term, sum) in &episodes.reward_term_rate_sums {
             put(&format!("episode/reward_{term}_per_s"), per_episode(*sum));
         }
         let step_time = inputs.collect_s + inputs.learn_s;
-        put("charts/env_steps_per_s", inputs.batch_env_steps as f64 / step_time.max(1e-9));
+        put(
+            "charts/env_steps_per_s",
+            inputs.batch_env_steps as f64 / step_time.max(1e-9),
+        );
         put("charts/live_workers", inputs.live_workers as f64);
         for (name, value) in inputs.update.metrics() {
             put(name, value);
@@ -183,7 +200,10 @@ impl MetricsLog {
     /// # Errors
     /// When the file cannot be opened.
     pub fn open(path: &Path) -> std::io::Result<Self> {
-        let file = std::fs::OpenOptions::new().create(true).append(true).open(path)?;
+        let file = std::fs::OpenOptions::new()
+            .create(true)
+            .append(true)
+            .open(path)?;
         Ok(Self { file })
     }
 

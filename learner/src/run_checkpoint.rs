@@ -13,7 +13,8 @@ use std::path::{Path, PathBuf};
 
 const MAGIC: [u8; 8] = *b"PPLCKPT1";
 const FORMAT_VERSION: u32 = 1;
-const FIXED_LEN: usize = 8 + 4 + 8 * 5 + 8 + 8;
+/// Bytes before the trainer state: magic, version, five counters, the state length.
+const FIXED_LEN: usize = 8 + 4 + 8 * 5 + 8;
 
 /// Why a checkpoint could not be read or written.
 #[derive(Debug, thiserror::Error)]
@@ -83,7 +84,10 @@ impl RunCheckpoint {
     /// [`CheckpointError::Corrupt`] for a truncated file, a bad checksum, bad magic or an
     /// unknown format version.
     pub fn from_bytes(bytes: &[u8], path: &str) -> Result<Self, CheckpointError> {
-        let corrupt = |reason: String| CheckpointError::Corrupt { path: path.to_owned(), reason };
+        let corrupt = |reason: String| CheckpointError::Corrupt {
+            path: path.to_owned(),
+            reason,
+        };
         if bytes.len() < FIXED_LEN + 4 {
             return Err(corrupt(format!("truncated: {} bytes", bytes.len())));
         }
@@ -103,7 +107,9 @@ impl RunCheckpoint {
         version.copy_from_slice(&body[8..12]);
         let version = u32::from_le_bytes(version);
         if version != FORMAT_VERSION {
-            return Err(corrupt(format!("format version {version}, expected {FORMAT_VERSION}")));
+            return Err(corrupt(format!(
+                "format version {version}, expected {FORMAT_VERSION}"
+            )));
         }
         let state_len = u64::from_le_bytes(u64_at(52)) as usize;
         if body.len() != FIXED_LEN + state_len {
@@ -115,7 +121,9 @@ impl RunCheckpoint {
         }
         let crc = crc32fast::hash(body);
         if crc != stored_crc {
-            return Err(corrupt(format!("checksum {crc:#010x} != stored {stored_crc:#010x}")));
+            return Err(corrupt(format!(
+                "checksum {crc:#010x} != stored {stored_crc:#010x}"
+            )));
         }
         Ok(Self {
             run_id: u64::from_le_bytes(u64_at(12)),
@@ -132,7 +140,10 @@ impl RunCheckpoint {
     /// # Errors
     /// [`CheckpointError::Io`].
     pub fn write_atomically(&self, path: &Path) -> Result<(), CheckpointError> {
-        let io = |source| CheckpointError::Io { path: path.display().to_string(), source };
+        let io = |source| CheckpointError::Io {
+            path: path.display().to_string(),
+            source,
+        };
         let temporary = path.with_extension("bin.tmp");
         let mut file = std::fs::File::create(&temporary).map_err(io)?;
         file.write_all(&self.to_bytes()).map_err(io)?;
@@ -147,8 +158,10 @@ impl RunCheckpoint {
     /// # Errors
     /// [`CheckpointError::Io`] or [`CheckpointError::Corrupt`].
     pub fn read(path: &Path) -> Result<Self, CheckpointError> {
-        let bytes = std::fs::read(path)
-            .map_err(|source| CheckpointError::Io { path: path.display().to_string(), source })?;
+        let bytes = std::fs::read(path).map_err(|source| CheckpointError::Io {
+            path: path.display().to_string(),
+            source,
+        })?;
         Self::from_bytes(&bytes, &path.display().to_string())
     }
 }
@@ -188,7 +201,10 @@ mod tests {
         for index in [0, 9, 20, 70, bytes.len() - 1] {
             let mut flipped = bytes.clone();
             flipped[index] ^= 0x10;
-            assert!(RunCheckpoint::from_bytes(&flipped, "x").is_err(), "flip at {index}");
+            assert!(
+                RunCheckpoint::from_bytes(&flipped, "x").is_err(),
+                "flip at {index}"
+            );
         }
     }
 }

@@ -4,9 +4,9 @@
 
 use crate::buffer::RolloutBatch;
 use crate::link::{LearnerLink, ReceivedChunk};
-use crate::run_checkpoint::RunCheckpoint;
 use crate::metrics::{batch_tracking_lin_vel, IterationInputs, IterationRecord, MetricsLog};
 use crate::ppo::{ComputeOptions, PplTrainer};
+use crate::run_checkpoint::RunCheckpoint;
 use anyhow::{bail, Context};
 use common::config::{BusMode, RunConfig};
 use common::keys::RunKeys;
@@ -47,7 +47,13 @@ const EPISODE_WINDOW: u32 = 100;
 /// When the run folder, the checkpoint, the bus or a local worker cannot be set up. Bad
 /// messages from workers are counted, never fatal.
 pub fn run(options: TrainOptions) -> anyhow::Result<()> {
-    let TrainOptions { config, local, max_iterations, max_minutes, resume } = options;
+    let TrainOptions {
+        config,
+        local,
+        max_iterations,
+        max_minutes,
+        resume,
+    } = options;
     let run_dir = Path::new(&config.run.output_dir).join(&config.run.name);
     std::fs::create_dir_all(&run_dir)
         .with_context(|| format!("creating the run folder {}", run_dir.display()))?;
@@ -128,7 +134,9 @@ pub fn run(options: TrainOptions) -> anyhow::Result<()> {
 
         // 1. Collect: whole chunks from any workers, within the policy-lag bound.
         let collect_started = Instant::now();
-        let oldest = progress.policy_version.saturating_sub(config.bus.max_policy_lag);
+        let oldest = progress
+            .policy_version
+            .saturating_sub(config.bus.max_policy_lag);
         let mut chunks: Vec<ReceivedChunk> = Vec::new();
         let mut samples = 0usize;
         let mut last_notice = Instant::now();
@@ -162,7 +170,10 @@ pub fn run(options: TrainOptions) -> anyhow::Result<()> {
             .map(|c| (progress.policy_version - c.policy_version) as f64)
             .sum::<f64>()
             / chunks.len() as f64;
-        let parts: Vec<RolloutBatch> = chunks.iter().map(|c| rollout_from_chunk(&c.chunk)).collect();
+        let parts: Vec<RolloutBatch> = chunks
+            .iter()
+            .map(|c| rollout_from_chunk(&c.chunk))
+            .collect();
         let batch = RolloutBatch::concat_envs(&parts)?;
         let stats = trainer.update(&batch)?;
         progress.iteration += 1;
@@ -225,6 +236,30 @@ pub fn run(options: TrainOptions) -> anyhow::Result<()> {
     Ok(())
 }
 
+/// Writes the acting networks of the run's checkpoint to `out` (safetensors).
+///
+/// # Errors
+/// When the checkpoint is missing or damaged, or `out` cannot be written.
+pub fn export_policy(config: &RunConfig, out: &Path) -> anyhow::Result<()> {
+    let run_dir = Path::new(&config.run.output_dir).join(&config.run.name);
+    let checkpoint = RunCheckpoint::read(&RunCheckpoint::latest_path(&run_dir))?;
+    let trainer = PplTrainer::from_checkpoint(
+        &checkpoint.trainer_state,
+        &config.ppo,
+        ComputeOptions::default(),
+    )
+    .context("reading the trainer state of the checkpoint")?;
+    std::fs::write(out, trainer.policy_safetensors()?)
+        .with_context(|| format!("writing {}", out.display()))?;
+    println!(
+        "wrote the policy of iteration {} (version {}) to {}",
+        checkpoint.iteration,
+        checkpoint.policy_version,
+        out.display()
+    );
+    Ok(())
+}
+
 fn write_checkpoint(trainer: &PplTrainer, progress: &Progress, path: &Path) -> anyhow::Result<()> {
     let checkpoint = RunCheckpoint {
         run_id: progress.run_id,
@@ -256,7 +291,13 @@ impl Progress {
             .duration_since(std::time::UNIX_EPOCH)
             .map_or(0, |d| d.as_nanos() as u64);
         let run_id = (seed.rotate_left(32) ^ nanos ^ u64::from(std::process::id())) | 1;
-        Self { run_id, iteration: 0, policy_version: 0, env_steps: 0, wall_s: 0.0 }
+        Self {
+            run_id,
+            iteration: 0,
+            policy_version: 0,
+            env_steps: 0,
+            wall_s: 0.0,
+        }
     }
 
     fn from_checkpoint(checkpoint: &RunCheckpoint) -> Self {
@@ -295,7 +336,10 @@ const QUICK_FAILURE: Duration = Duration::from_secs(10);
 
 impl LocalWorkers {
     fn none() -> Self {
-        Self { endpoint: String::new(), children: Vec::new() }
+        Self {
+            endpoint: String::new(),
+            children: Vec::new(),
+        }
     }
 
     fn spawn(
@@ -304,7 +348,10 @@ impl LocalWorkers {
         run_dir: &Path,
         endpoint: &str,
     ) -> anyhow::Result<Self> {
-        let mut workers = Self { endpoint: endpoint.to_owned(), children: Vec::new() };
+        let mut workers = Self {
+            endpoint: endpoint.to_owned(),
+            children: Vec::new(),
+        };
         for worker_id in 1..=config.bus.local_workers as u32 {
             let child = workers.spawn_one(worker_id, config_path, run_dir)?;
             workers.children.push(LocalWorker {
@@ -317,7 +364,12 @@ impl LocalWorkers {
         Ok(workers)
     }
 
-    fn spawn_one(&self, worker_id: u32, config_path: &Path, run_dir: &Path) -> anyhow::Result<Child> {
+    fn spawn_one(
+        &self,
+        worker_id: u32,
+        config_path: &Path,
+        run_dir: &Path,
+    ) -> anyhow::Result<Child> {
         let exe = std::env::current_exe().context("locating the learner binary")?;
         let log_path: PathBuf = run_dir.join(format!("worker-{worker_id}.log"));
         let log = std::fs::File::create(&log_path)
@@ -366,8 +418,12 @@ impl LocalWorkers {
             tracing::warn!(worker_id, %status, "local worker exited; restarting it");
             let quick_failures = worker.quick_failures;
             let child = self.spawn_one(worker_id, config_path, run_dir)?;
-            self.children[index] =
-                LocalWorker { worker_id, child, started: Instant::now(), quick_failures };
+            self.children[index] = LocalWorker {
+                worker_id,
+                child,
+                started: Instant::now(),
+                quick_failures,
+            };
         }
         Ok(())
     }
@@ -375,7 +431,10 @@ impl LocalWorkers {
     /// Waits up to `grace` for the workers to exit after the stop message, then kills them.
     fn shut_down(&mut self, grace: Duration) {
         let deadline = Instant::now() + grace;
-        for LocalWorker { worker_id, child, .. } in &mut self.children {
+        for LocalWorker {
+            worker_id, child, ..
+        } in &mut self.children
+        {
             loop {
                 match child.try_wait() {
                     Ok(Some(_)) => break,
@@ -412,14 +471,22 @@ pub fn rollout_from_chunk(chunk: &TrajectoryChunk) -> RolloutBatch {
     let t = chunk.num_steps as usize;
     let rows = n * t;
     let mut batch = RolloutBatch::zeros(n, t);
-    batch.history.copy_from_slice(&chunk.history[..rows * HISTORY_DIM]);
-    for (proprio, history) in
-        batch.proprio.chunks_exact_mut(PROPRIO_DIM).zip(chunk.history.chunks_exact(HISTORY_DIM))
+    batch
+        .history
+        .copy_from_slice(&chunk.history[..rows * HISTORY_DIM]);
+    for (proprio, history) in batch
+        .proprio
+        .chunks_exact_mut(PROPRIO_DIM)
+        .zip(chunk.history.chunks_exact(HISTORY_DIM))
     {
         proprio.copy_from_slice(&history[HISTORY_DIM - PROPRIO_DIM..]);
     }
-    batch.command.copy_from_slice(&chunk.command[..rows * COMMAND_DIM]);
-    batch.privileged.copy_from_slice(&chunk.privileged[..rows * PRIVILEGED_DIM]);
+    batch
+        .command
+        .copy_from_slice(&chunk.command[..rows * COMMAND_DIM]);
+    batch
+        .privileged
+        .copy_from_slice(&chunk.privileged[..rows * PRIVILEGED_DIM]);
     let scans = |scan: &[f32], out: &mut Vec<f32>, bootstrap: &mut Vec<f32>| {
         if scan.is_empty() {
             out.fill(SCAN_MAX_RANGE_M);
@@ -429,8 +496,16 @@ pub fn rollout_from_chunk(chunk: &TrajectoryChunk) -> RolloutBatch {
             bootstrap.copy_from_slice(&scan[rows * SCAN_HALF_DIM..]);
         }
     };
-    scans(&chunk.ground_scan, &mut batch.ground_scan, &mut batch.bootstrap.ground_scan);
-    scans(&chunk.space_scan, &mut batch.space_scan, &mut batch.bootstrap.space_scan);
+    scans(
+        &chunk.ground_scan,
+        &mut batch.ground_scan,
+        &mut batch.bootstrap.ground_scan,
+    );
+    scans(
+        &chunk.space_scan,
+        &mut batch.space_scan,
+        &mut batch.bootstrap.space_scan,
+    );
     batch.actions.copy_from_slice(&chunk.actions);
     batch.action_log_probs.copy_from_slice(&chunk.log_prob);
     batch.action_means.copy_from_slice(&chunk.action_mean);
@@ -446,12 +521,124 @@ pub fn rollout_from_chunk(chunk: &TrajectoryChunk) -> RolloutBatch {
     }
     batch.next_proprio.copy_from_slice(&chunk.next_proprio);
     let last = &chunk.history[rows * HISTORY_DIM..];
-    for (proprio, history) in
-        batch.bootstrap.proprio.chunks_exact_mut(PROPRIO_DIM).zip(last.chunks_exact(HISTORY_DIM))
+    for (proprio, history) in batch
+        .bootstrap
+        .proprio
+        .chunks_exact_mut(PROPRIO_DIM)
+        .zip(last.chunks_exact(HISTORY_DIM))
     {
         proprio.copy_from_slice(&history[HISTORY_DIM - PROPRIO_DIM..]);
     }
-    batch.bootstrap.privileged.copy_from_slice(&chunk.privileged[rows * PRIVILEGED_DIM..]);
-    batch.bootstrap.command.copy_from_slice(&chunk.command[rows * COMMAND_DIM..]);
     batch
+        .bootstrap
+        .privileged
+        .copy_from_slice(&chunk.privileged[rows * PRIVILEGED_DIM..]);
+    batch
+        .bootstrap
+        .command
+        .copy_from_slice(&chunk.command[rows * COMMAND_DIM..]);
+    batch
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use common::config::{NetworkConfig, PpoConfig};
+    use common::nn::{gaussian_log_prob, PolicyWorkspace};
+    use rand::{Rng, SeedableRng};
+
+    /// A chunk as a worker would record it: frames of random observations, actions sampled
+    /// from the acting policy, log-probs and means as the worker computes them.
+    fn acted_chunk(trainer: &PplTrainer, num_envs: usize, num_steps: usize) -> TrajectoryChunk {
+        let policy = trainer.to_policy_networks();
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(5);
+        let frames = (num_steps + 1) * num_envs;
+        let mut random =
+            |len: usize| -> Vec<f32> { (0..len).map(|_| rng.random_range(-1.0..1.0)).collect() };
+        let history = random(frames * HISTORY_DIM);
+        let command = random(frames * COMMAND_DIM);
+        let privileged = random(frames * PRIVILEGED_DIM);
+        let noise = random(num_steps * num_envs * NUM_JOINTS);
+        let mut workspace = PolicyWorkspace::new(&policy, num_envs);
+        let mut actions = Vec::new();
+        let mut action_mean = Vec::new();
+        let mut log_prob = Vec::new();
+        for step in 0..num_steps {
+            let rows = step * num_envs..(step + 1) * num_envs;
+            let frame_history = &history[rows.start * HISTORY_DIM..rows.end * HISTORY_DIM];
+            let proprio: Vec<f32> = frame_history
+                .chunks_exact(HISTORY_DIM)
+                .flat_map(|h| h[HISTORY_DIM - PROPRIO_DIM..].to_vec())
+                .collect();
+            let output = policy.forward(
+                frame_history,
+                &proprio,
+                &command[rows.start * COMMAND_DIM..rows.end * COMMAND_DIM],
+                num_envs,
+                &mut workspace,
+            );
+            for env in 0..num_envs {
+                let mean = &output.action_mean[env * NUM_JOINTS..][..NUM_JOINTS];
+                let action: Vec<f32> = mean
+                    .iter()
+                    .zip(&noise[(step * num_envs + env) * NUM_JOINTS..])
+                    .map(|(m, n)| m + 0.3 * n)
+                    .collect();
+                log_prob.push(gaussian_log_prob(&action, mean, policy.log_std()));
+                action_mean.extend_from_slice(mean);
+                actions.extend(action);
+            }
+        }
+        let transitions = num_steps * num_envs;
+        TrajectoryChunk {
+            num_envs: num_envs as u32,
+            num_steps: num_steps as u32,
+            scan_dim: 0,
+            history,
+            command,
+            privileged,
+            ground_scan: Vec::new(),
+            space_scan: Vec::new(),
+            next_proprio: vec![0.0; transitions * PROPRIO_DIM],
+            actions,
+            action_mean,
+            action_std: policy.log_std().iter().map(|s| s.exp()).collect(),
+            log_prob,
+            rewards: vec![0.1; transitions],
+            dones: vec![0; transitions],
+            timeouts: vec![0; transitions],
+            episodes: EpisodeStatistics::default(),
+        }
+    }
+
+    #[test]
+    fn learner_and_worker_agree_on_the_acting_policy() {
+        let network = NetworkConfig {
+            proprio_encoder_hidden: vec![32],
+            proprio_decoder_hidden: vec![16],
+            ground_encoder_hidden: vec![16],
+            space_encoder_hidden: vec![16],
+            feature_encoder_hidden: vec![16],
+            actor_hidden: vec![32],
+            critic_hidden: vec![32],
+        };
+        let ppo = PpoConfig {
+            epochs: 1,
+            minibatches: 1,
+            desired_kl: 0.0,
+            ..PpoConfig::default()
+        };
+        let mut trainer = PplTrainer::new(&network, &ppo, 9).expect("trainer");
+        let chunk = acted_chunk(&trainer, 4, 3);
+        chunk.validate().expect("a consistent chunk");
+        let batch = rollout_from_chunk(&chunk);
+        let stats = trainer.update(&batch).expect("update");
+        // Measured before the first (and only) step: the learner's policy is the worker's.
+        assert!(
+            stats.approx_kl.abs() < 1e-6,
+            "KL {} between identical policies",
+            stats.approx_kl
+        );
+        assert_eq!(stats.clip_fraction, 0.0);
+    }
 }

@@ -1,1 +1,183 @@
-//! Integration tests live in tests/tests/.
+//! Harness for the whole-process tests in `tests/tests/`: locating the built binaries,
+//! writing small run configurations, starting and stopping learner, worker and router
+//! processes, and reading what the learner wrote.
+
+use std::io::BufRead;
+use std::path::PathBuf;
+use std::process::{Child, Command, Stdio};
+use std::time::{Duration, Instant};
+
+/// A free TCP port on loopback.
+pub fn free_port() -> u16 {
+    std::net::TcpListener::bind("127.0.0.1:0")
+        .and_then(|listener| listener.local_addr())
+        .map(|address| address.port())
+        .expect("a free loopback port")
+}
+
+/// A run folder in the system temp dir with a small configuration: 8 envs per worker,
+/// batches of two chunks, small networks, a checkpoint every iteration.
+pub struct TestRun {
+    /// The folder holding `config.toml` and `runs/`.
+    pub dir: PathBuf,
+    /// The run name.
+    pub name: String,
+    /// The configuration file.
+    pub config: PathBuf,
+    /// The learner binary the processes run (`env!("CARGO_BIN_EXE_ppl-learner")` of the test).
+    pub learner_binary: PathBuf,
+}
+
+impl TestRun {
+    /// Creates the folder and writes the configuration, with `extra` TOML appended under the
+    /// right sections (`[bus]` keys go in `bus_extra`).
+    pub fn new(test_name: &str, bus_extra: &str, learner_binary: &str) -> Self {
+        let dir = std::env::temp_dir().join(format!("ppl-it-{test_name}-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&dir);
+        std::fs::create_dir_all(&dir).expect("test run folder");
+        let name = test_name.replace('_', "-");
+        let config = dir.join("config.toml");
+        let text = format!(
+            r#"[run]
+name = "{name}"
+seed = 3
+output_dir = "{output}"
+
+[network]
+proprio_encoder_hidden = [32]
+proprio_decoder_hidden = [16]
+ground_encoder_hidden = [16]
+space_encoder_hidden = [16]
+feature_encoder_hidden = [16]
+actor_hidden = [32]
+critic_hidden = [32]
+
+[ppo]
+batch_env_steps = 384
+epochs = 2
+minibatches = 2
+
+[bus]
+envs_per_worker = 8
+checkpoint_every = 1
+{bus_extra}
+"#,
+            output = dir.join("runs").display()
+        );
+        std::fs::write(&config, text).expect("config file");
+        Self {
+            dir,
+            name,
+            config,
+            learner_binary: PathBuf::from(learner_binary),
+        }
+    }
+
+    /// The learner's output folder for this run.
+    pub fn run_dir(&self) -> PathBuf {
+        self.dir.join("runs").join(&self.name)
+    }
+
+    /// Every record of `metrics.jsonl` so far.
+    pub fn metrics(&self) -> Vec<serde_json::Value> {
+        let Ok(file) = std::fs::File::open(self.run_dir().join("metrics.jsonl")) else {
+            return Vec::new();
+        };
+        std::io::BufReader::new(file)
+            .lines()
+            .map_while(Result::ok)
+            .filter_map(|line| serde_json::from_str(&line).ok())
+            .collect()
+    }
+
+    /// The last iteration in `metrics.jsonl` (0 when none).
+    pub fn last_iteration(&self) -> u64 {
+        self.metrics()
+            .last()
+            .and_then(|m| m["iteration"].as_f64())
+            .map_or(0, |i| i as u64)
+    }
+
+    /// Starts `learner <args…> --config <config>`, logging to `<name>.log` in the folder.
+    pub fn spawn(&self, log_name: &str, args: &[&str]) -> Process {
+        let mut with_config: Vec<&str> = args.to_vec();
+        let config = self.config.display().to_string();
+        with_config.push("--config");
+        with_config.push(&config);
+        spawn_learner_binary(self, log_name, &with_config)
+    }
+}
+
+/// Starts the `learner` binary with exactly `args`, logging to `<log_name>.log` in the run's
+/// folder.
+pub fn spawn_learner_binary(run: &TestRun, log_name: &str, args: &[&str]) -> Process {
+    let log_path = run.dir.join(format!("{log_name}.log"));
+    let log = std::fs::File::create(&log_path).expect("log file");
+    let child = Command::new(&run.learner_binary)
+        .args(args)
+        .stdin(Stdio::null())
+        .stdout(log.try_clone().expect("log handle"))
+        .stderr(log)
+        .spawn()
+        .expect("start a learner binary");
+    Process { child, log_path }
+}
+
+impl Drop for TestRun {
+    fn drop(&mut self) {
+        if !std::thread::panicking() {
+            let _ = std::fs::remove_dir_all(&self.dir);
+        }
+    }
+}
+
+/// A child process that is killed when dropped.
+pub struct Process {
+    /// The child.
+    pub child: Child,
+    /// Where its output goes.
+    pub log_path: PathBuf,
+}
+
+impl Process {
+    /// Waits up to `timeout` for the process to exit; returns whether it exited with success.
+    pub fn wait_success(&mut self, timeout: Duration) -> bool {
+        let deadline = Instant::now() + timeout;
+        while Instant::now() < deadline {
+            if let Ok(Some(status)) = self.child.try_wait() {
+                return status.success();
+            }
+            std::thread::sleep(Duration::from_millis(50));
+        }
+        false
+    }
+
+    /// Kills the process at once (SIGKILL: no clean-up, like a crash).
+    pub fn kill(&mut self) {
+        let _ = self.child.kill();
+        let _ = self.child.wait();
+    }
+
+    /// The process's output so far.
+    pub fn log(&self) -> String {
+        std::fs::read_to_string(&self.log_path).unwrap_or_default()
+    }
+}
+
+impl Drop for Process {
+    fn drop(&mut self) {
+        self.kill();
+    }
+}
+
+/// Polls `condition` every 100 ms until it holds or `timeout` passes.
+pub fn wait_until(timeout: Duration, mut condition: impl FnMut() -> bool) -> bool {
+    let deadline = Instant::now() + timeout;
+    while Instant::now() < deadline {
+        if condition() {
+            return true;
+        }
+        std::thread::sleep(Duration::from_millis(100));
+    }
+    condition()
+}
