@@ -114,7 +114,10 @@ impl Header {
         if self.run_id == run_id {
             Ok(())
         } else {
-            Err(WireError::ForeignRun { expected: run_id, got: self.run_id })
+            Err(WireError::ForeignRun {
+                expected: run_id,
+                got: self.run_id,
+            })
         }
     }
 }
@@ -222,7 +225,12 @@ impl TrajectoryChunk {
     /// # Errors
     /// [`WireError::Malformed`] naming the first bad field.
     pub fn validate(&self) -> Result<(), WireError> {
-        let bad = |reason: String| Err(WireError::Malformed { kind: "trajectory", reason });
+        let bad = |reason: String| {
+            Err(WireError::Malformed {
+                kind: "trajectory",
+                reason,
+            })
+        };
         let n = self.num_envs as usize;
         let t = self.num_steps as usize;
         if n == 0 || t == 0 {
@@ -249,7 +257,10 @@ impl TrajectoryChunk {
         ];
         for (name, values, expected) in floats {
             if values.len() != expected {
-                return bad(format!("{name} has {} values, shape needs {expected}", values.len()));
+                return bad(format!(
+                    "{name} has {} values, shape needs {expected}",
+                    values.len()
+                ));
             }
             if let Some(index) = values.iter().position(|v| !v.is_finite()) {
                 return bad(format!("{name}[{index}] is not finite ({})", values[index]));
@@ -260,13 +271,21 @@ impl TrajectoryChunk {
         }
         for (name, flags) in [("dones", &self.dones), ("timeouts", &self.timeouts)] {
             if flags.len() != steps {
-                return bad(format!("{name} has {} values, shape needs {steps}", flags.len()));
+                return bad(format!(
+                    "{name} has {} values, shape needs {steps}",
+                    flags.len()
+                ));
             }
             if flags.iter().any(|&f| f > 1) {
                 return bad(format!("{name} holds a value other than 0 or 1"));
             }
         }
-        if self.timeouts.iter().zip(&self.dones).any(|(&timeout, &done)| timeout > done) {
+        if self
+            .timeouts
+            .iter()
+            .zip(&self.dones)
+            .any(|(&timeout, &done)| timeout > done)
+        {
             return bad("a time-out without a done".to_owned());
         }
         Ok(())
@@ -383,7 +402,10 @@ pub fn decode(bytes: &[u8]) -> Result<(Header, Message), WireError> {
     }
     let version = u16::from_le_bytes(reader.array()?);
     if version != FORMAT_VERSION {
-        return Err(WireError::WrongVersion { expected: FORMAT_VERSION, got: version });
+        return Err(WireError::WrongVersion {
+            expected: FORMAT_VERSION,
+            got: version,
+        });
     }
     let [kind, _reserved] = reader.array()?;
     let header = Header {
@@ -406,11 +428,16 @@ pub fn decode(bytes: &[u8]) -> Result<(Header, Message), WireError> {
     }
     let crc = crc32fast::hash(payload);
     if crc != expected_crc {
-        return Err(WireError::ChecksumMismatch { expected: expected_crc, got: crc });
+        return Err(WireError::ChecksumMismatch {
+            expected: expected_crc,
+            got: crc,
+        });
     }
     let message = match kind {
         1 => Message::Trajectory(Box::new(decode_chunk(payload)?)),
-        2 => Message::Weights(WeightsMessage { safetensors: payload.to_vec() }),
+        2 => Message::Weights(WeightsMessage {
+            safetensors: payload.to_vec(),
+        }),
         3 => Message::Metrics(json_value(payload, "metrics")?),
         4 => Message::Control(json_value(payload, "control")?),
         other => return Err(WireError::UnknownKind(other)),
@@ -427,8 +454,10 @@ fn json_value<T: for<'de> Deserialize<'de>>(
     bytes: &[u8],
     kind: &'static str,
 ) -> Result<T, WireError> {
-    serde_json::from_slice(bytes)
-        .map_err(|e| WireError::Malformed { kind, reason: format!("invalid JSON: {e}") })
+    serde_json::from_slice(bytes).map_err(|e| WireError::Malformed {
+        kind,
+        reason: format!("invalid JSON: {e}"),
+    })
 }
 
 fn put_f32s(out: &mut Vec<u8>, values: &[f32]) {
@@ -459,7 +488,8 @@ fn encode_chunk(chunk: &TrajectoryChunk) -> Vec<u8> {
         + chunk.action_std.len()
         + chunk.log_prob.len()
         + chunk.rewards.len();
-    let mut out = Vec::with_capacity(4 + description.len() + 4 * floats + 2 * chunk.dones.len() + 64);
+    let mut out =
+        Vec::with_capacity(4 + description.len() + 4 * floats + 2 * chunk.dones.len() + 64);
     put_u8s(&mut out, &description);
     for values in chunk_float_fields(chunk) {
         put_f32s(&mut out, values);
@@ -542,12 +572,14 @@ impl<'a> Reader<'a> {
     }
 
     fn take(&mut self, len: usize) -> Result<&'a [u8], WireError> {
-        let end = self.position.checked_add(len).filter(|&end| end <= self.bytes.len()).ok_or(
-            WireError::Truncated {
+        let end = self
+            .position
+            .checked_add(len)
+            .filter(|&end| end <= self.bytes.len())
+            .ok_or(WireError::Truncated {
                 needed: self.position.saturating_add(len),
                 got: self.bytes.len(),
-            },
-        )?;
+            })?;
         let slice = &self.bytes[self.position..end];
         self.position = end;
         Ok(slice)
@@ -579,7 +611,11 @@ mod tests {
         let frames = (t + 1) * n;
         let steps = t * n;
         let scan = scan_dim as usize;
-        let ramp = |len: usize| (0..len).map(|i| fill + i as f32 * 0.001).collect::<Vec<f32>>();
+        let ramp = |len: usize| {
+            (0..len)
+                .map(|i| fill + i as f32 * 0.001)
+                .collect::<Vec<f32>>()
+        };
         let mut dones = vec![0u8; steps];
         let mut timeouts = vec![0u8; steps];
         dones[steps - 1] = 1;
@@ -615,12 +651,19 @@ mod tests {
     }
 
     fn header() -> Header {
-        Header { run_id: 0x0123_4567_89ab_cdef, sender_id: 7, policy_version: 42, sequence: 9 }
+        Header {
+            run_id: 0x0123_4567_89ab_cdef,
+            sender_id: 7,
+            policy_version: 42,
+            sequence: 9,
+        }
     }
 
     #[test]
     fn control_message_golden_bytes() {
-        let message = Message::Control(ControlMessage::Stop { reason: "done".to_owned() });
+        let message = Message::Control(ControlMessage::Stop {
+            reason: "done".to_owned(),
+        });
         let bytes = encode(&header(), &message);
         let payload = br#"{"command":"stop","reason":"done"}"#;
         let mut expected = Vec::new();
@@ -652,33 +695,57 @@ mod tests {
 
     #[test]
     fn every_truncation_is_an_error() {
-        let bytes = encode(&header(), &Message::Trajectory(Box::new(small_chunk(2, 1, 0, 0.0))));
-        for len in (0..bytes.len()).step_by(97).chain([HEADER_LEN - 1, bytes.len() - 1]) {
-            assert!(decode(&bytes[..len]).is_err(), "prefix of {len} bytes was accepted");
+        let bytes = encode(
+            &header(),
+            &Message::Trajectory(Box::new(small_chunk(2, 1, 0, 0.0))),
+        );
+        for len in (0..bytes.len())
+            .step_by(97)
+            .chain([HEADER_LEN - 1, bytes.len() - 1])
+        {
+            assert!(
+                decode(&bytes[..len]).is_err(),
+                "prefix of {len} bytes was accepted"
+            );
         }
     }
 
     #[test]
     fn defects_are_named() {
-        let good = encode(&header(), &Message::Trajectory(Box::new(small_chunk(2, 1, 0, 0.0))));
+        let good = encode(
+            &header(),
+            &Message::Trajectory(Box::new(small_chunk(2, 1, 0, 0.0))),
+        );
         let mut bad_magic = good.clone();
         bad_magic[0] = b'X';
         assert!(matches!(decode(&bad_magic), Err(WireError::BadMagic(_))));
         let mut bad_version = good.clone();
         bad_version[4] = 9;
-        assert!(matches!(decode(&bad_version), Err(WireError::WrongVersion { got: 9, .. })));
+        assert!(matches!(
+            decode(&bad_version),
+            Err(WireError::WrongVersion { got: 9, .. })
+        ));
         let mut bad_kind = good.clone();
         bad_kind[6] = 77;
         assert!(decode(&bad_kind).is_err());
         let mut flipped = good.clone();
         let last = flipped.len() - 1;
         flipped[last] ^= 1;
-        assert!(matches!(decode(&flipped), Err(WireError::ChecksumMismatch { .. })));
+        assert!(matches!(
+            decode(&flipped),
+            Err(WireError::ChecksumMismatch { .. })
+        ));
         let mut trailing = good.clone();
         trailing.push(0);
-        assert!(matches!(decode(&trailing), Err(WireError::TrailingBytes(1))));
+        assert!(matches!(
+            decode(&trailing),
+            Err(WireError::TrailingBytes(1))
+        ));
         let (decoded, _) = decode(&good).expect("good message");
-        assert!(matches!(decoded.expect_run(1), Err(WireError::ForeignRun { .. })));
+        assert!(matches!(
+            decoded.expect_run(1),
+            Err(WireError::ForeignRun { .. })
+        ));
         assert!(decoded.expect_run(header().run_id).is_ok());
     }
 

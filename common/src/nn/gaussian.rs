@@ -27,7 +27,9 @@ pub fn gaussian_log_prob<T: Scalar>(action: &[T], mean: &[T], log_std: &[T]) -> 
 /// Entropy of the diagonal Gaussian, Σⱼ (½ + ½ ln 2π + log σⱼ).
 pub fn gaussian_entropy<T: Scalar>(log_std: &[T]) -> T {
     let per_dimension = T::from_f64(0.5 + HALF_LN_TWO_PI);
-    log_std.iter().fold(T::ZERO, |sum, &s| sum + per_dimension + s)
+    log_std
+        .iter()
+        .fold(T::ZERO, |sum, &s| sum + per_dimension + s)
 }
 
 /// Samples `actions[batch, dim] = mean + σ ⊙ ε`, ε ~ N(0, I), and writes each row's
@@ -45,8 +47,10 @@ pub fn sample_gaussian_actions<R: Rng + ?Sized>(
 ) {
     let dim = log_std.len();
     assert!(dim > 0 && mean.len() == actions.len() && mean.len() == log_probs.len() * dim);
-    for ((mean_row, action_row), log_prob) in
-        mean.chunks_exact(dim).zip(actions.chunks_exact_mut(dim)).zip(log_probs.iter_mut())
+    for ((mean_row, action_row), log_prob) in mean
+        .chunks_exact(dim)
+        .zip(actions.chunks_exact_mut(dim))
+        .zip(log_probs.iter_mut())
     {
         let mut sum = 0.0_f64;
         for ((&m, &s), a) in mean_row.iter().zip(log_std).zip(action_row.iter_mut()) {
@@ -85,8 +89,7 @@ mod tests {
         sample_gaussian_actions(&mean, &log_std, &mut rng, &mut actions, &mut log_probs);
         let lp = gaussian_log_prob(&actions[..2], &mean[..2], &log_std);
         assert!((lp - log_probs[0]).abs() < 1e-5);
-        let var1: f32 =
-            actions.chunks(2).map(|a| (a[1] - 0.5).powi(2)).sum::<f32>() / batch as f32;
+        let var1: f32 = actions.chunks(2).map(|a| (a[1] - 0.5).powi(2)).sum::<f32>() / batch as f32;
         assert!((var1 - 4.0).abs() < 0.15, "variance {var1}");
     }
 }

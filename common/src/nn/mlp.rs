@@ -16,11 +16,7 @@ use std::ops::Range;
 /// ELU(x) = x for x > 0, eˣ − 1 otherwise (α = 1, PyTorch's default).
 #[inline]
 pub fn elu<T: Scalar>(x: T) -> T {
-    if x > T::ZERO {
-        x
-    } else {
-        x.exp() - T::ONE
-    }
+    x.elu()
 }
 
 /// dELU/dx written in terms of the output y = ELU(x): 1 for y > 0, y + 1 otherwise.
@@ -86,7 +82,9 @@ impl MlpShape {
 
     /// Offset of layer `layer`'s weight inside the flat parameter slice.
     fn layer_offset(&self, layer: usize) -> usize {
-        (0..layer).map(|l| self.widths[l + 1] * (self.widths[l] + 1)).sum()
+        (0..layer)
+            .map(|l| self.widths[l + 1] * (self.widths[l] + 1))
+            .sum()
     }
 
     /// Range of layer `layer`'s weight `[out, in]` in the flat parameters.
@@ -116,7 +114,9 @@ impl MlpShape {
 
     /// Multiply-accumulates of one sample's forward pass.
     pub fn forward_macs(&self) -> usize {
-        (0..self.num_layers()).map(|l| self.widths[l] * self.widths[l + 1]).sum()
+        (0..self.num_layers())
+            .map(|l| self.widths[l] * self.widths[l + 1])
+            .sum()
     }
 
     /// Fills `parameters` with PyTorch's default `nn.Linear` initialisation (weight and bias
@@ -150,15 +150,22 @@ impl MlpShape {
         batch: usize,
         workspace: &'w mut MlpWorkspace<T>,
     ) -> &'w [T] {
-        assert_eq!(parameters.len(), self.parameter_count(), "parameter slice length");
+        assert_eq!(
+            parameters.len(),
+            self.parameter_count(),
+            "parameter slice length"
+        );
         assert_eq!(input.len(), batch * self.input_dim(), "input length");
         workspace.prepare(self, batch);
         let last = self.num_layers() - 1;
         for layer in 0..self.num_layers() {
             let (input_dim, output_dim) = self.layer_dims(layer);
             let (before, rest) = workspace.outputs.split_at_mut(layer);
-            let layer_input: &[T] =
-                if layer == 0 { input } else { &before[layer - 1][..batch * input_dim] };
+            let layer_input: &[T] = if layer == 0 {
+                input
+            } else {
+                &before[layer - 1][..batch * input_dim]
+            };
             let output = &mut rest[0][..batch * output_dim];
             dense_forward(
                 &parameters[self.weight_range(layer)],
@@ -198,12 +205,10 @@ pub fn dense_forward<T: Scalar>(
         row_major(weight, output_dim, input_dim).transpose(),
         false,
     );
-    for row in output.chunks_exact_mut(output_dim) {
-        if apply_elu {
-            for (value, &b) in row.iter_mut().zip(bias) {
-                *value = elu(*value + b);
-            }
-        } else {
+    if apply_elu {
+        T::add_bias_elu(output, bias);
+    } else {
+        for row in output.chunks_exact_mut(output_dim) {
             for (value, &b) in row.iter_mut().zip(bias) {
                 *value += b;
             }
@@ -222,7 +227,10 @@ pub struct MlpWorkspace<T> {
 impl<T: Scalar> MlpWorkspace<T> {
     /// Buffers for batches of up to `batch` samples through `shape`.
     pub fn new(shape: &MlpShape, batch: usize) -> Self {
-        let mut workspace = Self { outputs: Vec::new(), batch: 0 };
+        let mut workspace = Self {
+            outputs: Vec::new(),
+            batch: 0,
+        };
         workspace.prepare(shape, batch);
         workspace
     }
@@ -291,7 +299,8 @@ impl<T: Scalar> Mlp<T> {
         batch: usize,
         workspace: &'w mut MlpWorkspace<T>,
     ) -> &'w [T] {
-        self.shape.forward(&self.parameters, input, batch, workspace)
+        self.shape
+            .forward(&self.parameters, input, batch, workspace)
     }
 }
 
@@ -314,7 +323,11 @@ mod tests {
                 for i in 0..input_dim {
                     sum += weight[o * input_dim + i] * activation[i];
                 }
-                *value = if layer + 1 < shape.num_layers() { elu(sum) } else { sum };
+                *value = if layer + 1 < shape.num_layers() {
+                    elu(sum)
+                } else {
+                    sum
+                };
             }
             activation = next;
         }
@@ -340,7 +353,9 @@ mod tests {
         let shape = MlpShape::new(7, &[9, 5], 3);
         let mlp: Mlp<f64> = Mlp::new(shape.clone(), &mut rng);
         let batch = 6;
-        let input: Vec<f64> = (0..batch * 7).map(|_| rng.random_range(-2.0..2.0)).collect();
+        let input: Vec<f64> = (0..batch * 7)
+            .map(|_| rng.random_range(-2.0..2.0))
+            .collect();
         let mut workspace = MlpWorkspace::new(&shape, 2);
         let output = mlp.forward(&input, batch, &mut workspace).to_vec();
         for sample in 0..batch {

@@ -18,9 +18,9 @@ use super::normalizer::ProprioNormalizer;
 use super::Scalar;
 use crate::config::NetworkConfig;
 use crate::layout::{
-    ACTOR_INPUT_DIM, COMMAND_DIM, CRITIC_INPUT_DIM, ESTIMATE_COLLISION_LOGITS,
-    ESTIMATE_DIM, GROUND_LATENT_DIM, HISTORY_DIM, LATENT_DIM, NUM_JOINTS, PRIVILEGED_DIM,
-    PROPRIO_DIM, SCAN_HALF_DIM, SPACE_LATENT_DIM,
+    ACTOR_INPUT_DIM, COMMAND_DIM, CRITIC_INPUT_DIM, ESTIMATE_COLLISION_LOGITS, ESTIMATE_DIM,
+    GROUND_LATENT_DIM, HISTORY_DIM, LATENT_DIM, NUM_JOINTS, PRIVILEGED_DIM, PROPRIO_DIM,
+    SCAN_HALF_DIM, SPACE_LATENT_DIM,
 };
 use rand::Rng;
 use std::ops::Range;
@@ -121,7 +121,11 @@ impl PplLayout {
             next += shape.parameter_count();
         }
         offsets.push(next);
-        Self { config: config.clone(), shapes, offsets }
+        Self {
+            config: config.clone(),
+            shapes,
+            offsets,
+        }
     }
 
     /// The hidden widths this layout was made from.
@@ -161,14 +165,22 @@ pub struct PplNetworks<T> {
 
 impl<T: Scalar> PplNetworks<T> {
     /// PyTorch-initialised networks with log σ = ln(`initial_action_std`).
-    pub fn new<R: Rng + ?Sized>(config: &NetworkConfig, initial_action_std: f64, rng: &mut R) -> Self {
+    pub fn new<R: Rng + ?Sized>(
+        config: &NetworkConfig,
+        initial_action_std: f64,
+        rng: &mut R,
+    ) -> Self {
         let layout = PplLayout::new(config);
         let mut parameters = vec![T::ZERO; layout.parameter_count()];
         for network in Network::ALL {
-            layout.shape(network).initialize(&mut parameters[layout.range(network)], rng);
+            layout
+                .shape(network)
+                .initialize(&mut parameters[layout.range(network)], rng);
         }
         let log_std = T::from_f64(initial_action_std.ln());
-        parameters[layout.log_std_range()].iter_mut().for_each(|s| *s = log_std);
+        parameters[layout.log_std_range()]
+            .iter_mut()
+            .for_each(|s| *s = log_std);
         Self { layout, parameters }
     }
 
@@ -207,7 +219,11 @@ impl<T: Scalar> PplNetworks<T> {
     pub fn cast<U: Scalar>(&self) -> PplNetworks<U> {
         PplNetworks {
             layout: self.layout.clone(),
-            parameters: self.parameters.iter().map(|&p| U::from_f64(p.to_f64())).collect(),
+            parameters: self
+                .parameters
+                .iter()
+                .map(|&p| U::from_f64(p.to_f64()))
+                .collect(),
         }
     }
 }
@@ -216,7 +232,10 @@ impl PplNetworks<f32> {
     /// The acting part (estimator, actor, log σ) with the given normaliser.
     pub fn to_policy_networks(&self, normalizer: Option<ProprioNormalizer>) -> PolicyNetworks {
         let mlp = |network: Network| {
-            Mlp::from_parameters(self.layout.shape(network).clone(), self.network(network).to_vec())
+            Mlp::from_parameters(
+                self.layout.shape(network).clone(),
+                self.network(network).to_vec(),
+            )
         };
         PolicyNetworks {
             config: self.layout.config.clone(),
@@ -232,7 +251,12 @@ impl PplNetworks<f32> {
 ///
 /// # Panics
 /// If a slice has the wrong length (a programming error).
-pub fn assemble_actor_input<T: Scalar>(proprio: &[T], command: &[T], estimate: &[T], out: &mut [T]) {
+pub fn assemble_actor_input<T: Scalar>(
+    proprio: &[T],
+    command: &[T],
+    estimate: &[T],
+    out: &mut [T],
+) {
     let (head, tail) = out.split_at_mut(PROPRIO_DIM + COMMAND_DIM);
     head[..PROPRIO_DIM].copy_from_slice(proprio);
     head[PROPRIO_DIM..].copy_from_slice(command);
@@ -265,7 +289,13 @@ pub fn assemble_critic_input<T: Scalar>(
     out: &mut [T],
 ) {
     let mut at = 0;
-    for part in [proprio, privileged_scaled, ground_latent, space_latent, command] {
+    for part in [
+        proprio,
+        privileged_scaled,
+        ground_latent,
+        space_latent,
+        command,
+    ] {
         out[at..at + part.len()].copy_from_slice(part);
         at += part.len();
     }
@@ -284,7 +314,6 @@ pub mod critic_input {
 
 /// Offset of the estimate `[v̂, sigmoid(ĉ), ẑ]` inside the actor input.
 pub const ACTOR_INPUT_ESTIMATE: Range<usize> = PROPRIO_DIM + COMMAND_DIM..ACTOR_INPUT_DIM;
-
 
 /// The acting networks: estimator and actor (plus log σ and the optional normaliser), what
 /// rollout workers and deploy run.
@@ -383,7 +412,9 @@ impl PolicyNetworks {
             }
             None => history,
         };
-        let estimate = self.estimator.forward(history_input, batch, &mut workspace.estimator);
+        let estimate = self
+            .estimator
+            .forward(history_input, batch, &mut workspace.estimator);
         let actor_input = &mut workspace.actor_input[..batch * ACTOR_INPUT_DIM];
         for (sample, out) in actor_input.chunks_exact_mut(ACTOR_INPUT_DIM).enumerate() {
             assemble_actor_input(
@@ -397,7 +428,10 @@ impl PolicyNetworks {
             }
         }
         let action_mean = self.actor.forward(actor_input, batch, &mut workspace.actor);
-        PolicyOutput { estimate, action_mean }
+        PolicyOutput {
+            estimate,
+            action_mean,
+        }
     }
 
     /// Single-sample path for deploy: the deterministic action μ (12) and the estimate (29)
@@ -418,5 +452,79 @@ impl PolicyNetworks {
         let mut estimate = [0.0; ESTIMATE_DIM];
         estimate.copy_from_slice(output.estimate);
         (action, estimate)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use rand::SeedableRng;
+    use rand_chacha::ChaCha8Rng;
+
+    #[test]
+    fn policy_forward_follows_the_documented_data_flow() {
+        let config = NetworkConfig {
+            proprio_encoder_hidden: vec![16],
+            actor_hidden: vec![16, 8],
+            ..NetworkConfig::default()
+        };
+        let mut rng = ChaCha8Rng::seed_from_u64(2);
+        let networks: PplNetworks<f32> = PplNetworks::new(&config, 0.5, &mut rng);
+        let mut normalizer = ProprioNormalizer::default();
+        let frames: Vec<f32> = (0..PROPRIO_DIM * 4)
+            .map(|i| (i % 13) as f32 * 0.1)
+            .collect();
+        normalizer.update(&frames);
+        let policy = networks.to_policy_networks(Some(normalizer.clone()));
+        assert!((policy.log_std()[0] - 0.5_f32.ln()).abs() < 1e-6);
+        let batch = 3;
+        let history: Vec<f32> = (0..batch * HISTORY_DIM)
+            .map(|i| ((i * 7) % 19) as f32 * 0.05 - 0.4)
+            .collect();
+        let proprio: Vec<f32> = (0..batch)
+            .flat_map(|b| {
+                history[b * HISTORY_DIM + HISTORY_DIM - PROPRIO_DIM..][..PROPRIO_DIM].to_vec()
+            })
+            .collect();
+        let command = vec![0.3_f32; batch * COMMAND_DIM];
+        let mut workspace = PolicyWorkspace::new(&policy, 1);
+        let output = policy.forward(&history, &proprio, &command, batch, &mut workspace);
+        let (estimate, mean) = (output.estimate.to_vec(), output.action_mean.to_vec());
+        for b in 0..batch {
+            // By hand: normalise, estimate, assemble [o_p, cmd, v̂, σ(ĉ), ẑ], act.
+            let mut h = history[b * HISTORY_DIM..][..HISTORY_DIM].to_vec();
+            normalizer.normalize(&mut h);
+            let mut est_ws = MlpWorkspace::new(policy.estimator().shape(), 1);
+            let e = policy.estimator().forward(&h, 1, &mut est_ws).to_vec();
+            let mut o = proprio[b * PROPRIO_DIM..][..PROPRIO_DIM].to_vec();
+            normalizer.normalize(&mut o);
+            let mut input = o.clone();
+            input.extend_from_slice(&command[b * 3..][..3]);
+            input.extend_from_slice(&e[..3]);
+            input.extend(e[3..9].iter().map(|&x| 1.0 / (1.0 + (-x).exp())));
+            input.extend_from_slice(&e[9..]);
+            let mut actor_ws = MlpWorkspace::new(policy.actor().shape(), 1);
+            let m = policy.actor().forward(&input, 1, &mut actor_ws).to_vec();
+            for (a, b) in e.iter().zip(&estimate[b * ESTIMATE_DIM..][..ESTIMATE_DIM]) {
+                assert!((a - b).abs() < 1e-5);
+            }
+            for (a, b) in m.iter().zip(&mean[b * NUM_JOINTS..][..NUM_JOINTS]) {
+                assert!((a - b).abs() < 1e-5);
+            }
+        }
+        let (action, single_estimate) = policy.act_deterministic(
+            &history[..HISTORY_DIM],
+            &proprio[..PROPRIO_DIM],
+            &command[..3],
+            &mut workspace,
+        );
+        assert!(action
+            .iter()
+            .zip(&mean[..NUM_JOINTS])
+            .all(|(a, b)| (a - b).abs() < 1e-5));
+        assert!(single_estimate
+            .iter()
+            .zip(&estimate[..ESTIMATE_DIM])
+            .all(|(a, b)| (a - b).abs() < 1e-5));
     }
 }

@@ -24,7 +24,11 @@ pub struct ProprioNormalizer {
 
 impl Default for ProprioNormalizer {
     fn default() -> Self {
-        Self { mean: vec![0.0; PROPRIO_DIM], variance: vec![1.0; PROPRIO_DIM], count: 0 }
+        Self {
+            mean: vec![0.0; PROPRIO_DIM],
+            variance: vec![1.0; PROPRIO_DIM],
+            count: 0,
+        }
     }
 }
 
@@ -54,9 +58,15 @@ impl ProprioNormalizer {
         let total = old + n as f64;
         for i in 0..PROPRIO_DIM {
             let delta = batch_mean[i] - f64::from(self.mean[i]);
-            let old_variance = if self.count == 0 { 0.0 } else { f64::from(self.variance[i]) };
+            let old_variance = if self.count == 0 {
+                0.0
+            } else {
+                f64::from(self.variance[i])
+            };
             let mean = f64::from(self.mean[i]) + delta * n as f64 / total;
-            let m2 = old_variance * old + batch_variance[i] * n as f64 + delta * delta * old * n as f64 / total;
+            let m2 = old_variance * old
+                + batch_variance[i] * n as f64
+                + delta * delta * old * n as f64 / total;
             self.mean[i] = mean as f32;
             self.variance[i] = (m2 / total) as f32;
         }
@@ -80,7 +90,9 @@ mod tests {
 
     #[test]
     fn merged_updates_equal_one_pass_statistics() {
-        let frames: Vec<f32> = (0..10 * PROPRIO_DIM).map(|i| ((i * 37) % 11) as f32 * 0.3).collect();
+        let frames: Vec<f32> = (0..10 * PROPRIO_DIM)
+            .map(|i| ((i * 37) % 11) as f32 * 0.3)
+            .collect();
         let mut split = ProprioNormalizer::default();
         split.update(&frames[..3 * PROPRIO_DIM]);
         split.update(&frames[3 * PROPRIO_DIM..]);

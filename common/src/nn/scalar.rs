@@ -43,6 +43,26 @@ pub trait Scalar:
     fn sqrt(self) -> Self;
     /// |x|.
     fn abs(self) -> Self;
+    /// ELU(x) = x for x > 0, eˣ − 1 otherwise. `f32` uses a branch-free polynomial eˣ that
+    /// the compiler vectorises (within 2 ulp of `expf`; the call to `expf` was a fifth of
+    /// an update's time); `f64` (gradient checks) uses the exact `exp`.
+    fn elu(self) -> Self {
+        if self > Self::ZERO {
+            self
+        } else {
+            self.exp() - Self::ONE
+        }
+    }
+    /// `rows[i, j] = ELU(rows[i, j] + bias[j])` over a row-major `[n, bias.len()]` block (the
+    /// epilogue of every hidden dense layer). `f32` runs it in the widest vector unit the CPU
+    /// has (AVX-512 or AVX2 when detected at run time).
+    fn add_bias_elu(rows: &mut [Self], bias: &[Self]) {
+        for row in rows.chunks_exact_mut(bias.len()) {
+            for (value, &b) in row.iter_mut().zip(bias) {
+                *value = (*value + b).elu();
+            }
+        }
+    }
     /// ln(1 + eˣ), computed without overflow.
     fn softplus(self) -> Self {
         let zero = Self::ZERO;
@@ -72,8 +92,17 @@ pub trait Scalar:
 }
 
 macro_rules! impl_scalar {
-    ($t:ty) => {
+    ($t:ty $(, $elu:path, $add_bias_elu:path)?) => {
         impl Scalar for $t {
+            $(
+            #[inline(always)]
+            fn elu(self) -> Self {
+                $elu(self)
+            }
+            fn add_bias_elu(rows: &mut [Self], bias: &[Self]) {
+                $add_bias_elu(rows, bias)
+            }
+            )?
             const ZERO: Self = 0.0;
             const ONE: Self = 1.0;
             #[inline]
@@ -112,5 +141,118 @@ macro_rules! impl_scalar {
     };
 }
 
-impl_scalar!(f32);
+impl_scalar!(f32, elu_f32, add_bias_elu_f32);
 impl_scalar!(f64);
+
+/// ELU in f32 without a libm call: eˣ − 1 for x ≤ 0 as 2ⁿ (eʳ − 1) + (2ⁿ − 1), x = n ln 2 + r,
+/// |r| ≤ ln 2 / 2, eʳ − 1 by its degree-7 Taylor polynomial (relative error below 1e-6
+/// everywhere). Branch-free so that loops over it vectorise.
+#[inline(always)]
+pub fn elu_f32(x: f32) -> f32 {
+    const LOG2_E: f32 = std::f32::consts::LOG2_E;
+    const LN2_HI: f32 = 0.693_145_75;
+    const LN2_LO: f32 = 1.428_606_8e-6;
+    let clamped = if x < -87.0 { -87.0 } else { x };
+    let negative = if clamped > 0.0 { 0.0 } else { clamped };
+    // Round to nearest by the 1.5·2²³ trick (SSE2 has no vector round); the low mantissa
+    // bits of `shifted` then hold n itself, so 2ⁿ needs no float-to-int conversion.
+    const ROUNDING: f32 = 12_582_912.0;
+    let shifted = negative * LOG2_E + ROUNDING;
+    let n = shifted - ROUNDING;
+    let r = (negative - n * LN2_HI) - n * LN2_LO;
+    // eʳ − 1 = r (1 + r/2 + r²/6 + …), kept apart from the 1 so that small |x| keep their
+    // relative precision (as torch's ELU, which uses expm1).
+    let p_minus_one = r
+        * (1.0
+            + r * (0.5
+                + r * (1.0 / 6.0
+                    + r * (1.0 / 24.0
+                        + r * (1.0 / 120.0 + r * (1.0 / 720.0 + r * (1.0 / 5040.0)))))));
+    let scale = f32::from_bits(shifted.to_bits().wrapping_sub(ROUNDING.to_bits() - 127) << 23);
+    let exp_minus_one = scale * p_minus_one + (scale - 1.0);
+    if x > 0.0 {
+        x
+    } else {
+        exp_minus_one
+    }
+}
+
+#[inline(always)]
+fn add_bias_elu_portable(rows: &mut [f32], bias: &[f32]) {
+    for row in rows.chunks_exact_mut(bias.len()) {
+        for (value, &b) in row.iter_mut().zip(bias) {
+            *value = elu_f32(*value + b);
+        }
+    }
+}
+
+/// [`Scalar::add_bias_elu`] for f32: the same loop compiled three times (baseline SSE2,
+/// AVX2+FMA, AVX-512) and picked by run-time CPU detection, the standard multiversioning
+/// idiom; the workspace builds for baseline x86-64, which would leave this loop 4 lanes
+/// wide on CPUs with 16.
+fn add_bias_elu_f32(rows: &mut [f32], bias: &[f32]) {
+    #[cfg(target_arch = "x86_64")]
+    {
+        if std::arch::is_x86_feature_detected!("avx512f") {
+            // SAFETY: the CPU supports AVX-512F, checked just above.
+            #[allow(unsafe_code)]
+            unsafe {
+                return add_bias_elu_avx512(rows, bias);
+            }
+        }
+        if std::arch::is_x86_feature_detected!("avx2") && std::arch::is_x86_feature_detected!("fma")
+        {
+            // SAFETY: the CPU supports AVX2 and FMA, checked just above.
+            #[allow(unsafe_code)]
+            unsafe {
+                return add_bias_elu_avx2(rows, bias);
+            }
+        }
+    }
+    add_bias_elu_portable(rows, bias);
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f")]
+fn add_bias_elu_avx512(rows: &mut [f32], bias: &[f32]) {
+    add_bias_elu_portable(rows, bias);
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,fma")]
+fn add_bias_elu_avx2(rows: &mut [f32], bias: &[f32]) {
+    add_bias_elu_portable(rows, bias);
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn fast_f32_elu_matches_the_exact_one() {
+        let mut worst = 0.0_f64;
+        for i in 0..200_000 {
+            let x = -90.0 + i as f32 * 0.00047;
+            let exact = if x > 0.0 {
+                f64::from(x)
+            } else {
+                f64::from(x).exp_m1()
+            };
+            let error = (f64::from(elu_f32(x)) - exact).abs() / exact.abs().max(1e-3);
+            worst = worst.max(error);
+        }
+        assert!(worst < 1e-6, "worst relative error {worst:e}");
+        assert_eq!(elu_f32(2.5), 2.5);
+        assert_eq!(elu_f32(-200.0), -1.0);
+        // The dispatched vector loop equals the scalar function.
+        let mut rows: Vec<f32> = (0..37 * 5).map(|i| (i as f32 - 90.0) * 0.07).collect();
+        let bias = [0.1_f32, -0.2, 0.0, 0.3, -1.0];
+        let expected: Vec<f32> = rows
+            .iter()
+            .enumerate()
+            .map(|(i, &v)| elu_f32(v + bias[i % 5]))
+            .collect();
+        f32::add_bias_elu(&mut rows, &bias);
+        assert_eq!(rows, expected);
+    }
+}

@@ -183,8 +183,11 @@ impl TensorFile {
     /// # Errors
     /// [`WeightsError::Serialize`] if a tensor's data does not fill its shape.
     pub fn to_bytes(&self) -> Result<Vec<u8>, WeightsError> {
-        let mut metadata: std::collections::HashMap<String, String> =
-            self.metadata.iter().map(|(k, v)| (k.clone(), v.clone())).collect();
+        let mut metadata: std::collections::HashMap<String, String> = self
+            .metadata
+            .iter()
+            .map(|(k, v)| (k.clone(), v.clone()))
+            .collect();
         metadata.insert("format".into(), WEIGHTS_FORMAT.into());
         metadata.insert("format_version".into(), WEIGHTS_FORMAT_VERSION.to_string());
         metadata.insert("crc32".into(), tensor_checksum(&self.tensors));
@@ -192,7 +195,10 @@ impl TensorFile {
             .tensors
             .iter()
             .map(|(name, tensor)| {
-                (name.clone(), tensor.data.iter().flat_map(|v| v.to_le_bytes()).collect())
+                (
+                    name.clone(),
+                    tensor.data.iter().flat_map(|v| v.to_le_bytes()).collect(),
+                )
             })
             .collect();
         let mut views = Vec::with_capacity(bytes.len());
@@ -205,7 +211,8 @@ impl TensorFile {
             .map_err(|e| WeightsError::Serialize(format!("{name}: {e}")))?;
             views.push((name.as_str(), view));
         }
-        safetensors::serialize(views, Some(metadata)).map_err(|e| WeightsError::Serialize(e.to_string()))
+        safetensors::serialize(views, Some(metadata))
+            .map_err(|e| WeightsError::Serialize(e.to_string()))
     }
 
     /// Parses safetensors bytes and checks format, version and checksum.
@@ -226,9 +233,15 @@ impl TensorFile {
             .unwrap_or_default();
         match metadata.get("format") {
             Some(format) if format == WEIGHTS_FORMAT => {}
-            other => return Err(WeightsError::ForeignFormat { found: other.cloned() }),
+            other => {
+                return Err(WeightsError::ForeignFormat {
+                    found: other.cloned(),
+                })
+            }
         }
-        let version = metadata.get("format_version").ok_or(WeightsError::MissingMetadata("format_version"))?;
+        let version = metadata
+            .get("format_version")
+            .ok_or(WeightsError::MissingMetadata("format_version"))?;
         if version != &WEIGHTS_FORMAT_VERSION.to_string() {
             return Err(WeightsError::UnsupportedVersion {
                 found: version.clone(),
@@ -238,19 +251,33 @@ impl TensorFile {
         let mut tensors = BTreeMap::new();
         for (name, view) in parsed.tensors() {
             if view.dtype() != safetensors::Dtype::F32 {
-                return Err(WeightsError::WrongDtype { name, found: format!("{:?}", view.dtype()) });
+                return Err(WeightsError::WrongDtype {
+                    name,
+                    found: format!("{:?}", view.dtype()),
+                });
             }
             let data = view
                 .data()
                 .chunks_exact(4)
                 .map(|b| f32::from_le_bytes([b[0], b[1], b[2], b[3]]))
                 .collect();
-            tensors.insert(name, Tensor { shape: view.shape().to_vec(), data });
+            tensors.insert(
+                name,
+                Tensor {
+                    shape: view.shape().to_vec(),
+                    data,
+                },
+            );
         }
-        let stored = metadata.get("crc32").ok_or(WeightsError::MissingMetadata("crc32"))?;
+        let stored = metadata
+            .get("crc32")
+            .ok_or(WeightsError::MissingMetadata("crc32"))?;
         let computed = tensor_checksum(&tensors);
         if stored != &computed {
-            return Err(WeightsError::ChecksumMismatch { stored: stored.clone(), computed });
+            return Err(WeightsError::ChecksumMismatch {
+                stored: stored.clone(),
+                computed,
+            });
         }
         Ok(Self { metadata, tensors })
     }
@@ -260,7 +287,10 @@ impl TensorFile {
     /// # Errors
     /// [`WeightsError::MissingTensor`] or [`WeightsError::WrongShape`].
     pub fn take(&mut self, name: &str, shape: &[usize]) -> Result<Vec<f32>, WeightsError> {
-        let tensor = self.tensors.remove(name).ok_or_else(|| WeightsError::MissingTensor(name.to_owned()))?;
+        let tensor = self
+            .tensors
+            .remove(name)
+            .ok_or_else(|| WeightsError::MissingTensor(name.to_owned()))?;
         if tensor.shape != shape {
             return Err(WeightsError::WrongShape {
                 name: name.to_owned(),
@@ -276,38 +306,79 @@ impl TensorFile {
     /// # Errors
     /// [`WeightsError::MissingMetadata`] or [`WeightsError::InvalidMetadata`].
     pub fn network_config(&self) -> Result<NetworkConfig, WeightsError> {
-        let text = self.metadata.get("network").ok_or(WeightsError::MissingMetadata("network"))?;
-        serde_json::from_str(text)
-            .map_err(|e| WeightsError::InvalidMetadata { key: "network".into(), message: e.to_string() })
+        let text = self
+            .metadata
+            .get("network")
+            .ok_or(WeightsError::MissingMetadata("network"))?;
+        serde_json::from_str(text).map_err(|e| WeightsError::InvalidMetadata {
+            key: "network".into(),
+            message: e.to_string(),
+        })
     }
 
     fn put_mlp(&mut self, prefix: &str, shape: &MlpShape, parameters: &[f32]) {
         for layer in 0..shape.num_layers() {
             let (input, output) = shape.layer_dims(layer);
             let index = MlpShape::sequential_index(layer);
-            self.insert(format!("{prefix}.{index}.weight"), vec![output, input], parameters[shape.weight_range(layer)].to_vec());
-            self.insert(format!("{prefix}.{index}.bias"), vec![output], parameters[shape.bias_range(layer)].to_vec());
+            self.insert(
+                format!("{prefix}.{index}.weight"),
+                vec![output, input],
+                parameters[shape.weight_range(layer)].to_vec(),
+            );
+            self.insert(
+                format!("{prefix}.{index}.bias"),
+                vec![output],
+                parameters[shape.bias_range(layer)].to_vec(),
+            );
         }
     }
 
-    fn take_mlp(&mut self, prefix: &str, shape: &MlpShape, out: &mut [f32]) -> Result<(), WeightsError> {
+    fn take_mlp(
+        &mut self,
+        prefix: &str,
+        shape: &MlpShape,
+        out: &mut [f32],
+    ) -> Result<(), WeightsError> {
         for layer in 0..shape.num_layers() {
             let (input, output) = shape.layer_dims(layer);
             let index = MlpShape::sequential_index(layer);
-            out[shape.weight_range(layer)].copy_from_slice(&self.take(&format!("{prefix}.{index}.weight"), &[output, input])?);
-            out[shape.bias_range(layer)].copy_from_slice(&self.take(&format!("{prefix}.{index}.bias"), &[output])?);
+            out[shape.weight_range(layer)].copy_from_slice(
+                &self.take(&format!("{prefix}.{index}.weight"), &[output, input])?,
+            );
+            out[shape.bias_range(layer)]
+                .copy_from_slice(&self.take(&format!("{prefix}.{index}.bias"), &[output])?);
         }
         Ok(())
     }
 
-    fn put_common(&mut self, contents: &str, config: &NetworkConfig, log_std: &[f32], normalizer: Option<&ProprioNormalizer>) {
+    fn put_common(
+        &mut self,
+        contents: &str,
+        config: &NetworkConfig,
+        log_std: &[f32],
+        normalizer: Option<&ProprioNormalizer>,
+    ) {
         self.metadata.insert("contents".into(), contents.into());
-        self.metadata.insert("network".into(), serde_json::to_string(config).unwrap_or_default());
+        self.metadata.insert(
+            "network".into(),
+            serde_json::to_string(config).unwrap_or_default(),
+        );
         self.insert(LOG_STD_TENSOR, vec![NUM_JOINTS], log_std.to_vec());
         if let Some(normalizer) = normalizer {
-            self.insert("proprio_normalizer.mean", vec![PROPRIO_DIM], normalizer.mean.clone());
-            self.insert("proprio_normalizer.variance", vec![PROPRIO_DIM], normalizer.variance.clone());
-            self.metadata.insert("proprio_normalizer_count".into(), normalizer.count.to_string());
+            self.insert(
+                "proprio_normalizer.mean",
+                vec![PROPRIO_DIM],
+                normalizer.mean.clone(),
+            );
+            self.insert(
+                "proprio_normalizer.variance",
+                vec![PROPRIO_DIM],
+                normalizer.variance.clone(),
+            );
+            self.metadata.insert(
+                "proprio_normalizer_count".into(),
+                normalizer.count.to_string(),
+            );
         }
     }
 
@@ -315,10 +386,13 @@ impl TensorFile {
         let Some(count) = self.metadata.get("proprio_normalizer_count").cloned() else {
             return Ok(None);
         };
-        let count = count.parse().map_err(|e: std::num::ParseIntError| WeightsError::InvalidMetadata {
-            key: "proprio_normalizer_count".into(),
-            message: e.to_string(),
-        })?;
+        let count =
+            count
+                .parse()
+                .map_err(|e: std::num::ParseIntError| WeightsError::InvalidMetadata {
+                    key: "proprio_normalizer_count".into(),
+                    message: e.to_string(),
+                })?;
         Ok(Some(ProprioNormalizer {
             mean: self.take("proprio_normalizer.mean", &[PROPRIO_DIM])?,
             variance: self.take("proprio_normalizer.variance", &[PROPRIO_DIM])?,
@@ -336,7 +410,12 @@ impl PplNetworks<f32> {
         for network in Network::ALL {
             file.put_mlp(network.name(), layout.shape(network), self.network(network));
         }
-        file.put_common(CONTENTS_PPL_NETWORKS, layout.config(), self.log_std(), normalizer);
+        file.put_common(
+            CONTENTS_PPL_NETWORKS,
+            layout.config(),
+            self.log_std(),
+            normalizer,
+        );
         file
     }
 
@@ -344,7 +423,10 @@ impl PplNetworks<f32> {
     ///
     /// # Errors
     /// Never for a consistent layout; see [`TensorFile::to_bytes`].
-    pub fn to_safetensors(&self, normalizer: Option<&ProprioNormalizer>) -> Result<Vec<u8>, WeightsError> {
+    pub fn to_safetensors(
+        &self,
+        normalizer: Option<&ProprioNormalizer>,
+    ) -> Result<Vec<u8>, WeightsError> {
         self.to_tensor_file(normalizer).to_bytes()
     }
 
@@ -353,14 +435,21 @@ impl PplNetworks<f32> {
     ///
     /// # Errors
     /// A missing or misshapen tensor, missing or invalid metadata.
-    pub fn from_tensor_file(file: &mut TensorFile) -> Result<(Self, Option<ProprioNormalizer>), WeightsError> {
+    pub fn from_tensor_file(
+        file: &mut TensorFile,
+    ) -> Result<(Self, Option<ProprioNormalizer>), WeightsError> {
         let config = file.network_config()?;
         let layout = PplLayout::new(&config);
         let mut parameters = vec![0.0_f32; layout.parameter_count()];
         for network in Network::ALL {
-            file.take_mlp(network.name(), layout.shape(network), &mut parameters[layout.range(network)])?;
+            file.take_mlp(
+                network.name(),
+                layout.shape(network),
+                &mut parameters[layout.range(network)],
+            )?;
         }
-        parameters[layout.log_std_range()].copy_from_slice(&file.take(LOG_STD_TENSOR, &[NUM_JOINTS])?);
+        parameters[layout.log_std_range()]
+            .copy_from_slice(&file.take(LOG_STD_TENSOR, &[NUM_JOINTS])?);
         let normalizer = file.take_normalizer()?;
         let networks = PplNetworks::from_parameters(&config, parameters)
             .ok_or_else(|| WeightsError::Serialize("layout size".into()))?;
@@ -371,7 +460,9 @@ impl PplNetworks<f32> {
     ///
     /// # Errors
     /// As [`TensorFile::from_bytes`] and [`PplNetworks::from_tensor_file`].
-    pub fn from_safetensors(bytes: &[u8]) -> Result<(Self, Option<ProprioNormalizer>), WeightsError> {
+    pub fn from_safetensors(
+        bytes: &[u8],
+    ) -> Result<(Self, Option<ProprioNormalizer>), WeightsError> {
         Self::from_tensor_file(&mut TensorFile::from_bytes(bytes)?)
     }
 }
@@ -383,9 +474,22 @@ impl PolicyNetworks {
     /// Never for a consistent layout; see [`TensorFile::to_bytes`].
     pub fn to_safetensors(&self) -> Result<Vec<u8>, WeightsError> {
         let mut file = TensorFile::default();
-        file.put_mlp(Network::Estimator.name(), self.estimator.shape(), self.estimator.parameters());
-        file.put_mlp(Network::Actor.name(), self.actor.shape(), self.actor.parameters());
-        file.put_common(CONTENTS_POLICY, &self.config, &self.log_std, self.normalizer.as_ref());
+        file.put_mlp(
+            Network::Estimator.name(),
+            self.estimator.shape(),
+            self.estimator.parameters(),
+        );
+        file.put_mlp(
+            Network::Actor.name(),
+            self.actor.shape(),
+            self.actor.parameters(),
+        );
+        file.put_common(
+            CONTENTS_POLICY,
+            &self.config,
+            &self.log_std,
+            self.normalizer.as_ref(),
+        );
         file.to_bytes()
     }
 
@@ -407,7 +511,13 @@ impl PolicyNetworks {
         let actor = mlp(Network::Actor)?;
         let log_std = file.take(LOG_STD_TENSOR, &[NUM_JOINTS])?;
         let normalizer = file.take_normalizer()?;
-        Ok(Self { config, estimator, actor, log_std, normalizer })
+        Ok(Self {
+            config,
+            estimator,
+            actor,
+            log_std,
+            normalizer,
+        })
     }
 
     /// Checks that these networks have the `expected` hidden widths.
@@ -452,20 +562,31 @@ mod tests {
         let networks = networks();
         let mut normalizer = ProprioNormalizer::default();
         normalizer.update(&[0.5; PROPRIO_DIM * 3]);
-        let bytes = networks.to_safetensors(Some(&normalizer)).expect("serialise");
+        let bytes = networks
+            .to_safetensors(Some(&normalizer))
+            .expect("serialise");
         let file = TensorFile::from_bytes(&bytes).expect("parse");
         assert_eq!(file.tensors["actor.0.weight"].shape, vec![16, 74]);
         assert_eq!(file.tensors["actor.4.bias"].shape, vec![12]);
         assert_eq!(file.tensors["critic.2.weight"].shape, vec![1, 8]);
         assert_eq!(file.tensors["log_std"].shape, vec![12]);
-        assert!(!file.tensors.contains_key("actor.1.weight"), "ELU has no parameters");
+        assert!(
+            !file.tensors.contains_key("actor.1.weight"),
+            "ELU has no parameters"
+        );
         let (loaded, loaded_normalizer) = PplNetworks::from_safetensors(&bytes).expect("load");
         assert_eq!(loaded, networks);
         assert_eq!(loaded_normalizer, Some(normalizer.clone()));
         let policy = networks.to_policy_networks(Some(normalizer));
-        assert_eq!(PolicyNetworks::from_safetensors(&bytes).expect("policy from full"), policy);
+        assert_eq!(
+            PolicyNetworks::from_safetensors(&bytes).expect("policy from full"),
+            policy
+        );
         let policy_bytes = policy.to_safetensors().expect("policy bytes");
-        assert_eq!(PolicyNetworks::from_safetensors(&policy_bytes).expect("policy"), policy);
+        assert_eq!(
+            PolicyNetworks::from_safetensors(&policy_bytes).expect("policy"),
+            policy
+        );
         assert!(matches!(
             PplNetworks::from_safetensors(&policy_bytes),
             Err(WeightsError::MissingTensor(name)) if name.starts_with("estimator") || name.starts_with("decoder")
@@ -478,31 +599,52 @@ mod tests {
         // Truncated.
         let err = PplNetworks::from_safetensors(&bytes[..bytes.len() - 10]).expect_err("truncated");
         assert!(matches!(err, WeightsError::Malformed(_)), "{err}");
-        assert!(matches!(PplNetworks::from_safetensors(&bytes[..5]), Err(WeightsError::Malformed(_))));
+        assert!(matches!(
+            PplNetworks::from_safetensors(&bytes[..5]),
+            Err(WeightsError::Malformed(_))
+        ));
         // A flipped data byte fails the checksum.
         let mut flipped = bytes.clone();
         let last = flipped.len() - 1;
         flipped[last] ^= 0x40;
         let err = PplNetworks::from_safetensors(&flipped).expect_err("flipped");
-        assert!(matches!(err, WeightsError::ChecksumMismatch { .. }), "{err}");
+        assert!(
+            matches!(err, WeightsError::ChecksumMismatch { .. }),
+            "{err}"
+        );
         // A missing tensor, a wrong shape, a foreign file, a future version.
         let mut file = TensorFile::from_bytes(&bytes).expect("parse");
         file.tensors.remove("critic.0.bias");
-        let err = PplNetworks::from_safetensors(&file.to_bytes().expect("bytes")).expect_err("missing");
+        let err =
+            PplNetworks::from_safetensors(&file.to_bytes().expect("bytes")).expect_err("missing");
         assert_eq!(err, WeightsError::MissingTensor("critic.0.bias".into()));
         let mut file = TensorFile::from_bytes(&bytes).expect("parse");
         file.insert("actor.0.weight", vec![74, 16], vec![0.0; 74 * 16]);
-        let err = PplNetworks::from_safetensors(&file.to_bytes().expect("bytes")).expect_err("shape");
-        assert!(matches!(err, WeightsError::WrongShape { ref name, .. } if name == "actor.0.weight"), "{err}");
+        let err =
+            PplNetworks::from_safetensors(&file.to_bytes().expect("bytes")).expect_err("shape");
+        assert!(
+            matches!(err, WeightsError::WrongShape { ref name, .. } if name == "actor.0.weight"),
+            "{err}"
+        );
         assert!(err.to_string().contains("[74, 16]"));
         let foreign = safetensors::serialize(
-            [("x", safetensors::tensor::TensorView::new(safetensors::Dtype::F32, vec![1], &[0u8; 4]).expect("view"))],
+            [(
+                "x",
+                safetensors::tensor::TensorView::new(safetensors::Dtype::F32, vec![1], &[0u8; 4])
+                    .expect("view"),
+            )],
             None,
         )
         .expect("foreign");
-        assert_eq!(PplNetworks::from_safetensors(&foreign).expect_err("foreign"), WeightsError::ForeignFormat { found: None });
+        assert_eq!(
+            PplNetworks::from_safetensors(&foreign).expect_err("foreign"),
+            WeightsError::ForeignFormat { found: None }
+        );
         let needle = b"\"format_version\":\"1\"";
-        let at = bytes.windows(needle.len()).position(|w| w == needle).expect("version in header");
+        let at = bytes
+            .windows(needle.len())
+            .position(|w| w == needle)
+            .expect("version in header");
         let mut future = bytes.clone();
         future[at + needle.len() - 2] = b'9';
         assert!(matches!(
@@ -511,6 +653,9 @@ mod tests {
         ));
         let policy = networks().to_policy_networks(None);
         assert!(policy.ensure_layout(&small_config()).is_ok());
-        assert!(matches!(policy.ensure_layout(&NetworkConfig::default()), Err(WeightsError::LayoutMismatch { .. })));
+        assert!(matches!(
+            policy.ensure_layout(&NetworkConfig::default()),
+            Err(WeightsError::LayoutMismatch { .. })
+        ));
     }
 }
