@@ -53,6 +53,29 @@ pub fn batch_tracking_lin_vel<'a>(chunks: impl IntoIterator<Item = &'a Trajector
     }
 }
 
+/// Mean curriculum level per terrain kind over the window's episodes, from the
+/// `"<terrain>/<level>" → count` map the workers send (plus `all` over every kind).
+pub fn mean_terrain_levels(episodes: &EpisodeStatistics) -> BTreeMap<String, f64> {
+    let mut sums: BTreeMap<String, (f64, f64)> = BTreeMap::new();
+    for (key, &count) in &episodes.terrain_levels {
+        let Some((kind, level)) = key.rsplit_once('/') else {
+            continue;
+        };
+        let Ok(level) = level.parse::<f64>() else {
+            continue;
+        };
+        for name in [kind, "all"] {
+            let entry = sums.entry(name.to_owned()).or_default();
+            entry.0 += level * f64::from(count);
+            entry.1 += f64::from(count);
+        }
+    }
+    sums.into_iter()
+        .filter(|(_, (_, count))| *count > 0.0)
+        .map(|(kind, (sum, count))| (kind, sum / count))
+        .collect()
+}
+
 /// One line of `metrics.jsonl`.
 #[derive(Debug, Clone)]
 pub struct IterationRecord {
@@ -130,6 +153,9 @@ impl IterationRecord {
                 &format!("episode/end_{reason}_fraction"),
                 per_episode(f64::from(*count)),
             );
+        }
+        for (kind, mean_level) in mean_terrain_levels(episodes) {
+            put(&format!("curriculum/{kind}_mean_level"), mean_level);
         }
         for (term, sum) in &episodes.reward_term_rate_sums {
             put(&format!("episode/reward_{term}_per_s"), per_episode(*sum));
@@ -214,5 +240,28 @@ impl MetricsLog {
     pub fn append(&mut self, record: &IterationRecord) -> std::io::Result<()> {
         writeln!(self.file, "{}", record.to_json_line())?;
         self.file.flush()
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn mean_terrain_levels_per_kind_and_overall() {
+        let episodes = EpisodeStatistics {
+            terrain_levels: BTreeMap::from([
+                ("flat_tunnel/2".to_owned(), 3),
+                ("flat_tunnel/4".to_owned(), 1),
+                ("stairs_up/0".to_owned(), 4),
+                ("malformed".to_owned(), 9),
+            ]),
+            ..EpisodeStatistics::default()
+        };
+        let levels = mean_terrain_levels(&episodes);
+        assert_eq!(levels["flat_tunnel"], 2.5);
+        assert_eq!(levels["stairs_up"], 0.0);
+        assert_eq!(levels["all"], 10.0 / 8.0);
+        assert_eq!(levels.len(), 3);
     }
 }
