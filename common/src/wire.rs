@@ -356,36 +356,43 @@ impl Message {
 
 /// Encodes a message with its envelope.
 pub fn encode(header: &Header, message: &Message) -> Vec<u8> {
-    let payload = match message {
-        Message::Trajectory(chunk) => encode_chunk(chunk),
-        Message::Weights(weights) => weights.safetensors.clone(),
-        Message::Metrics(metrics) => json_bytes(metrics),
-        Message::Control(control) => json_bytes(control),
-    };
-    seal(header, message.kind_byte(), &payload)
+    let mut out = vec![0u8; HEADER_LEN];
+    match message {
+        Message::Trajectory(chunk) => encode_chunk(chunk, &mut out),
+        Message::Weights(weights) => out.extend_from_slice(&weights.safetensors),
+        Message::Metrics(metrics) => out.extend_from_slice(&json_bytes(metrics)),
+        Message::Control(control) => out.extend_from_slice(&json_bytes(control)),
+    }
+    seal(header, message.kind_byte(), out)
 }
 
 /// Encodes a trajectory chunk without moving it into a [`Message`] (the worker keeps its
 /// buffers); the bytes equal those of `encode` with the chunk in a [`Message::Trajectory`].
 pub fn encode_trajectory(header: &Header, chunk: &TrajectoryChunk) -> Vec<u8> {
-    seal(header, 1, &encode_chunk(chunk))
+    let mut out = vec![0u8; HEADER_LEN];
+    encode_chunk(chunk, &mut out);
+    seal(header, 1, out)
 }
 
-/// Prefixes a payload with its envelope.
-fn seal(header: &Header, kind: u8, payload: &[u8]) -> Vec<u8> {
-    let mut out = Vec::with_capacity(HEADER_LEN + payload.len());
-    out.extend_from_slice(&MAGIC);
-    out.extend_from_slice(&FORMAT_VERSION.to_le_bytes());
-    out.push(kind);
-    out.push(0);
-    out.extend_from_slice(&header.run_id.to_le_bytes());
-    out.extend_from_slice(&header.sender_id.to_le_bytes());
-    out.extend_from_slice(&header.policy_version.to_le_bytes());
-    out.extend_from_slice(&header.sequence.to_le_bytes());
+/// Fills in the envelope of `out`, whose first [`HEADER_LEN`] bytes were reserved for it and
+/// whose rest is the payload: the payload is written once, never copied behind a header.
+fn seal(header: &Header, kind: u8, mut out: Vec<u8>) -> Vec<u8> {
+    let payload = &out[HEADER_LEN..];
     // Payloads are bounded far below 4 GiB by construction (a chunk is tens of MB).
-    out.extend_from_slice(&(payload.len() as u32).to_le_bytes());
-    out.extend_from_slice(&crc32fast::hash(payload).to_le_bytes());
-    out.extend_from_slice(payload);
+    let payload_len = payload.len() as u32;
+    let crc = crc32fast::hash(payload);
+    let mut envelope = Vec::with_capacity(HEADER_LEN);
+    envelope.extend_from_slice(&MAGIC);
+    envelope.extend_from_slice(&FORMAT_VERSION.to_le_bytes());
+    envelope.push(kind);
+    envelope.push(0);
+    envelope.extend_from_slice(&header.run_id.to_le_bytes());
+    envelope.extend_from_slice(&header.sender_id.to_le_bytes());
+    envelope.extend_from_slice(&header.policy_version.to_le_bytes());
+    envelope.extend_from_slice(&header.sequence.to_le_bytes());
+    envelope.extend_from_slice(&payload_len.to_le_bytes());
+    envelope.extend_from_slice(&crc.to_le_bytes());
+    out[..HEADER_LEN].copy_from_slice(&envelope);
     out
 }
 
@@ -470,33 +477,24 @@ fn put_u8s(out: &mut Vec<u8>, values: &[u8]) {
     out.extend_from_slice(values);
 }
 
-fn encode_chunk(chunk: &TrajectoryChunk) -> Vec<u8> {
+fn encode_chunk(chunk: &TrajectoryChunk, out: &mut Vec<u8>) {
     let description = json_bytes(&ChunkDescription {
         num_envs: chunk.num_envs,
         num_steps: chunk.num_steps,
         scan_dim: chunk.scan_dim,
         episodes: chunk.episodes.clone(),
     });
-    let floats = chunk.history.len()
-        + chunk.command.len()
-        + chunk.privileged.len()
-        + chunk.ground_scan.len()
-        + chunk.space_scan.len()
-        + chunk.next_proprio.len()
-        + chunk.actions.len()
-        + chunk.action_mean.len()
-        + chunk.action_std.len()
-        + chunk.log_prob.len()
-        + chunk.rewards.len();
-    let mut out =
-        Vec::with_capacity(4 + description.len() + 4 * floats + 2 * chunk.dones.len() + 64);
-    put_u8s(&mut out, &description);
+    let floats: usize = chunk_float_fields(chunk)
+        .iter()
+        .map(|values| values.len())
+        .sum();
+    out.reserve(4 + description.len() + 4 * (floats + 11) + 2 * (4 + chunk.dones.len()));
+    put_u8s(out, &description);
     for values in chunk_float_fields(chunk) {
-        put_f32s(&mut out, values);
+        put_f32s(out, values);
     }
-    put_u8s(&mut out, &chunk.dones);
-    put_u8s(&mut out, &chunk.timeouts);
-    out
+    put_u8s(out, &chunk.dones);
+    put_u8s(out, &chunk.timeouts);
 }
 
 /// The float arrays of a chunk in wire order.

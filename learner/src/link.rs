@@ -212,6 +212,11 @@ impl LearnerLink {
             let key = sample.key_expr().as_str().to_owned();
             match self.check_chunk(&sample.payload().to_bytes(), oldest_acceptable_version) {
                 Ok(chunk) => return Some(chunk),
+                // Stale chunks are the expected cost of the lag bound: counted, logged
+                // quietly; anything else is a defect worth a warning.
+                Err(refusal @ Refusal::Stale { .. }) => {
+                    tracing::debug!(key, %refusal, "dropped a stale trajectory chunk");
+                }
                 Err(refusal) => {
                     tracing::warn!(key, %refusal, "refused a trajectory message");
                 }
