@@ -477,7 +477,8 @@ impl RewardTracker {
     }
 
     /// Computes every term for one step, writes the weighted, dt-scaled values into
-    /// `weighted_terms` and returns their sum (the step reward). Then shifts the memory
+    /// `weighted_terms` and returns their sum (the step reward), clipped at zero with
+    /// `only_positive_rewards` (the terms themselves stay unclipped). Then shifts the memory
     /// (a_{t−1} ← a_t, q̇_{t−1} ← q̇_t).
     pub fn compute(
         &mut self,
@@ -557,7 +558,11 @@ impl RewardTracker {
         self.second_last_action = self.last_action;
         self.last_action = *inputs.action;
         self.last_joint_vel_rad_s = state.joint_vel_rad_s;
-        total
+        if config.only_positive_rewards {
+            total.max(0.0)
+        } else {
+            total
+        }
     }
 }
 
@@ -799,13 +804,48 @@ mod tests {
     }
 
     #[test]
+    fn only_positive_rewards_clips_the_sum_not_the_terms() {
+        let state = RobotState {
+            base_orientation_xyzw: [0.0, 0.0, 0.0, 1.0],
+            ..RobotState::default()
+        };
+        // Far off the command and tumbling: the penalties outweigh the tracking terms.
+        let cmd = command(1.0, 0.0, 1.0);
+        let action = [3.0; NUM_JOINTS];
+        let inputs = RewardInputs {
+            state: &state,
+            base_lin_vel_m_s: [-1.0, 0.0, 2.0],
+            base_ang_vel_rad_s: [3.0, 3.0, -1.0],
+            projected_gravity: [0.7, 0.0, -0.7],
+            base_height_m: 0.3,
+            command: &cmd,
+            action: &action,
+        };
+        let mut weighted = [0.0; NUM_REWARD_TERMS];
+        let unclipped = RewardConfig {
+            only_positive_rewards: false,
+            ..RewardConfig::paper()
+        };
+        let raw_total = RewardTracker::default().compute(&inputs, &unclipped, &mut weighted);
+        assert!(raw_total < 0.0, "{raw_total}");
+        close(raw_total, weighted.iter().sum());
+        let clipping = RewardConfig {
+            only_positive_rewards: true,
+            ..RewardConfig::paper()
+        };
+        let clipped = RewardTracker::default().compute(&inputs, &clipping, &mut weighted);
+        assert_eq!(clipped, 0.0);
+        close(weighted.iter().sum(), raw_total);
+    }
+
+    #[test]
     fn base_height_is_squared_error() {
         close(base_height(0.25, 0.30), 0.0025);
     }
 
     #[test]
     fn tracker_weights_scale_by_dt_and_remembers_actions() {
-        let config = RewardConfig::default();
+        let config = RewardConfig::paper();
         let mut tracker = RewardTracker::default();
         let mut state = RobotState {
             base_orientation_xyzw: [0.0, 0.0, 0.0, 1.0],

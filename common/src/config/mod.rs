@@ -236,6 +236,7 @@ mod tests {
         let text = include_str!("../../../config/crawl.toml");
         let crawl = RunConfig::from_toml_str(text, "config/crawl.toml").expect("crawl preset");
         assert_eq!(crawl.network, NetworkConfig::paper());
+        assert_eq!(crawl.reward, RewardConfig::paper());
         assert_eq!(crawl.sim.terrain, TerrainPreset::CrawlMix);
         assert!(crawl.sim.domain_randomization);
     }

@@ -1,5 +1,6 @@
 //! Reward weights and parameters (Table I, eq. 8–10). Each weight multiplies its term; the
-//! weighted sum is scaled by the policy dt (common practice, SPEC §5).
+//! weighted sum is scaled by the policy dt (common practice, SPEC §5). The defaults are
+//! Table I ([`RewardConfig::paper`]).
 
 use super::ConfigError;
 use serde::{Deserialize, Serialize};
@@ -64,10 +65,16 @@ pub struct RewardConfig {
     pub base_height: f32,
     /// Target of the base-height term (m). Default 0.30.
     pub base_height_target_m: f32,
+    /// Clip each step's weighted sum at zero (legged_gym's `only_positive_rewards`): falling
+    /// at once never pays, as it can while the penalties outweigh the tracking terms. With
+    /// Table I's weights and σ = 1 actions the clipped sum is zero almost everywhere at the
+    /// start and nothing is learned (BENCHMARKS.md), so it is off by default.
+    pub only_positive_rewards: bool,
 }
 
-impl Default for RewardConfig {
-    fn default() -> Self {
+impl RewardConfig {
+    /// Table I of the paper with eq. 8–10 (`config/crawl.toml`): the crawl-space setting.
+    pub fn paper() -> Self {
         Self {
             tracking_lin_vel: 1.0,
             tracking_ang_vel: 0.8,
@@ -93,7 +100,15 @@ impl Default for RewardConfig {
             feet_air_time_target_s: 0.5,
             base_height: 0.0,
             base_height_target_m: 0.30,
+            only_positive_rewards: false,
         }
+    }
+}
+
+impl Default for RewardConfig {
+    /// Table I ([`RewardConfig::paper`]), `only_positive_rewards` off.
+    fn default() -> Self {
+        Self::paper()
     }
 }
 
