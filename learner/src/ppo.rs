@@ -6,7 +6,8 @@
 //! 2. [`PplTrainer::compute_returns`] — GAE with time-out bootstrapping, advantages
 //!    normalised over the batch;
 //! 3. epochs × minibatches of the composite loss ([`crate::losses`]): adaptive-KL learning
-//!    rate, gradient-norm clipping, Adam;
+//!    rate, gradient-norm clipping, Adam; π_old of the ratio and the KL is the policy at the
+//!    update's start ([`PplTrainer::reference_policy`]), not the acting one;
 //! 4. statistics ([`UpdateStats`]) and the normaliser update.
 //!
 //! Threading: each minibatch is cut into chunks that a private rayon pool of `threads`
@@ -24,7 +25,10 @@ use common::config::{NetworkConfig, PpoConfig};
 use common::layout::{
     COMMAND_DIM, HISTORY_DIM, NUM_JOINTS, PRIVILEGED_DIM, PROPRIO_DIM, SCAN_HALF_DIM,
 };
-use common::nn::{PolicyNetworks, PplNetworks, ProprioNormalizer, WeightsError};
+use common::nn::{
+    gaussian_log_prob, PolicyNetworks, PolicyWorkspace, PplNetworks, ProprioNormalizer,
+    WeightsError,
+};
 use rand::seq::SliceRandom;
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
@@ -205,6 +209,11 @@ struct Derived<'a> {
     advantages: &'a [f32],
     returns: &'a [f32],
     values: &'a [f32],
+    /// The policy at the start of this update (PPO's π_old): log π_old(a|s) of the batch
+    /// actions for the ratio, and μ, σ for the KL that drives the adaptive learning rate.
+    reference_log_probs: &'a [f32],
+    reference_means: &'a [f32],
+    reference_stds: &'a [f32],
 }
 
 impl ChunkWorker {
@@ -223,9 +232,9 @@ impl ChunkWorker {
             &batch.ground_scan,
             &batch.space_scan,
             &batch.actions,
-            &batch.action_log_probs,
-            &batch.action_means,
-            &batch.action_stds,
+            derived.reference_log_probs,
+            derived.reference_means,
+            derived.reference_stds,
             derived.advantages,
             derived.returns,
             derived.values,
@@ -469,6 +478,53 @@ impl PplTrainer {
         });
     }
 
+    /// PPO's π_old for every transition of `batch`: the current (update-start) policy's
+    /// log-probability of the batch action, action mean and σ. The batch's own values are the
+    /// acting policy's, up to `max_policy_lag` versions older: a ratio against them starts
+    /// clipped, and a KL against them counts the previous updates' steps too, holding the
+    /// learning rate down. With a lag of 0 both coincide (the update starts where the
+    /// workers acted); the lag itself is left uncorrected, as in asynchronous PPO setups that
+    /// recompute π_old.
+    pub fn reference_policy(&self, batch: &RolloutBatch) -> (Vec<f32>, Vec<f32>, Vec<f32>) {
+        let len = batch.len();
+        let mut means = vec![0.0; len * NUM_JOINTS];
+        let policy = self.to_policy_networks();
+        let piece = 2048;
+        let pieces = len.div_ceil(piece);
+        let results: Vec<Mutex<Vec<f32>>> = (0..pieces).map(|_| Mutex::new(Vec::new())).collect();
+        self.run_chunks(pieces, |_, p| {
+            let start = p * piece;
+            let n = piece.min(len - start);
+            let mut workspace = PolicyWorkspace::new(&policy, n);
+            let output = policy.forward(
+                &batch.history[start * HISTORY_DIM..][..n * HISTORY_DIM],
+                &batch.proprio[start * PROPRIO_DIM..][..n * PROPRIO_DIM],
+                &batch.command[start * COMMAND_DIM..][..n * COMMAND_DIM],
+                n,
+                &mut workspace,
+            );
+            if let Ok(mut slot) = results[p].lock() {
+                *slot = output.action_mean.to_vec();
+            }
+        });
+        for (p, result) in results.into_iter().enumerate() {
+            let piece_means = result
+                .into_inner()
+                .unwrap_or_else(|poisoned| poisoned.into_inner());
+            means[p * piece * NUM_JOINTS..][..piece_means.len()].copy_from_slice(&piece_means);
+        }
+        let log_std = self.networks.log_std();
+        let log_probs: Vec<f32> = batch
+            .actions
+            .chunks_exact(NUM_JOINTS)
+            .zip(means.chunks_exact(NUM_JOINTS))
+            .map(|(action, mean)| gaussian_log_prob(action, mean, log_std))
+            .collect();
+        let std: Vec<f32> = log_std.iter().map(|s| s.exp()).collect();
+        let stds = std.repeat(len);
+        (log_probs, means, stds)
+    }
+
     /// Step 1: V(s_t) for every transition and V(s_T) for every env, with the current critic.
     pub fn evaluate_values(&self, batch: &RolloutBatch) -> (Vec<f32>, Vec<f32>) {
         let mut values = vec![0.0; batch.len()];
@@ -585,10 +641,14 @@ impl PplTrainer {
 
         let (values, bootstrap_values) = self.evaluate_values(batch);
         let (advantages, returns) = self.compute_returns(batch, &values, &bootstrap_values);
+        let (reference_log_probs, reference_means, reference_stds) = self.reference_policy(batch);
         let derived = Derived {
+            reference_log_probs: &reference_log_probs,
             advantages: &advantages,
             returns: &returns,
             values: &values,
+            reference_means: &reference_means,
+            reference_stds: &reference_stds,
         };
         let settings = LossSettings::from_config(&self.config);
         let chunks =
