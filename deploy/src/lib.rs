@@ -10,9 +10,10 @@
 //! - [`weights`]: signed weights, version pinning and rollback;
 //! - [`config`]: the deploy section of the run config.
 //!
-//! and the I/O around it: [`link`] (the Zenoh link to the robot's keys) and [`run`] (the
-//! deploy process loop on a real clock).
+//! and the I/O around it: [`link`] (the Zenoh link to the robot's keys), [`run`] (the
+//! deploy process loop on a real clock) and [`bench`] (tick cost and loop timing).
 
+pub mod bench;
 pub mod config;
 pub mod controller;
 pub mod link;

@@ -4,6 +4,8 @@
 //! - `deploy run --config deploy.toml [--weights policy.signed] [--duration-s S]`
 //! - `deploy sign --key-seed-hex HEX --version N --in policy.safetensors --out policy.signed`
 //! - `deploy keygen`: a fresh signing seed and its public key (for the deploy config).
+//! - `deploy bench [--json]`: one tick's inference cost and the control loop's timing
+//!   against `actor_worker sim-robot`.
 
 use anyhow::Context;
 use clap::{Parser, Subcommand};
@@ -52,6 +54,26 @@ enum Command {
     },
     /// Prints a fresh signing seed (secret) and its public key (for the deploy config).
     Keygen,
+    /// Times one control tick (estimator + actor, one core) and the control loop against the
+    /// simulated Go2; the last line of output is one JSON object with `--json`.
+    Bench {
+        /// Print the figures as one JSON object on the last line.
+        #[arg(long)]
+        json: bool,
+        /// Network layout to time: `paper` (SPEC §4) or `default` (the flat preset).
+        #[arg(long, default_value = "paper")]
+        network: String,
+        /// Policy steps timed for the inference figures.
+        #[arg(long, default_value_t = 20_000)]
+        policy_steps: usize,
+        /// Seconds of policy control measured against sim-robot (0 skips the loop bench).
+        #[arg(long, default_value_t = 20.0)]
+        loop_s: f64,
+        /// The `actor_worker` executable that runs `sim-robot`; default: beside this one
+        /// (build it with `cargo build --release -p actor_worker`).
+        #[arg(long)]
+        sim_robot: Option<PathBuf>,
+    },
 }
 
 fn parse_seed(hex: &str) -> anyhow::Result<[u8; 32]> {
@@ -66,6 +88,67 @@ fn parse_seed(hex: &str) -> anyhow::Result<[u8; 32]> {
             .context("the key seed must be 64 hex digits")?;
     }
     Ok(seed)
+}
+
+fn bench(
+    json: bool,
+    network: &str,
+    policy_steps: usize,
+    loop_s: f64,
+    sim_robot: Option<PathBuf>,
+) -> anyhow::Result<()> {
+    use deploy::bench;
+    let layout = bench::bench_layout(network)?;
+    let inference = bench::bench_inference(&layout, 1_000, policy_steps)?;
+    println!(
+        "inference ({network} networks, one tick, one core): p50 {:.1} µs, p99 {:.1} µs, max {:.1} µs over {} policy steps",
+        inference.p50_us, inference.p99_us, inference.max_us, inference.samples
+    );
+    let mut figures = serde_json::json!({
+        "network": network,
+        "inference_us_p50": inference.p50_us,
+        "inference_us_p99": inference.p99_us,
+        "inference_us_max": inference.max_us,
+        "inference_policy_steps": inference.samples,
+    });
+    if loop_s > 0.0 {
+        let executable = sim_robot
+            .or_else(bench::default_sim_robot_executable)
+            .context(
+                "no actor_worker executable beside deploy: build it with \
+                 `cargo build --release -p actor_worker`, or pass --sim-robot PATH \
+                 (or --loop-s 0 to skip the control-loop bench)",
+            )?;
+        let control = bench::bench_control_loop(&layout, &executable, loop_s)?;
+        println!(
+            "control loop against sim-robot: period {:.3} ms mean, jitter p50 {:.0} µs p99 {:.0} µs max {:.0} µs, state→command p50 {:.0} µs p99 {:.0} µs, {} policy steps, {} missed",
+            control.control_period_ms_mean,
+            control.control_jitter.p50_us,
+            control.control_jitter.p99_us,
+            control.control_jitter.max_us,
+            control.state_to_command.p50_us,
+            control.state_to_command.p99_us,
+            control.policy_steps,
+            control.missed_policy_steps
+        );
+        let extra = serde_json::json!({
+            "control_period_ms_mean": control.control_period_ms_mean,
+            "control_jitter_us_p50": control.control_jitter.p50_us,
+            "control_jitter_us_p99": control.control_jitter.p99_us,
+            "control_jitter_us_max": control.control_jitter.max_us,
+            "state_to_command_us_p50": control.state_to_command.p50_us,
+            "state_to_command_us_p99": control.state_to_command.p99_us,
+            "loop_policy_steps": control.policy_steps,
+            "loop_missed_policy_steps": control.missed_policy_steps,
+        });
+        if let (Some(all), Some(extra)) = (figures.as_object_mut(), extra.as_object()) {
+            all.extend(extra.clone());
+        }
+    }
+    if json {
+        println!("{figures}");
+    }
+    Ok(())
 }
 
 fn main() -> anyhow::Result<()> {
@@ -129,6 +212,13 @@ fn main() -> anyhow::Result<()> {
                 output.display()
             );
         }
+        Command::Bench {
+            json,
+            network,
+            policy_steps,
+            loop_s,
+            sim_robot,
+        } => bench(json, &network, policy_steps, loop_s, sim_robot)?,
         Command::Keygen => {
             let mut seed = [0u8; 32];
             rand::rngs::OsRng

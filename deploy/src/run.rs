@@ -169,6 +169,29 @@ pub struct DeployOptions {
 /// Most events kept in the [`DeployReport`] (all are logged).
 pub const MAX_REPORTED_EVENTS: usize = 10_000;
 
+/// Most ticks whose timing a [`DeployReport`] keeps (about 8 minutes at 200 Hz); later
+/// ticks are not timed.
+pub const MAX_TIMED_TICKS: usize = 100_000;
+
+/// One timed tick of the loop.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct TickTiming {
+    /// Run time when the tick's `LowState_` arrived (s since deploy started).
+    pub time_s: f64,
+    /// From that arrival to the `LowCmd_` being published (s): decode, controller tick,
+    /// encode, CRC and the put.
+    pub state_to_command_s: f64,
+}
+
+/// The loop's timing, for `deploy bench` and the run's record.
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct LoopTiming {
+    /// Run time (s) of each policy step, oldest first (at most [`MAX_TIMED_TICKS`]).
+    pub policy_step_times_s: Vec<f64>,
+    /// Each tick that had a fresh state (at most [`MAX_TIMED_TICKS`]).
+    pub ticks: Vec<TickTiming>,
+}
+
 /// What a run did.
 #[derive(Debug, Clone, Default, PartialEq)]
 pub struct DeployReport {
@@ -190,6 +213,8 @@ pub struct DeployReport {
     pub final_mode: Option<ControlMode>,
     /// The version running at the end.
     pub final_policy_version: Option<u64>,
+    /// When the policy steps ran and how long each tick took.
+    pub timing: LoopTiming,
 }
 
 /// Logs each event (faults as warnings) and keeps it in the report.
@@ -357,10 +382,19 @@ pub fn run(options: DeployOptions) -> anyhow::Result<DeployReport> {
         }
         if out.policy_step.is_some() {
             report.policy_steps += 1;
+            if report.timing.policy_step_times_s.len() < MAX_TIMED_TICKS {
+                report.timing.policy_step_times_s.push(time_s);
+            }
         }
         low_cmd.set_joint_commands(&out.joints);
         low_cmd.update_crc();
         link.publish_low_cmd(&low_cmd)?;
+        if robot_state.is_some() && report.timing.ticks.len() < MAX_TIMED_TICKS {
+            report.timing.ticks.push(TickTiming {
+                time_s,
+                state_to_command_s: now.elapsed().as_secs_f64(),
+            });
+        }
         record_events(&mut report, controller.take_events());
     }
     report.link = link.counters();

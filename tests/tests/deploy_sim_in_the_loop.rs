@@ -8,16 +8,14 @@
 //! whole estimator + actor path every 20 ms.
 
 use actor_worker::sim_robot::{self, SimRobotCounters, SimRobotOptions};
-use common::config::{BusConfig, BusMode, NetworkConfig};
+use common::config::{BusConfig, NetworkConfig};
 use common::keys::RobotKeys;
 use common::layout::{NUM_JOINTS, NUM_LEGS};
-use common::nn::{Network, PolicyNetworks, PplNetworks};
+use common::nn::PolicyNetworks;
 use common::unitree::{LowCmd, LowState};
 use deploy::run::{DeployOptions, DeployReport, DeployRunConfig};
 use deploy::safety::{ControlMode, DampingCause, SafetyEventKind};
 use deploy::weights::WeightsSigningKey;
-use rand::SeedableRng;
-use rand_chacha::ChaCha8Rng;
 use std::sync::atomic::AtomicBool;
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
@@ -44,17 +42,7 @@ fn small_layout() -> NetworkConfig {
 
 /// Random networks whose actor output layer is zero (action 0: stand at the default pose).
 fn standing_policy(seed: u64) -> PolicyNetworks {
-    let mut networks =
-        PplNetworks::<f32>::new(&small_layout(), 1.0, &mut ChaCha8Rng::seed_from_u64(seed));
-    let layout = networks.layout().clone();
-    let actor = layout.range(Network::Actor);
-    let shape = layout.shape(Network::Actor).clone();
-    let last = shape.num_layers() - 1;
-    let parameters = &mut networks.parameters_mut()[actor];
-    for range in [shape.weight_range(last), shape.bias_range(last)] {
-        parameters[range].iter_mut().for_each(|p| *p = 0.0);
-    }
-    networks.to_policy_networks(None)
+    deploy::bench::standing_policy_networks(&small_layout(), seed)
 }
 
 fn free_port() -> u16 {
@@ -63,16 +51,6 @@ fn free_port() -> u16 {
         .local_addr()
         .expect("address")
         .port()
-}
-
-fn bus(listen: Vec<String>, connect: Vec<String>) -> BusConfig {
-    BusConfig {
-        mode: BusMode::Peer,
-        listen,
-        connect,
-        multicast_scouting: false,
-        ..BusConfig::default()
-    }
 }
 
 /// The longest interval between consecutive times (s).
@@ -88,7 +66,7 @@ static SEQUENTIAL: Mutex<()> = Mutex::new(());
 
 fn deploy_config(keys: &RobotKeys, endpoint: &str, key: &WeightsSigningKey) -> DeployRunConfig {
     let mut config = DeployRunConfig {
-        bus: bus(
+        bus: BusConfig::peer(
             vec!["tcp/127.0.0.1:0".to_owned()],
             vec![endpoint.to_owned()],
         ),
@@ -120,14 +98,18 @@ fn run_scenario() -> Scenario {
     let start = Instant::now();
 
     // The simulated Go2 listens; everyone else connects to it.
-    let mut sim_options = SimRobotOptions::new(bus(vec![endpoint.clone()], vec![]), keys.clone());
+    let mut sim_options = SimRobotOptions::new(
+        BusConfig::peer(vec![endpoint.clone()], vec![]),
+        keys.clone(),
+    );
     sim_options.duration_s = Some(SIM_DURATION_S);
     let sim_thread = std::thread::spawn(move || sim_robot::run(sim_options));
 
     // The observer/operator session: records LowState_ and LowCmd_ arrivals.
     let observer = zenoh::open(
         zenoh::Config::from_json5(
-            &bus(vec!["tcp/127.0.0.1:0".to_owned()], vec![endpoint.clone()]).zenoh_config_json(&[]),
+            &BusConfig::peer(vec!["tcp/127.0.0.1:0".to_owned()], vec![endpoint.clone()])
+                .zenoh_config_json(&[]),
         )
         .expect("config"),
     )
@@ -486,8 +468,10 @@ fn emergency_stop_and_velocity_commands_over_the_bus() {
     let keys = RobotKeys::new("go2-estop", "").expect("keys");
     let signing_key = WeightsSigningKey::from_seed(&[43; 32]);
     let operator = zenoh::open(
-        zenoh::Config::from_json5(&bus(vec![endpoint.clone()], vec![]).zenoh_config_json(&[]))
-            .expect("config"),
+        zenoh::Config::from_json5(
+            &BusConfig::peer(vec![endpoint.clone()], vec![]).zenoh_config_json(&[]),
+        )
+        .expect("config"),
     )
     .wait()
     .expect("operator session");

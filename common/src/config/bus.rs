@@ -59,6 +59,18 @@ impl Default for BusConfig {
 }
 
 impl BusConfig {
+    /// Peer mode on explicit endpoints, multicast scouting off: how processes on one host
+    /// (or hosts that know each other's addresses) connect without a router.
+    pub fn peer(listen: Vec<String>, connect: Vec<String>) -> Self {
+        Self {
+            mode: BusMode::Peer,
+            listen,
+            connect,
+            multicast_scouting: false,
+            ..Self::default()
+        }
+    }
+
     /// The Zenoh session configuration these keys describe, as JSON (which Zenoh's JSON5
     /// parser reads), with `extra_connect` endpoints appended to `connect` (local mode uses it
     /// to point workers at the learner). When `zenoh_config_file` is set, the caller loads
