@@ -107,6 +107,9 @@ pub struct WorkArgs {
     /// Exit after publishing this many chunks (tests, smoke runs).
     #[arg(long)]
     pub max_chunks: Option<u64>,
+    /// Stop when the process that started this worker exits (what `train --local` asks).
+    #[arg(long)]
+    pub exit_with_parent: bool,
 }
 
 /// Runs `work`.
@@ -121,6 +124,7 @@ pub fn work(args: WorkArgs) -> anyhow::Result<()> {
         worker_id,
         connect: args.connect,
         max_chunks: args.max_chunks,
+        exit_with_parent: args.exit_with_parent,
     })?;
     tracing::info!(?summary, "worker stopped");
     Ok(())

@@ -35,7 +35,42 @@ pub struct WorkerOptions {
     pub connect: Vec<String>,
     /// Exit after this many chunks (tests, smoke runs); `None` runs until stopped.
     pub max_chunks: Option<u64>,
+    /// Stop when the process that started this one exits (`train --local` workers: a learner
+    /// killed without its Ctrl-C handler must not leave them collecting for nobody).
+    pub exit_with_parent: bool,
 }
+
+/// Whether the process that started this one has gone (the worker was re-parented).
+#[derive(Debug, Clone, Copy)]
+struct ParentWatch {
+    parent_at_start: Option<u32>,
+}
+
+impl ParentWatch {
+    fn new(enabled: bool) -> Self {
+        Self {
+            parent_at_start: enabled.then(parent_process_id).flatten(),
+        }
+    }
+
+    fn parent_gone(&self) -> bool {
+        self.parent_at_start
+            .is_some_and(|parent| parent_process_id() != Some(parent))
+    }
+}
+
+#[cfg(unix)]
+fn parent_process_id() -> Option<u32> {
+    Some(std::os::unix::process::parent_id())
+}
+
+#[cfg(not(unix))]
+fn parent_process_id() -> Option<u32> {
+    None
+}
+
+/// The stop reason when the starting process has gone.
+const PARENT_GONE: &str = "the process that started this worker has exited";
 
 /// What a worker did, reported when it stops.
 #[derive(Debug, Clone, Default, PartialEq)]
@@ -90,7 +125,9 @@ pub fn run(options: WorkerOptions) -> anyhow::Result<WorkerSummary> {
         worker_id,
         connect,
         max_chunks,
+        exit_with_parent,
     } = options;
+    let parent = ParentWatch::new(exit_with_parent);
     let stop = Arc::new(AtomicBool::new(false));
     let flag = Arc::clone(&stop);
     // A second handler (tests run several workers in one process) is not an error.
@@ -113,6 +150,10 @@ pub fn run(options: WorkerOptions) -> anyhow::Result<WorkerSummary> {
     let mut policy = loop {
         if stop.load(Ordering::SeqCst) {
             summary.stop_reason = "interrupted before any weights arrived".to_owned();
+            return Ok(summary);
+        }
+        if parent.parent_gone() {
+            summary.stop_reason = PARENT_GONE.to_owned();
             return Ok(summary);
         }
         if let Some(reason) = link.stop_requested() {
@@ -198,6 +239,10 @@ pub fn run(options: WorkerOptions) -> anyhow::Result<WorkerSummary> {
         }
         if stop.load(Ordering::SeqCst) {
             summary.stop_reason = "interrupted".to_owned();
+            break;
+        }
+        if parent.parent_gone() {
+            summary.stop_reason = PARENT_GONE.to_owned();
             break;
         }
         if max_chunks.is_some_and(|max| summary.chunks >= max) {
