@@ -157,6 +157,22 @@ impl WorkerLink {
         newest
     }
 
+    /// Waits up to `timeout` for published weights; returns the newest that arrived (the
+    /// transport bench times weights latency with it).
+    pub fn wait_published_weights(&mut self, timeout: Duration) -> Option<ReceivedWeights> {
+        let deadline = std::time::Instant::now() + timeout;
+        loop {
+            let left = deadline.saturating_duration_since(std::time::Instant::now());
+            let sample = match self.weights.recv_timeout(left) {
+                Ok(Some(sample)) => sample,
+                Ok(None) | Err(_) => return None,
+            };
+            if let Some(weights) = self.accept_weights(&sample.payload().to_bytes()) {
+                return Some(self.newest_published_weights().unwrap_or(weights));
+            }
+        }
+    }
+
     /// Whether the learner asked the workers to stop (with its reason).
     pub fn stop_requested(&mut self) -> Option<String> {
         while let Ok(Some(sample)) = self.control.try_recv() {

@@ -23,6 +23,13 @@ enum Command {
         /// Print the figures as one JSON object (last line).
         #[arg(long)]
         json: bool,
+        /// Benchmark the bus instead: trajectory throughput and weights latency with the
+        /// real messages and links, two workers on loopback TCP.
+        #[arg(long)]
+        transport: bool,
+        /// Seconds of trajectory publishing per chunk kind (with `--transport`).
+        #[arg(long, default_value_t = 10.0)]
+        transport_s: f64,
     },
     /// Run one rollout worker in this process (what `train --local` starts).
     #[command(hide = true)]
@@ -37,6 +44,14 @@ enum Command {
         /// Where to write the policy.
         #[arg(long)]
         out: std::path::PathBuf,
+    },
+    /// Draw PNG training plots from a run's MCAP log (`<run dir>/train.mcap`).
+    Plot {
+        /// The run's folder, e.g. `runs/local`.
+        run_dir: std::path::PathBuf,
+        /// Where to write the PNGs; default `<run dir>/plots`.
+        #[arg(long)]
+        out: Option<std::path::PathBuf>,
     },
     /// Run a Zenoh router (what `zenohd` does) for a cluster.
     Router {
@@ -100,8 +115,16 @@ fn run(cli: Cli) -> anyhow::Result<()> {
                 resume: args.resume,
             })
         }
-        Command::Bench { json } => {
-            let report = crate::bench::run_bench()?;
+        Command::Bench {
+            json,
+            transport,
+            transport_s,
+        } => {
+            let report = if transport {
+                crate::transport_bench::run_transport_bench(transport_s)?
+            } else {
+                crate::bench::run_bench()?
+            };
             if let Some(figures) = report.as_object() {
                 for (name, value) in figures {
                     println!("{name:<32} {value}");
@@ -113,6 +136,12 @@ fn run(cli: Cli) -> anyhow::Result<()> {
             Ok(())
         }
         Command::Worker(args) => actor_worker::cli::work(args),
+        Command::Plot { run_dir, out } => {
+            for path in crate::plot::plot_run(&run_dir, out.as_deref())? {
+                println!("{}", path.display());
+            }
+            Ok(())
+        }
         Command::Export {
             config,
             run_name,

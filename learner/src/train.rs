@@ -7,6 +7,7 @@ use crate::link::{LearnerLink, ReceivedChunk};
 use crate::metrics::{batch_tracking_lin_vel, IterationInputs, IterationRecord, MetricsLog};
 use crate::ppo::{ComputeOptions, PplTrainer};
 use crate::run_checkpoint::RunCheckpoint;
+use crate::train_log::TrainLog;
 use anyhow::{bail, Context};
 use common::config::{BusMode, RunConfig};
 use common::keys::RunKeys;
@@ -109,7 +110,14 @@ pub fn run(options: TrainOptions) -> anyhow::Result<()> {
     let flag = Arc::clone(&stop);
     ctrlc::set_handler(move || flag.store(true, Ordering::SeqCst))?;
 
-    let mut metrics = MetricsLog::open(&run_dir.join("metrics.jsonl"))?;
+    let metrics_path = run_dir.join("metrics.jsonl");
+    // train.mcap is rebuilt from metrics.jsonl on resume (an MCAP file cannot be appended).
+    let mut train_log = Some(TrainLog::create_replaying(
+        &run_dir.join("train.mcap"),
+        &metrics_path,
+        progress.wall_s,
+    )?);
+    let mut metrics = MetricsLog::open(&metrics_path)?;
     let mut window: VecDeque<EpisodeStatistics> = VecDeque::new();
     let started = Instant::now();
     let wall_offset_s = progress.wall_s;
@@ -211,6 +219,13 @@ pub fn run(options: TrainOptions) -> anyhow::Result<()> {
         });
         println!("{}", record.progress_line());
         metrics.append(&record)?;
+        if let Some(log) = &mut train_log {
+            if let Err(error) = log.append(&record) {
+                // metrics.jsonl has the record; the MCAP view stops here, training goes on.
+                tracing::warn!(%error, "the MCAP training log failed; it stops here");
+                train_log = None;
+            }
+        }
         if let Err(error) = link.publish_metrics(MetricsMessage {
             iteration: progress.iteration,
             values: record.values.clone(),
@@ -224,6 +239,11 @@ pub fn run(options: TrainOptions) -> anyhow::Result<()> {
     };
     progress.wall_s = wall_offset_s + started.elapsed().as_secs_f64();
     write_checkpoint(&trainer, &progress, &checkpoint_path)?;
+    if let Some(log) = train_log {
+        if let Err(error) = log.finish() {
+            tracing::warn!(%error, "could not finish the MCAP training log");
+        }
+    }
     println!(
         "stopped ({stop_reason}) after iteration {}; checkpoint {}",
         progress.iteration,
@@ -382,6 +402,7 @@ impl LocalWorkers {
             .arg(&self.endpoint)
             .arg("--worker-id")
             .arg(worker_id.to_string())
+            .arg("--exit-with-parent")
             .stdin(Stdio::null())
             .stdout(log.try_clone()?)
             .stderr(log)
