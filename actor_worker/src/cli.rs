@@ -27,6 +27,133 @@ enum Command {
     /// A simulated Go2 on the Unitree low-level messages: publishes `LowState_` at 200 Hz and
     /// applies `LowCmd_` as the Go2 motor drivers do (the sim-in-the-loop target of deploy).
     SimRobot(SimRobotArgs),
+    /// The paper's success-rate protocol through flat and stairs tunnels (forward, backward,
+    /// lateral); prints the table and writes it as Markdown and JSON.
+    Eval(EvalArgs),
+}
+
+/// Arguments of `eval`.
+#[derive(Debug, Clone, Args)]
+pub struct EvalArgs {
+    #[command(flatten)]
+    /// The run's configuration (the `[sim]` and `[reward]` sections are used): pass the run's
+    /// `runs/<name>/config.toml`.
+    pub config: ConfigArgs,
+    /// The policy (safetensors of the acting networks: `learner export --out FILE`).
+    #[arg(long, alias = "checkpoint")]
+    pub policy: PathBuf,
+    /// Robots per cell and seed (the paper: 2000).
+    #[arg(long, default_value_t = 2000)]
+    pub robots: usize,
+    /// Seeds (the paper: 10).
+    #[arg(long, default_value_t = 10)]
+    pub seeds: usize,
+    /// The first seed.
+    #[arg(long, default_value_t = 1)]
+    pub first_seed: u64,
+    /// Episode length (s).
+    #[arg(long, default_value_t = 20.0)]
+    pub duration_s: f32,
+    /// Commanded speed through the tunnel (m/s).
+    #[arg(long, default_value_t = 0.5)]
+    pub speed_m_s: f32,
+    /// Terrains: `flat_tunnel`, `stairs_tunnel` (comma-separated).
+    #[arg(
+        long,
+        value_delimiter = ',',
+        default_value = "flat_tunnel,stairs_tunnel"
+    )]
+    pub terrains: Vec<String>,
+    /// Relative heights (tunnel height / 0.20 m), comma-separated, for every terrain;
+    /// default: flat 1.10,1.25,1.50,1.75,2.00 and stairs 1.25,1.50,1.75.
+    #[arg(long, value_delimiter = ',')]
+    pub heights: Vec<f32>,
+    /// Directions: `forward`, `backward`, `lateral` (comma-separated).
+    #[arg(
+        long,
+        value_delimiter = ',',
+        default_value = "forward,backward,lateral"
+    )]
+    pub directions: Vec<String>,
+    /// Where to write `eval.md` and `eval.json`; default: `eval/` beside the policy file.
+    #[arg(long)]
+    pub out: Option<PathBuf>,
+    /// Print the report as one JSON object on the last line.
+    #[arg(long)]
+    pub json: bool,
+}
+
+fn eval(args: EvalArgs) -> anyhow::Result<()> {
+    use crate::eval::{run_eval, EvalDirection, EvalOptions, EvalTerrain};
+    use anyhow::Context;
+    let config = args.config.resolve()?;
+    let robot = if config.sim.robot_file.is_empty() {
+        crate::sim::RobotDescription::go2()
+    } else {
+        crate::sim::RobotDescription::load(std::path::Path::new(&config.sim.robot_file))?
+    };
+    let bytes = std::fs::read(&args.policy)
+        .with_context(|| format!("reading {}", args.policy.display()))?;
+    let networks = common::nn::PolicyNetworks::from_safetensors(&bytes)
+        .with_context(|| format!("{} is not a policy safetensors file", args.policy.display()))?;
+    let mut terrains = Vec::new();
+    for name in &args.terrains {
+        let terrain = EvalTerrain::parse(name).with_context(|| {
+            format!("unknown terrain `{name}` (expected flat_tunnel or stairs_tunnel)")
+        })?;
+        let heights = if args.heights.is_empty() {
+            terrain.default_relative_heights()
+        } else {
+            args.heights.clone()
+        };
+        terrains.push((terrain, heights));
+    }
+    let directions = args
+        .directions
+        .iter()
+        .map(|name| {
+            EvalDirection::parse(name).with_context(|| {
+                format!("unknown direction `{name}` (expected forward, backward or lateral)")
+            })
+        })
+        .collect::<anyhow::Result<Vec<_>>>()?;
+    let options = EvalOptions {
+        robots: args.robots,
+        seeds: args.seeds,
+        first_seed: args.first_seed,
+        duration_s: args.duration_s,
+        speed_m_s: args.speed_m_s,
+        terrains,
+        directions,
+    };
+    let started = std::time::Instant::now();
+    let report = run_eval(&networks, &config, &robot, &options, |done, total| {
+        let elapsed_s = started.elapsed().as_secs_f64();
+        let left_s = elapsed_s / done as f64 * (total - done) as f64;
+        eprintln!("eval: {done}/{total} cells×seeds, {elapsed_s:.0} s, ≈ {left_s:.0} s left");
+    })?;
+    let out_dir = match args.out {
+        Some(dir) => dir,
+        None => args
+            .policy
+            .parent()
+            .map_or_else(|| PathBuf::from("eval"), |parent| parent.join("eval")),
+    };
+    std::fs::create_dir_all(&out_dir).with_context(|| format!("creating {}", out_dir.display()))?;
+    let markdown = report.to_markdown();
+    let json = serde_json::to_string_pretty(&report)?;
+    std::fs::write(out_dir.join("eval.md"), &markdown)?;
+    std::fs::write(out_dir.join("eval.json"), &json)?;
+    println!("{markdown}");
+    println!(
+        "written: {}, {}",
+        out_dir.join("eval.md").display(),
+        out_dir.join("eval.json").display()
+    );
+    if args.json {
+        println!("{}", serde_json::to_string(&report)?);
+    }
+    Ok(())
 }
 
 /// Arguments of `sim-robot`.
@@ -137,6 +264,7 @@ pub fn main() -> ExitCode {
         Command::Work(args) => work(args),
         Command::Bench { json } => crate::bench::run(json),
         Command::SimRobot(args) => sim_robot(args),
+        Command::Eval(args) => eval(args),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,

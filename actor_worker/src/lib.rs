@@ -11,6 +11,7 @@
 pub mod bench;
 pub mod cli;
 pub mod env;
+pub mod eval;
 pub mod link;
 pub mod sim;
 pub mod sim_robot;

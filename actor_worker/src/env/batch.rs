@@ -208,6 +208,13 @@ struct EpisodeAccumulator {
     tracking_metric_sum: f32,
 }
 
+/// How a pinned course is run: the traversal and the commanded speed along the course.
+#[derive(Debug, Clone, Copy, PartialEq)]
+struct PinnedCourse {
+    traversal: Traversal,
+    speed_m_s: f32,
+}
+
 /// One environment: a world and everything an episode remembers.
 struct EnvSlot {
     world: Go2World,
@@ -220,6 +227,9 @@ struct EnvSlot {
     traversal: Option<Traversal>,
     /// Commanded speed along the course (m/s), for the curriculum's commanded distance.
     course_speed_m_s: f32,
+    /// A course fixed by [`BatchedEnv::pin_course`] (evaluation): kept across resets, with
+    /// its traversal and speed, and no curriculum.
+    pinned: Option<PinnedCourse>,
     randomization: RobotRandomization,
     push: PushSchedule,
     /// Undelayed o_p of the previous step (the observation delay interpolates from it).
@@ -335,6 +345,7 @@ impl BatchedEnv {
                 level,
                 traversal: None,
                 course_speed_m_s: 0.0,
+                pinned: None,
                 randomization: RobotRandomization::nominal(robot, sim_config),
                 push: PushSchedule::new(sim_config),
                 previous_proprio: [0.0; PROPRIO_DIM],
@@ -383,6 +394,42 @@ impl BatchedEnv {
     /// The terrain kind and curriculum level of every environment.
     pub fn terrain_levels(&self) -> impl ExactSizeIterator<Item = (TerrainKind, usize)> + '_ {
         self.slots.iter().map(|slot| (slot.kind, slot.level))
+    }
+
+    /// Puts environment `env` on `course` for good (evaluation): every episode from now on
+    /// runs it with `traversal` and a command of `speed_m_s` through it (heading held), no
+    /// curriculum; the environment is reset onto it now.
+    ///
+    /// # Errors
+    /// [`EnvError::EnvIndex`] for a missing env, [`EnvError::Sim`] when the world cannot be
+    /// built on the course.
+    pub fn pin_course(
+        &mut self,
+        env: usize,
+        course: TerrainCourse,
+        traversal: Traversal,
+        speed_m_s: f32,
+    ) -> Result<(), EnvError> {
+        let num_envs = self.slots.len();
+        let slot = self
+            .slots
+            .get_mut(env)
+            .ok_or(EnvError::EnvIndex { env, num_envs })?;
+        slot.world = Go2World::new(&self.shared.robot, &self.shared.sim, &course.colliders)?;
+        slot.kind = course.kind;
+        slot.level = course.level;
+        slot.course = course;
+        slot.pinned = Some(PinnedCourse {
+            traversal,
+            speed_m_s,
+        });
+        reset_slot(slot, &self.shared);
+        let row = self.buffers.row(env);
+        *row.next_proprio = write_first_observation(slot, &self.shared, row.observation);
+        *row.reward = 0.0;
+        *row.done = false;
+        *row.timeout = false;
+        Ok(())
     }
 
     /// The course environment `env` is on, if it exists.
@@ -575,8 +622,17 @@ fn course_command(traversal: Traversal, sim: &SimConfig, rng: &mut ChaCha8Rng) -
     (command, speed)
 }
 
-/// A new command for `slot` (course-directed on crawl courses).
+/// A new command for `slot` (course-directed on crawl and pinned courses).
 fn sample_command(slot: &mut EnvSlot, shared: &Shared) {
+    if let Some(pinned) = slot.pinned {
+        let [dx, dy] = pinned.traversal.command_direction_base();
+        slot.command = Command {
+            lin_vel_xy_m_s: [pinned.speed_m_s * dx, pinned.speed_m_s * dy],
+            ang_vel_z_rad_s: 0.0,
+        };
+        slot.course_speed_m_s = pinned.speed_m_s;
+        return;
+    }
     match slot.traversal {
         Some(traversal) => {
             let (command, speed) = course_command(traversal, &shared.sim, &mut slot.rng);
@@ -603,7 +659,7 @@ fn hold_heading(slot: &mut EnvSlot, shared: &Shared, yaw_rad: f32) {
 /// The curriculum step at the end of an episode (crawl mix only): the level the next
 /// course is built at.
 fn update_curriculum(slot: &mut EnvSlot, shared: &Shared) {
-    if !shared.crawl {
+    if !shared.crawl || slot.pinned.is_some() {
         return;
     }
     let walked_m = slot.world.state().base_position_m[0];
@@ -623,7 +679,7 @@ fn update_curriculum(slot: &mut EnvSlot, shared: &Shared) {
 /// just above the ground; Table III drawn and applied with domain randomization; reward
 /// memory cleared.
 fn reset_slot(slot: &mut EnvSlot, shared: &Shared) {
-    if shared.crawl {
+    if shared.crawl && slot.pinned.is_none() {
         let course = TerrainCourse::generate(
             slot.kind,
             slot.level,
@@ -646,7 +702,10 @@ fn reset_slot(slot: &mut EnvSlot, shared: &Shared) {
         }
         *q = q.clamp(range[0], range[1]);
     }
-    slot.traversal = shared.crawl.then(|| Traversal::sample(rng));
+    slot.traversal = match slot.pinned {
+        Some(pinned) => Some(pinned.traversal),
+        None => shared.crawl.then(|| Traversal::sample(rng)),
+    };
     let yaw_rad = match slot.traversal {
         Some(traversal) => traversal.yaw_rad(),
         None => rng.random_range(-std::f32::consts::PI..std::f32::consts::PI),

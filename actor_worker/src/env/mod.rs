@@ -63,4 +63,12 @@ pub enum EnvError {
         /// The first environment with a non-finite action.
         env: usize,
     },
+    /// An environment index past the batch.
+    #[error("no environment {env} in a batch of {num_envs}")]
+    EnvIndex {
+        /// The index asked for.
+        env: usize,
+        /// N.
+        num_envs: usize,
+    },
 }

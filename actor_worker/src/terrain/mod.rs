@@ -25,6 +25,10 @@ mod slope;
 mod stairs;
 mod stairs_tunnel;
 
+pub use flat_tunnel::CLEARANCE_RANGE_M as FLAT_TUNNEL_CLEARANCE_RANGE_M;
+pub use stairs_tunnel::CLEARANCE_RANGE_M as STAIRS_TUNNEL_CLEARANCE_RANGE_M;
+pub use stairs_tunnel::STEP_HEIGHT_RANGE_M as STAIRS_TUNNEL_STEP_HEIGHT_RANGE_M;
+
 use crate::sim::TerrainCollider;
 use rand::Rng;
 
@@ -321,7 +325,21 @@ impl TerrainCourse {
         } else {
             1.0
         };
-        let mut course = match kind {
+        let mut course = Self::generate_at_difficulty(kind, difficulty, rng);
+        course.level = level;
+        course
+    }
+
+    /// Builds a course of `kind` at `difficulty` in [0, 1] (0 = level 0, 1 = the hardest of
+    /// Table II; clamped), drawing the Table III terrain parameters from `rng`. Evaluation
+    /// uses it to build a tunnel of a given height; the course's `level` is 0.
+    pub fn generate_at_difficulty(
+        kind: TerrainKind,
+        difficulty: f32,
+        rng: &mut impl Rng,
+    ) -> TerrainCourse {
+        let difficulty = difficulty.clamp(0.0, 1.0);
+        match kind {
             TerrainKind::SlopeUp => slope::build(difficulty, true),
             TerrainKind::SlopeDown => slope::build(difficulty, false),
             TerrainKind::StairsUp => stairs::build(difficulty, true, rng),
@@ -330,9 +348,7 @@ impl TerrainCourse {
             TerrainKind::StairsTunnelDown => stairs_tunnel::build(difficulty, false, rng),
             TerrainKind::FlatTunnel => flat_tunnel::build(difficulty, rng),
             TerrainKind::Flat => TerrainCourse::flat(),
-        };
-        course.level = level;
-        course
+        }
     }
 }
 

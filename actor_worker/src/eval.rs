@@ -1,0 +1,593 @@
+//! `actor_worker eval`: the paper's success-rate protocol (SPEC §8, issue 8 §2).
+//!
+//! For every terrain (flat tunnel, stairs tunnel), relative height (tunnel height / 0.20 m,
+//! the Go2's crouch height) and direction (forward, backward, lateral), `robots` Go2s each
+//! get a fresh tunnel of that height (entrance, length and stair width drawn per robot as in
+//! Table III) and a command of `speed_m_s` through it, heading held; the policy acts
+//! deterministically (the action mean). A robot succeeds when its base passes the tunnel
+//! exit by half a body length ([`crate::terrain::EXIT_MARGIN_M`]) before its episode ends
+//! (a termination or the `duration_s` time-out). This runs for `seeds` seeds; each cell of
+//! the table is the success rate's mean ± std over the seeds.
+//!
+//! Lateral robots alternate left-side-first and right-side-first. Heights are limited to
+//! what the generators build: flat tunnel 0.22–0.40 m (1.10–2.00), stairs tunnel
+//! 0.25–0.35 m (1.25–1.75), whose step height follows the same curriculum parameter (0.1 m
+//! steps at 1.25, as in the paper).
+
+use crate::env::{BatchedEnv, EnvError};
+use crate::sim::RobotDescription;
+use crate::terrain::{
+    TerrainCourse, TerrainKind, Traversal, EXIT_MARGIN_M, FLAT_TUNNEL_CLEARANCE_RANGE_M,
+    STAIRS_TUNNEL_CLEARANCE_RANGE_M,
+};
+use common::config::{RunConfig, TerrainPreset};
+use common::layout::{NUM_JOINTS, POLICY_DT_S};
+use common::nn::{PolicyNetworks, PolicyWorkspace};
+use rand::SeedableRng;
+use rand_chacha::ChaCha8Rng;
+use serde::Serialize;
+
+/// The crouch height that relative heights refer to (m), the paper's 0.20 m.
+pub const CROUCH_HEIGHT_M: f32 = 0.20;
+
+/// Why an evaluation could not run.
+#[derive(Debug, thiserror::Error)]
+pub enum EvalError {
+    /// A relative height the terrain's generator cannot build.
+    #[error(
+        "{terrain}: relative height {relative:.2} ({height_m:.3} m) is outside {low:.2}–{high:.2}"
+    )]
+    HeightOutOfRange {
+        /// The terrain.
+        terrain: &'static str,
+        /// The height asked for.
+        relative: f32,
+        /// In metres.
+        height_m: f32,
+        /// Lowest relative height built.
+        low: f32,
+        /// Highest.
+        high: f32,
+    },
+    /// Nothing to evaluate (no robots, seeds, terrains, heights or directions).
+    #[error("nothing to evaluate: {0}")]
+    Empty(&'static str),
+    /// The environments could not be built or stepped.
+    #[error(transparent)]
+    Env(#[from] EnvError),
+    /// The policy returned a non-finite action.
+    #[error("the policy returned a non-finite action")]
+    NonFiniteAction,
+}
+
+/// An evaluation terrain.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum EvalTerrain {
+    /// A low ceiling over flat ground.
+    FlatTunnel,
+    /// A ceiling over stairs up, parallel to the stair slope plane.
+    StairsTunnel,
+}
+
+impl EvalTerrain {
+    /// Name in tables and on the command line.
+    pub const fn name(self) -> &'static str {
+        match self {
+            EvalTerrain::FlatTunnel => "flat_tunnel",
+            EvalTerrain::StairsTunnel => "stairs_tunnel",
+        }
+    }
+
+    /// Parses a name.
+    pub fn parse(name: &str) -> Option<Self> {
+        match name {
+            "flat_tunnel" => Some(EvalTerrain::FlatTunnel),
+            "stairs_tunnel" => Some(EvalTerrain::StairsTunnel),
+            _ => None,
+        }
+    }
+
+    fn kind(self) -> TerrainKind {
+        match self {
+            EvalTerrain::FlatTunnel => TerrainKind::FlatTunnel,
+            EvalTerrain::StairsTunnel => TerrainKind::StairsTunnelUp,
+        }
+    }
+
+    /// Clearance at difficulty 0 and 1 (m).
+    fn clearance_range_m(self) -> [f32; 2] {
+        match self {
+            EvalTerrain::FlatTunnel => FLAT_TUNNEL_CLEARANCE_RANGE_M,
+            EvalTerrain::StairsTunnel => STAIRS_TUNNEL_CLEARANCE_RANGE_M,
+        }
+    }
+
+    /// The paper's heights (relative): flat 1.10 … 2.00, stairs 1.25 … 1.75.
+    pub fn default_relative_heights(self) -> Vec<f32> {
+        match self {
+            EvalTerrain::FlatTunnel => vec![1.10, 1.25, 1.50, 1.75, 2.00],
+            EvalTerrain::StairsTunnel => vec![1.25, 1.50, 1.75],
+        }
+    }
+
+    /// The generator's difficulty for a tunnel `height_m` high.
+    fn difficulty(self, relative: f32) -> Result<f32, EvalError> {
+        let [easy, hard] = self.clearance_range_m();
+        let height_m = relative * CROUCH_HEIGHT_M;
+        let difficulty = (easy - height_m) / (easy - hard);
+        if !(-1e-4..=1.0 + 1e-4).contains(&difficulty) {
+            return Err(EvalError::HeightOutOfRange {
+                terrain: self.name(),
+                relative,
+                height_m,
+                low: hard / CROUCH_HEIGHT_M,
+                high: easy / CROUCH_HEIGHT_M,
+            });
+        }
+        Ok(difficulty.clamp(0.0, 1.0))
+    }
+}
+
+/// A direction of travel through the tunnel.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum EvalDirection {
+    /// Head first.
+    Forward,
+    /// Tail first.
+    Backward,
+    /// Sideways (left side first for even robots, right side first for odd ones).
+    Lateral,
+}
+
+impl EvalDirection {
+    /// Every direction, in table order.
+    pub const ALL: [EvalDirection; 3] = [
+        EvalDirection::Forward,
+        EvalDirection::Backward,
+        EvalDirection::Lateral,
+    ];
+
+    /// Name in tables and on the command line.
+    pub const fn name(self) -> &'static str {
+        match self {
+            EvalDirection::Forward => "forward",
+            EvalDirection::Backward => "backward",
+            EvalDirection::Lateral => "lateral",
+        }
+    }
+
+    /// Parses a name.
+    pub fn parse(name: &str) -> Option<Self> {
+        Self::ALL.into_iter().find(|d| d.name() == name)
+    }
+
+    fn traversal(self, robot: usize) -> Traversal {
+        match self {
+            EvalDirection::Forward => Traversal::Forward,
+            EvalDirection::Backward => Traversal::Backward,
+            EvalDirection::Lateral if robot.is_multiple_of(2) => Traversal::LeftSideFirst,
+            EvalDirection::Lateral => Traversal::RightSideFirst,
+        }
+    }
+}
+
+/// What to evaluate.
+#[derive(Debug, Clone, PartialEq)]
+pub struct EvalOptions {
+    /// Robots per cell and seed (paper: 2000).
+    pub robots: usize,
+    /// Seeds (paper: 10); seed k is `first_seed + k`.
+    pub seeds: usize,
+    /// The first seed.
+    pub first_seed: u64,
+    /// Episode length (s) (paper: 20).
+    pub duration_s: f32,
+    /// Commanded speed through the tunnel (m/s).
+    pub speed_m_s: f32,
+    /// Terrains, each with its relative heights.
+    pub terrains: Vec<(EvalTerrain, Vec<f32>)>,
+    /// Directions.
+    pub directions: Vec<EvalDirection>,
+}
+
+impl Default for EvalOptions {
+    /// The paper's protocol: 2000 robots, 10 seeds, 20 s, both tunnels at their default
+    /// heights, all three directions, 0.5 m/s.
+    fn default() -> Self {
+        Self {
+            robots: 2000,
+            seeds: 10,
+            first_seed: 1,
+            duration_s: 20.0,
+            speed_m_s: 0.5,
+            terrains: [EvalTerrain::FlatTunnel, EvalTerrain::StairsTunnel]
+                .into_iter()
+                .map(|t| (t, t.default_relative_heights()))
+                .collect(),
+            directions: EvalDirection::ALL.to_vec(),
+        }
+    }
+}
+
+/// One cell of the table.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct EvalCell {
+    /// The terrain.
+    pub terrain: EvalTerrain,
+    /// Tunnel height / 0.20 m.
+    pub relative_height: f32,
+    /// Tunnel height (m).
+    pub height_m: f32,
+    /// The direction.
+    pub direction: EvalDirection,
+    /// Success rate per seed.
+    pub success_per_seed: Vec<f64>,
+    /// Mean over seeds.
+    pub success_mean: f64,
+    /// Standard deviation over seeds (population).
+    pub success_std: f64,
+}
+
+/// The whole evaluation.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct EvalReport {
+    /// Robots per cell and seed.
+    pub robots: usize,
+    /// Seeds.
+    pub seeds: Vec<u64>,
+    /// Episode length (s).
+    pub duration_s: f32,
+    /// Commanded speed (m/s).
+    pub speed_m_s: f32,
+    /// The cells, terrain by terrain, height by height, direction by direction.
+    pub cells: Vec<EvalCell>,
+}
+
+/// One cell and seed to run.
+#[derive(Debug, Clone, Copy)]
+struct CellRun {
+    terrain: EvalTerrain,
+    difficulty: f32,
+    direction: EvalDirection,
+    seed: u64,
+}
+
+/// The success rate of one cell and seed.
+fn run_cell(
+    networks: &PolicyNetworks,
+    config: &RunConfig,
+    robot: &RobotDescription,
+    options: &EvalOptions,
+    cell: CellRun,
+) -> Result<f64, EvalError> {
+    let CellRun {
+        terrain,
+        difficulty,
+        direction,
+        seed,
+    } = cell;
+    let mut sim = config.sim.clone();
+    // Crawl mode turns on the traversal and heading logic; pinned courses replace its mix.
+    sim.terrain = TerrainPreset::CrawlMix;
+    sim.domain_randomization = false;
+    sim.episode_length_s = options.duration_s;
+    let n = options.robots;
+    let mut env = BatchedEnv::new(n, &sim, &config.reward, robot, seed)?;
+    let mut exits_m = Vec::with_capacity(n);
+    for index in 0..n {
+        let mut rng = ChaCha8Rng::seed_from_u64(seed);
+        rng.set_stream(1_000_000 + index as u64);
+        let course = TerrainCourse::generate_at_difficulty(terrain.kind(), difficulty, &mut rng);
+        let exit_m = course
+            .tunnel
+            .map_or(course.length_m, |tunnel| tunnel.end_m + EXIT_MARGIN_M);
+        exits_m.push(exit_m);
+        env.pin_course(index, course, direction.traversal(index), options.speed_m_s)?;
+    }
+    let steps = (options.duration_s / POLICY_DT_S).round() as usize;
+    let mut workspace = PolicyWorkspace::new(networks, n);
+    let mut outcome: Vec<Option<bool>> = vec![None; n];
+    let mut actions = vec![0.0f32; n * NUM_JOINTS];
+    for _ in 0..steps {
+        let output = env.output();
+        let forward = networks.forward(
+            output.history,
+            output.proprio,
+            output.command,
+            n,
+            &mut workspace,
+        );
+        if !forward.action_mean.iter().all(|a| a.is_finite()) {
+            return Err(EvalError::NonFiniteAction);
+        }
+        actions.copy_from_slice(forward.action_mean);
+        let output = env.step(&actions)?;
+        let dones = output.dones.to_vec();
+        for (index, result) in outcome.iter_mut().enumerate() {
+            if result.is_some() {
+                continue;
+            }
+            if dones[index] {
+                // Ended (terminated, or the time limit) before passing the exit.
+                *result = Some(false);
+                continue;
+            }
+            let x_m = env
+                .world(index)
+                .map_or(f32::NEG_INFINITY, |world| world.state().base_position_m[0]);
+            if x_m >= exits_m[index] {
+                *result = Some(true);
+            }
+        }
+        if outcome.iter().all(Option::is_some) {
+            break;
+        }
+    }
+    let successes = outcome.iter().filter(|r| **r == Some(true)).count();
+    Ok(successes as f64 / n as f64)
+}
+
+/// Runs the protocol; `progress(done, total)` is called after each cell and seed.
+///
+/// # Errors
+/// [`EvalError`] for heights the generators cannot build, empty options, or a failing
+/// environment or policy.
+pub fn run_eval(
+    networks: &PolicyNetworks,
+    config: &RunConfig,
+    robot: &RobotDescription,
+    options: &EvalOptions,
+    mut progress: impl FnMut(usize, usize),
+) -> Result<EvalReport, EvalError> {
+    if options.robots == 0 {
+        return Err(EvalError::Empty("no robots"));
+    }
+    if options.seeds == 0 {
+        return Err(EvalError::Empty("no seeds"));
+    }
+    if options.directions.is_empty() {
+        return Err(EvalError::Empty("no directions"));
+    }
+    let mut plan = Vec::new();
+    for (terrain, heights) in &options.terrains {
+        for &relative in heights {
+            let difficulty = terrain.difficulty(relative)?;
+            for &direction in &options.directions {
+                plan.push((*terrain, relative, difficulty, direction));
+            }
+        }
+    }
+    if plan.is_empty() {
+        return Err(EvalError::Empty("no terrains or heights"));
+    }
+    let seeds: Vec<u64> = (0..options.seeds as u64)
+        .map(|k| options.first_seed + k)
+        .collect();
+    let total = plan.len() * seeds.len();
+    let mut done = 0;
+    let mut cells = Vec::with_capacity(plan.len());
+    for (terrain, relative, difficulty, direction) in plan {
+        let mut per_seed = Vec::with_capacity(seeds.len());
+        for &seed in &seeds {
+            let cell = CellRun {
+                terrain,
+                difficulty,
+                direction,
+                seed,
+            };
+            per_seed.push(run_cell(networks, config, robot, options, cell)?);
+            done += 1;
+            progress(done, total);
+        }
+        let mean = per_seed.iter().sum::<f64>() / per_seed.len() as f64;
+        let variance =
+            per_seed.iter().map(|s| (s - mean).powi(2)).sum::<f64>() / per_seed.len() as f64;
+        cells.push(EvalCell {
+            terrain,
+            relative_height: relative,
+            height_m: relative * CROUCH_HEIGHT_M,
+            direction,
+            success_per_seed: per_seed,
+            success_mean: mean,
+            success_std: variance.sqrt(),
+        });
+    }
+    Ok(EvalReport {
+        robots: options.robots,
+        seeds,
+        duration_s: options.duration_s,
+        speed_m_s: options.speed_m_s,
+        cells,
+    })
+}
+
+impl EvalReport {
+    /// The table as Markdown, like the paper's: one row per terrain and height, one column
+    /// per direction, success rate mean ± std in percent.
+    pub fn to_markdown(&self) -> String {
+        let mut directions: Vec<EvalDirection> = Vec::new();
+        for cell in &self.cells {
+            if !directions.contains(&cell.direction) {
+                directions.push(cell.direction);
+            }
+        }
+        let mut text = format!(
+            "Success rate (%), mean ± std over {} seeds of {} robots, {} s, {} m/s\n\n| terrain | relative height | height (m) |",
+            self.seeds.len(),
+            self.robots,
+            self.duration_s,
+            self.speed_m_s
+        );
+        for direction in &directions {
+            text.push_str(&format!(" {} |", direction.name()));
+        }
+        text.push_str("\n|---|---:|---:|");
+        text.push_str(&"---:|".repeat(directions.len()));
+        text.push('\n');
+        let mut rows: Vec<(EvalTerrain, f32)> = Vec::new();
+        for cell in &self.cells {
+            if !rows.contains(&(cell.terrain, cell.relative_height)) {
+                rows.push((cell.terrain, cell.relative_height));
+            }
+        }
+        for (terrain, relative) in rows {
+            text.push_str(&format!(
+                "| {} | {relative:.2} | {:.3} |",
+                terrain.name(),
+                relative * CROUCH_HEIGHT_M
+            ));
+            for direction in &directions {
+                let cell = self.cells.iter().find(|c| {
+                    c.terrain == terrain
+                        && c.relative_height == relative
+                        && c.direction == *direction
+                });
+                match cell {
+                    Some(c) => text.push_str(&format!(
+                        " {:.1} ± {:.1} |",
+                        100.0 * c.success_mean,
+                        100.0 * c.success_std
+                    )),
+                    None => text.push_str(" — |"),
+                }
+            }
+            text.push('\n');
+        }
+        text
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use common::config::NetworkConfig;
+    use common::nn::PplNetworks;
+
+    fn small_policy() -> PolicyNetworks {
+        let layout = NetworkConfig {
+            proprio_encoder_hidden: vec![16],
+            proprio_decoder_hidden: vec![8],
+            ground_encoder_hidden: vec![8],
+            space_encoder_hidden: vec![8],
+            feature_encoder_hidden: vec![8],
+            actor_hidden: vec![16],
+            critic_hidden: vec![8],
+        };
+        PplNetworks::<f32>::new(&layout, 1.0, &mut ChaCha8Rng::seed_from_u64(3))
+            .to_policy_networks(None)
+    }
+
+    #[test]
+    fn heights_map_onto_the_generators_and_out_of_range_ones_are_refused() {
+        let flat = EvalTerrain::FlatTunnel;
+        assert!((flat.difficulty(1.10).expect("0.22 m") - 1.0).abs() < 1e-5);
+        assert!(flat.difficulty(2.0).expect("0.40 m").abs() < 1e-5);
+        let error = flat.difficulty(1.0).expect_err("0.20 m is below the range");
+        assert!(error.to_string().contains("1.10–2.00"), "{error}");
+        let stairs = EvalTerrain::StairsTunnel;
+        assert!((stairs.difficulty(1.25).expect("0.25 m") - 1.0).abs() < 1e-5);
+        assert!(stairs.difficulty(2.0).is_err());
+        assert_eq!(
+            EvalDirection::parse("lateral"),
+            Some(EvalDirection::Lateral)
+        );
+        assert_eq!(EvalTerrain::parse("stairs_tunnel"), Some(stairs));
+        assert!(EvalTerrain::parse("moon").is_none());
+    }
+
+    #[test]
+    fn a_fixed_policy_and_seed_give_the_same_table_twice() {
+        let config = RunConfig::default();
+        let robot = RobotDescription::go2();
+        let options = EvalOptions {
+            robots: 3,
+            seeds: 2,
+            first_seed: 5,
+            duration_s: 1.0,
+            speed_m_s: 0.5,
+            terrains: vec![(EvalTerrain::FlatTunnel, vec![1.5])],
+            directions: vec![EvalDirection::Forward, EvalDirection::Lateral],
+        };
+        let policy = small_policy();
+        let mut calls = 0;
+        let first =
+            run_eval(&policy, &config, &robot, &options, |_, _| calls += 1).expect("evaluates");
+        let second = run_eval(&policy, &config, &robot, &options, |_, _| {}).expect("again");
+        assert_eq!(first, second);
+        assert_eq!(calls, 4);
+        assert_eq!(first.cells.len(), 2);
+        // 1 s at 0.5 m/s cannot reach an exit ≥ 2 m away: every robot fails.
+        assert!(first.cells.iter().all(|c| c.success_mean == 0.0));
+        let table = first.to_markdown();
+        assert!(
+            table.contains("| flat_tunnel | 1.50 | 0.300 | 0.0 ± 0.0 | 0.0 ± 0.0 |"),
+            "{table}"
+        );
+        let empty = EvalOptions {
+            directions: Vec::new(),
+            ..options
+        };
+        assert!(run_eval(&policy, &config, &robot, &empty, |_, _| {}).is_err());
+    }
+
+    #[test]
+    fn pinned_courses_survive_resets_with_their_traversal_and_speed() {
+        let sim = common::config::SimConfig {
+            terrain: TerrainPreset::CrawlMix,
+            episode_length_s: 0.1,
+            ..common::config::SimConfig::default()
+        };
+        let reward = common::config::RewardConfig::default();
+        let mut env =
+            BatchedEnv::new(2, &sim, &reward, &RobotDescription::go2(), 4).expect("batch");
+        let course = TerrainCourse::generate_at_difficulty(
+            TerrainKind::FlatTunnel,
+            1.0,
+            &mut ChaCha8Rng::seed_from_u64(2),
+        );
+        env.pin_course(1, course.clone(), Traversal::LeftSideFirst, 0.3)
+            .expect("pins");
+        let error = env
+            .pin_course(2, course.clone(), Traversal::Forward, 0.3)
+            .expect_err("no env 2");
+        assert!(matches!(
+            error,
+            EnvError::EnvIndex {
+                env: 2,
+                num_envs: 2
+            }
+        ));
+        let actions = vec![0.0; 2 * NUM_JOINTS];
+        let mut resets = 0;
+        for _ in 0..12 {
+            let dones = env.step(&actions).expect("steps").dones.to_vec();
+            resets += usize::from(dones[1]);
+            assert_eq!(env.course(1), Some(&course));
+            let command = env.commands().nth(1).expect("env 1");
+            // Left side first: the course direction is base +y.
+            assert_eq!(command.lin_vel_xy_m_s, [0.0, 0.3]);
+        }
+        assert!(resets >= 2, "episodes of 5 steps must end: {resets}");
+    }
+
+    #[test]
+    fn tunnels_are_built_at_the_asked_height() {
+        let course = TerrainCourse::generate_at_difficulty(
+            TerrainKind::FlatTunnel,
+            0.5,
+            &mut ChaCha8Rng::seed_from_u64(1),
+        );
+        let tunnel = course.tunnel.expect("a tunnel");
+        assert!(tunnel.end_m + EXIT_MARGIN_M > 1.5);
+        // Halfway between 0.40 and 0.22 m.
+        assert!(
+            (tunnel.clearance_m - 0.31).abs() < 1e-5,
+            "{}",
+            tunnel.clearance_m
+        );
+        let difficulty = EvalTerrain::FlatTunnel.difficulty(1.55).expect("0.31 m");
+        assert!((difficulty - 0.5).abs() < 1e-5);
+    }
+}
