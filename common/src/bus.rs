@@ -17,6 +17,17 @@ pub fn zenoh_error(error: impl std::fmt::Display) -> LinkError {
     LinkError::Zenoh(error.to_string())
 }
 
+/// A free TCP port on loopback (bound, read, released): for a listener started next, such as
+/// a local learner's endpoint or a test's.
+///
+/// # Errors
+/// When no socket can be bound on 127.0.0.1.
+pub fn free_loopback_port() -> std::io::Result<u16> {
+    Ok(std::net::TcpListener::bind("127.0.0.1:0")?
+        .local_addr()?
+        .port())
+}
+
 /// Opens a Zenoh session as `bus` describes, adding `extra_connect` endpoints (local mode
 /// points workers at the learner this way).
 ///

@@ -197,13 +197,6 @@ pub fn default_sim_robot_executable() -> Option<PathBuf> {
     candidate.is_file().then_some(candidate)
 }
 
-fn free_loopback_port() -> anyhow::Result<u16> {
-    Ok(std::net::TcpListener::bind("127.0.0.1:0")
-        .context("finding a free loopback port")?
-        .local_addr()?
-        .port())
-}
-
 /// Runs deploy against `actor_worker sim-robot` (the `sim_robot_executable`) on loopback for
 /// `measure_s` seconds of policy control after the soft start, and returns its timing.
 ///
@@ -214,7 +207,7 @@ pub fn bench_control_loop(
     sim_robot_executable: &Path,
     measure_s: f64,
 ) -> anyhow::Result<ControlLoopFigures> {
-    let port = free_loopback_port()?;
+    let port = common::bus::free_loopback_port().context("finding a free loopback port")?;
     let robot = format!("bench-{}", std::process::id());
     let mut config = DeployRunConfig {
         bus: BusConfig::peer(vec![format!("tcp/127.0.0.1:{port}")], Vec::new()),

@@ -331,10 +331,9 @@ impl Progress {
     }
 }
 
-/// A free TCP port on loopback (bound, read, released: the learner listens on it next).
+/// A free TCP port on loopback: the learner listens on it next.
 fn free_loopback_port() -> anyhow::Result<u16> {
-    let listener = std::net::TcpListener::bind("127.0.0.1:0").context("finding a free port")?;
-    Ok(listener.local_addr()?.port())
+    common::bus::free_loopback_port().context("finding a free port")
 }
 
 /// The worker processes of local mode: this binary re-run as `learner worker`.

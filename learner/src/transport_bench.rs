@@ -95,9 +95,7 @@ struct Links {
 }
 
 fn connect(run_name: &str) -> anyhow::Result<Links> {
-    let port = std::net::TcpListener::bind("127.0.0.1:0")?
-        .local_addr()?
-        .port();
+    let port = common::bus::free_loopback_port()?;
     let endpoint = format!("tcp/127.0.0.1:{port}");
     let keys = RunKeys::new(run_name);
     let learner_session = open_session(&BusConfig::peer(vec![endpoint.clone()], Vec::new()), &[])?;

@@ -9,10 +9,7 @@ use std::time::{Duration, Instant};
 
 /// A free TCP port on loopback.
 pub fn free_port() -> u16 {
-    std::net::TcpListener::bind("127.0.0.1:0")
-        .and_then(|listener| listener.local_addr())
-        .map(|address| address.port())
-        .expect("a free loopback port")
+    common::bus::free_loopback_port().expect("a free loopback port")
 }
 
 /// A run folder in the system temp dir with a small configuration: 8 envs per worker,

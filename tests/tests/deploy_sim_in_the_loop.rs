@@ -45,14 +45,6 @@ fn standing_policy(seed: u64) -> PolicyNetworks {
     deploy::bench::standing_policy_networks(&small_layout(), seed)
 }
 
-fn free_port() -> u16 {
-    std::net::TcpListener::bind("127.0.0.1:0")
-        .expect("bind")
-        .local_addr()
-        .expect("address")
-        .port()
-}
-
 /// The longest interval between consecutive times (s).
 fn largest_gap_s(times: &[f64]) -> f64 {
     times.windows(2).map(|w| w[1] - w[0]).fold(0.0, f64::max)
@@ -91,7 +83,7 @@ struct Scenario {
 
 /// Runs sim-robot and deploy on loopback with the operator's script (see the constants).
 fn run_scenario() -> Scenario {
-    let port = free_port();
+    let port = integration::free_port();
     let endpoint = format!("tcp/127.0.0.1:{port}");
     let keys = RobotKeys::new("go2-test", "sim").expect("keys");
     let signing_key = WeightsSigningKey::from_seed(&[42; 32]);
@@ -463,7 +455,7 @@ fn emergency_stop_and_velocity_commands_over_the_bus() {
     let _sequential = SEQUENTIAL
         .lock()
         .unwrap_or_else(|poisoned| poisoned.into_inner());
-    let port = free_port();
+    let port = integration::free_port();
     let endpoint = format!("tcp/127.0.0.1:{port}");
     let keys = RobotKeys::new("go2-estop", "").expect("keys");
     let signing_key = WeightsSigningKey::from_seed(&[43; 32]);

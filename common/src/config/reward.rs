@@ -72,6 +72,13 @@ pub struct RewardConfig {
     pub only_positive_rewards: bool,
 }
 
+impl Default for RewardConfig {
+    /// Table I ([`RewardConfig::paper`]), `only_positive_rewards` off.
+    fn default() -> Self {
+        Self::paper()
+    }
+}
+
 impl RewardConfig {
     /// Table I of the paper with eq. 8–10 (`config/crawl.toml`): the crawl-space setting.
     pub fn paper() -> Self {
@@ -103,16 +110,7 @@ impl RewardConfig {
             only_positive_rewards: false,
         }
     }
-}
 
-impl Default for RewardConfig {
-    /// Table I ([`RewardConfig::paper`]), `only_positive_rewards` off.
-    fn default() -> Self {
-        Self::paper()
-    }
-}
-
-impl RewardConfig {
     /// Range checks.
     ///
     /// # Errors
