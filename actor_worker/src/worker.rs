@@ -10,7 +10,7 @@ use crate::env::{BatchedEnv, EpisodeEnd, EpisodeSummary, RewardTerm};
 use crate::link::{ReceivedWeights, WorkerLink};
 use crate::sim::RobotDescription;
 use anyhow::Context;
-use common::config::RunConfig;
+use common::config::{RewardConfig, RunConfig};
 use common::keys::RunKeys;
 use common::layout::{
     COMMAND_DIM, HISTORY_DIM, NUM_JOINTS, PRIVILEGED_DIM, PROPRIO_DIM, SCAN_HALF_DIM,
@@ -111,6 +111,13 @@ fn load_policy(weights: &ReceivedWeights, config: &RunConfig) -> anyhow::Result<
     })
 }
 
+/// Makes `policy` the one the environments' rewards are computed for: its version sets the
+/// regularization curriculum's scale ([`RewardConfig::regularization_scale`]).
+fn act_with(env: &mut BatchedEnv, reward: &RewardConfig, policy: ActingPolicy) -> ActingPolicy {
+    env.set_regularization_scale(reward.regularization_scale(policy.version));
+    policy
+}
+
 /// How long a worker waits for weights before asking again.
 const WEIGHTS_QUERY_INTERVAL: Duration = Duration::from_secs(2);
 
@@ -147,7 +154,7 @@ pub fn run(options: WorkerOptions) -> anyhow::Result<WorkerSummary> {
     tracing::info!(worker_id, num_envs, run = %config.run.name, "worker up, waiting for weights");
 
     let mut summary = WorkerSummary::default();
-    let mut policy = loop {
+    let policy = loop {
         if stop.load(Ordering::SeqCst) {
             summary.stop_reason = "interrupted before any weights arrived".to_owned();
             return Ok(summary);
@@ -171,6 +178,7 @@ pub fn run(options: WorkerOptions) -> anyhow::Result<WorkerSummary> {
         }
     };
     tracing::info!(worker_id, version = policy.version, "acting");
+    let mut policy = act_with(&mut env, &config.reward, policy);
 
     let steps = config.ppo.steps_per_env;
     // The wire carries the polar view (720 + 720); other views stay in the worker.
@@ -193,7 +201,7 @@ pub fn run(options: WorkerOptions) -> anyhow::Result<WorkerSummary> {
                 if weights.policy_version != policy.version {
                     match load_policy(&weights, &config) {
                         Ok(new_policy) => {
-                            policy = new_policy;
+                            policy = act_with(&mut env, &config.reward, new_policy);
                             summary.weight_swaps += 1;
                         }
                         Err(error) => tracing::error!(%error, "refused weights"),
@@ -255,7 +263,7 @@ pub fn run(options: WorkerOptions) -> anyhow::Result<WorkerSummary> {
                 last_weights_at = Instant::now();
                 if weights.policy_version != policy.version {
                     if let Ok(new_policy) = load_policy(&weights, &config) {
-                        policy = new_policy;
+                        policy = act_with(&mut env, &config.reward, new_policy);
                         summary.weight_swaps += 1;
                     }
                 }

@@ -110,6 +110,9 @@ pub struct IterationInputs<'a> {
     pub counters: &'a ReceiveCounters,
     /// Env steps in this iteration's batch.
     pub batch_env_steps: usize,
+    /// The regularization curriculum's scale for the policy that collected the batch
+    /// (`RewardConfig::regularization_scale`).
+    pub regularization_scale: f64,
 }
 
 impl IterationRecord {
@@ -126,6 +129,7 @@ impl IterationRecord {
         put("learn_s", inputs.learn_s);
         put("policy_lag", inputs.policy_lag);
         put("tracking_lin_vel", inputs.tracking_lin_vel);
+        put("charts/regularization_scale", inputs.regularization_scale);
         let episodes = inputs.episodes;
         let per_episode = |sum: f64| {
             if episodes.episodes == 0 {

@@ -184,6 +184,7 @@ pub fn run(options: TrainOptions) -> anyhow::Result<()> {
             .collect();
         let batch = RolloutBatch::concat_envs(&parts)?;
         let stats = trainer.update(&batch)?;
+        let regularization_scale = config.reward.regularization_scale(progress.policy_version);
         progress.iteration += 1;
         progress.policy_version += 1;
         progress.env_steps += samples as u64;
@@ -216,6 +217,7 @@ pub fn run(options: TrainOptions) -> anyhow::Result<()> {
             update: &stats,
             counters: &link.counters,
             batch_env_steps: samples,
+            regularization_scale: f64::from(regularization_scale),
         });
         println!("{}", record.progress_line());
         metrics.append(&record)?;

@@ -11,7 +11,7 @@
 //! | `/train/estimator` | eq. 7 terms and the latent diagnostics |
 //! | `/train/episode` | per-term reward rates, episode length, end reasons |
 //! | `/train/curriculum` | mean level per terrain kind |
-//! | `/train/charts` | throughput, learning rate, action σ, live workers |
+//! | `/train/charts` | throughput, learning rate, action σ, live workers, regularization scale |
 //! | `/train/bus` | accepted, refused and lost messages |
 //! | `/train/perf` | update timing |
 //!

@@ -187,6 +187,8 @@ struct Shared {
     pattern: ScanPattern,
     domain_randomization: bool,
     reward: RewardConfig,
+    /// The regularization curriculum's current scale ([`RewardConfig::regularization_scale`]).
+    regularization_scale: f32,
     sampler: CommandSampler,
     robot: RobotDescription,
     default_joint_pos_rad: [f32; NUM_JOINTS],
@@ -315,6 +317,7 @@ impl BatchedEnv {
             pattern: ScanPattern::new(),
             domain_randomization: sim_config.domain_randomization,
             reward: reward_config.clone(),
+            regularization_scale: reward_config.regularization_scale(0),
             sampler: CommandSampler::new(sim_config),
             robot: robot.clone(),
             default_joint_pos_rad: robot.default_joint_pos_rad(),
@@ -567,6 +570,12 @@ impl BatchedEnv {
     /// (the trainer takes one per iteration).
     pub fn take_episode_summary(&mut self) -> EpisodeSummary {
         std::mem::take(&mut self.summary)
+    }
+
+    /// Sets the scale of the regularization penalties for the steps that follow: the worker
+    /// passes [`RewardConfig::regularization_scale`] of the policy version it acts with.
+    pub fn set_regularization_scale(&mut self, scale: f32) {
+        self.shared.regularization_scale = scale;
     }
 
     /// The current command of every environment (physical units).
@@ -839,7 +848,12 @@ where
             command: &slot.command,
             action: &clipped,
         };
-        let reward = slot.tracker.compute(&inputs, &shared.reward, &mut weighted);
+        let reward = slot.tracker.compute(
+            &inputs,
+            &shared.reward,
+            shared.regularization_scale,
+            &mut weighted,
+        );
         *row.reward = reward;
         let episode = &mut slot.episode;
         episode.return_sum += reward;
@@ -1032,6 +1046,38 @@ mod tests {
         (0..num_envs * NUM_JOINTS)
             .map(|i| amplitude * (((i * 7919 + step * 104_729) % 2001) as f32 / 1000.0 - 1.0))
             .collect()
+    }
+
+    #[test]
+    fn the_regularization_scale_reaches_the_step_rewards() {
+        // Same seed, same actions: the physics is identical, only the penalties' scale differs.
+        let reward = RewardConfig::paper();
+        let make = || {
+            BatchedEnv::new(
+                2,
+                &SimConfig::default(),
+                &reward,
+                &RobotDescription::go2(),
+                9,
+            )
+            .expect("batch builds")
+        };
+        let (mut full, mut none) = (make(), make());
+        none.set_regularization_scale(0.0);
+        let step_reward = |env: &mut BatchedEnv, actions: &[f32]| -> f64 {
+            let output = env.step(actions).expect("steps");
+            output.rewards.iter().map(|r| f64::from(*r)).sum()
+        };
+        let (mut full_sum, mut none_sum) = (0.0f64, 0.0f64);
+        for step in 0..20 {
+            let actions = random_actions(2, step, 0.5);
+            full_sum += step_reward(&mut full, &actions);
+            none_sum += step_reward(&mut none, &actions);
+        }
+        assert!(
+            none_sum > full_sum + 0.01,
+            "without penalties {none_sum}, Table I {full_sum}"
+        );
     }
 
     #[test]

@@ -100,6 +100,23 @@ impl RewardTerm {
         }
     }
 
+    /// A regularization penalty of the paper's §III-C 4 (joint and body motion): the terms
+    /// [`RewardConfig::regularization_scale`] multiplies.
+    pub const fn is_regularization(self) -> bool {
+        matches!(
+            self,
+            RewardTerm::ActionRate
+                | RewardTerm::ActionAcceleration
+                | RewardTerm::JointTorques
+                | RewardTerm::JointVelocities
+                | RewardTerm::JointAccelerations
+                | RewardTerm::AngVelXy
+                | RewardTerm::LinVelZ
+                | RewardTerm::ProjectedGravityXy
+                | RewardTerm::FootSlip
+        )
+    }
+
     /// The term's weight in `config` (Table I for the paper's terms).
     pub fn weight(self, config: &RewardConfig) -> f32 {
         match self {
@@ -477,13 +494,15 @@ impl RewardTracker {
     }
 
     /// Computes every term for one step, writes the weighted, dt-scaled values into
-    /// `weighted_terms` and returns their sum (the step reward), clipped at zero with
-    /// `only_positive_rewards` (the terms themselves stay unclipped). Then shifts the memory
-    /// (a_{t−1} ← a_t, q̇_{t−1} ← q̇_t).
+    /// `weighted_terms` (regularization terms also times `regularization_scale`, the
+    /// curriculum's [`RewardConfig::regularization_scale`]) and returns their sum (the step
+    /// reward), clipped at zero with `only_positive_rewards` (the terms themselves stay
+    /// unclipped). Then shifts the memory (a_{t−1} ← a_t, q̇_{t−1} ← q̇_t).
     pub fn compute(
         &mut self,
         inputs: &RewardInputs<'_>,
         config: &RewardConfig,
+        regularization_scale: f32,
         weighted_terms: &mut TermValues,
     ) -> f32 {
         let dt_s = POLICY_DT_S;
@@ -551,7 +570,12 @@ impl RewardTracker {
             .iter()
             .zip(weighted_terms.iter_mut().zip(raw))
         {
-            *weighted = term.weight(config) * value * dt_s;
+            let scale = if term.is_regularization() {
+                regularization_scale
+            } else {
+                1.0
+            };
+            *weighted = term.weight(config) * scale * value * dt_s;
             total += *weighted;
         }
 
@@ -826,14 +850,14 @@ mod tests {
             only_positive_rewards: false,
             ..RewardConfig::paper()
         };
-        let raw_total = RewardTracker::default().compute(&inputs, &unclipped, &mut weighted);
+        let raw_total = RewardTracker::default().compute(&inputs, &unclipped, 1.0, &mut weighted);
         assert!(raw_total < 0.0, "{raw_total}");
         close(raw_total, weighted.iter().sum());
         let clipping = RewardConfig {
             only_positive_rewards: true,
             ..RewardConfig::paper()
         };
-        let clipped = RewardTracker::default().compute(&inputs, &clipping, &mut weighted);
+        let clipped = RewardTracker::default().compute(&inputs, &clipping, 1.0, &mut weighted);
         assert_eq!(clipped, 0.0);
         close(weighted.iter().sum(), raw_total);
     }
@@ -866,7 +890,7 @@ mod tests {
             action: &action,
         };
         let mut weighted = [0.0; NUM_REWARD_TERMS];
-        let total = tracker.compute(&inputs, &config, &mut weighted);
+        let total = tracker.compute(&inputs, &config, 1.0, &mut weighted);
         let dt = POLICY_DT_S;
         close(weighted[RewardTerm::TrackingLinVel as usize], 1.0 * dt);
         close(weighted[RewardTerm::TrackingAngVel as usize], 0.8 * dt);
@@ -886,12 +910,49 @@ mod tests {
         close(total, weighted.iter().sum());
         assert_eq!(tracker.last_action(), &action);
         // Second step with the same action: rate 0, acceleration (1 − 2 + 0)² = 1.
-        tracker.compute(&inputs, &config, &mut weighted);
+        tracker.compute(&inputs, &config, 1.0, &mut weighted);
         close(weighted[RewardTerm::ActionRate as usize], 0.0);
         close(
             weighted[RewardTerm::ActionAcceleration as usize],
             -0.05 * dt,
         );
         close(weighted[RewardTerm::JointAccelerations as usize], 0.0);
+    }
+
+    #[test]
+    fn the_regularization_scale_multiplies_only_the_regularization_terms() {
+        let mut state = RobotState {
+            base_orientation_xyzw: [0.0, 0.0, 0.0, 1.0],
+            ..RobotState::default()
+        };
+        state.joint_vel_rad_s[0] = 2.0;
+        state.body_collisions[1] = true;
+        let cmd = command(0.5, 0.0, 0.0);
+        let action = [1.0; NUM_JOINTS];
+        let inputs = RewardInputs {
+            state: &state,
+            base_lin_vel_m_s: [0.2, 0.0, 0.3],
+            base_ang_vel_rad_s: [0.5, 0.0, 0.0],
+            projected_gravity: [0.1, 0.0, -0.99],
+            base_height_m: 0.3,
+            command: &cmd,
+            action: &action,
+        };
+        let config = RewardConfig::paper();
+        let mut full = [0.0; NUM_REWARD_TERMS];
+        let mut scaled = [0.0; NUM_REWARD_TERMS];
+        RewardTracker::default().compute(&inputs, &config, 1.0, &mut full);
+        let total = RewardTracker::default().compute(&inputs, &config, 0.25, &mut scaled);
+        close(total, scaled.iter().sum());
+        for term in RewardTerm::ALL {
+            let (f, s) = (full[term as usize], scaled[term as usize]);
+            if term.is_regularization() {
+                close(s, 0.25 * f);
+            } else {
+                close(s, f);
+            }
+        }
+        assert!(full[RewardTerm::ActionRate as usize] < 0.0);
+        assert!(full[RewardTerm::CollisionBody as usize] < 0.0);
     }
 }

@@ -236,7 +236,14 @@ mod tests {
         let text = include_str!("../../../config/crawl.toml");
         let crawl = RunConfig::from_toml_str(text, "config/crawl.toml").expect("crawl preset");
         assert_eq!(crawl.network, NetworkConfig::paper());
-        assert_eq!(crawl.reward, RewardConfig::paper());
+        // Table I's weights, reached through the regularization curriculum.
+        assert!(crawl.reward.regularization_ramp_iterations > 0);
+        let without_curriculum = RewardConfig {
+            regularization_initial_scale: 1.0,
+            regularization_ramp_iterations: 0,
+            ..crawl.reward.clone()
+        };
+        assert_eq!(without_curriculum, RewardConfig::paper());
         assert_eq!(crawl.sim.terrain, TerrainPreset::CrawlMix);
         assert!(crawl.sim.domain_randomization);
     }

@@ -70,17 +70,39 @@ pub struct RewardConfig {
     /// Table I's weights and σ = 1 actions the clipped sum is zero almost everywhere at the
     /// start and nothing is learned (BENCHMARKS.md), so it is off by default.
     pub only_positive_rewards: bool,
+    /// Regularization curriculum: the regularization penalties of the paper's §III-C 4
+    /// (action rate through foot slip; not the task, collision or post-collision terms) are
+    /// multiplied by a scale that rises linearly from `regularization_initial_scale` at
+    /// policy version 0 to 1 at `regularization_ramp_iterations` ([`Self::regularization_scale`];
+    /// Hwangbo et al. 2019, Isaac Lab's `modify_reward_weight`). With σ = 1 exploration the
+    /// full Table I penalties outweigh the tracking terms by ≈ 3× and falling at once pays;
+    /// a small early scale lets the gait appear first. Default 0.1 ([`RewardConfig::paper`]:
+    /// 1.0, Table I throughout).
+    pub regularization_initial_scale: f32,
+    /// Policy versions (learner iterations) over which the regularization scale reaches 1;
+    /// 0 turns the curriculum off. Default 1500 ([`RewardConfig::paper`]: 0).
+    pub regularization_ramp_iterations: u32,
 }
 
 impl Default for RewardConfig {
-    /// Table I ([`RewardConfig::paper`]), `only_positive_rewards` off.
+    /// Table I's weights ([`RewardConfig::paper`]) reached through the regularization
+    /// curriculum: scale 0.1 at the first policy, 1 (Table I) from iteration 1500 on (the
+    /// length of Isaac Lab's rough-terrain training). Without it the flat preset learnt to
+    /// stand and to fall on purpose under fast commands (0.52 tracking after 60 min); with
+    /// the penalties at 0.1 it tracks 0.7 after 10 min; a ramp over 300 iterations brought
+    /// the falling back before the gait was learnt (BENCHMARKS.md).
     fn default() -> Self {
-        Self::paper()
+        Self {
+            regularization_initial_scale: 0.1,
+            regularization_ramp_iterations: 1500,
+            ..Self::paper()
+        }
     }
 }
 
 impl RewardConfig {
-    /// Table I of the paper with eq. 8–10 (`config/crawl.toml`): the crawl-space setting.
+    /// Table I of the paper with eq. 8–10, from the first iteration on (no regularization
+    /// curriculum).
     pub fn paper() -> Self {
         Self {
             tracking_lin_vel: 1.0,
@@ -108,7 +130,23 @@ impl RewardConfig {
             base_height: 0.0,
             base_height_target_m: 0.30,
             only_positive_rewards: false,
+            regularization_initial_scale: 1.0,
+            regularization_ramp_iterations: 0,
         }
+    }
+
+    /// The regularization scale for a policy of `policy_version` (one version per learner
+    /// iteration): linear from `regularization_initial_scale` to 1 over
+    /// `regularization_ramp_iterations`, then 1. Workers apply it to the rewards of the steps
+    /// that policy takes, so it follows the learner exactly, across restarts too.
+    pub fn regularization_scale(&self, policy_version: u64) -> f32 {
+        if self.regularization_ramp_iterations == 0 {
+            return 1.0;
+        }
+        let progress =
+            (policy_version as f64 / f64::from(self.regularization_ramp_iterations)).min(1.0);
+        let initial = f64::from(self.regularization_initial_scale);
+        (initial + (1.0 - initial) * progress) as f32
     }
 
     /// Range checks.
@@ -135,6 +173,9 @@ impl RewardConfig {
         if !(0.0..=std::f32::consts::PI).contains(&self.foot_collision_min_angle_rad) {
             return bad("foot_collision_min_angle_rad", "must lie in [0, π]");
         }
+        if !(0.0..=1.0).contains(&self.regularization_initial_scale) {
+            return bad("regularization_initial_scale", "must lie in [0, 1]");
+        }
         if !non_negative(self.post_collision_escape_s) {
             return bad("post_collision_escape_s", "must be non-negative");
         }
@@ -156,4 +197,37 @@ fn positive(v: f32) -> bool {
 /// `v ≥ 0` (false for NaN).
 fn non_negative(v: f32) -> bool {
     v >= 0.0
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn regularization_scale_ramps_linearly_then_holds_at_one() {
+        let off = RewardConfig::paper();
+        assert_eq!(off.regularization_scale(0), 1.0);
+        assert_eq!(off.regularization_scale(10_000), 1.0);
+        let ramp = RewardConfig {
+            regularization_initial_scale: 0.2,
+            regularization_ramp_iterations: 100,
+            ..RewardConfig::paper()
+        };
+        assert!((ramp.regularization_scale(0) - 0.2).abs() < 1e-6);
+        assert!((ramp.regularization_scale(50) - 0.6).abs() < 1e-6);
+        assert_eq!(ramp.regularization_scale(100), 1.0);
+        assert_eq!(ramp.regularization_scale(5_000), 1.0);
+    }
+
+    #[test]
+    fn an_initial_scale_outside_zero_to_one_is_refused() {
+        for bad in [-0.1, 1.5, f32::NAN] {
+            let config = RewardConfig {
+                regularization_initial_scale: bad,
+                ..RewardConfig::paper()
+            };
+            let error = config.validate().expect_err("out of range");
+            assert!(error.to_string().contains("regularization_initial_scale"));
+        }
+    }
 }
