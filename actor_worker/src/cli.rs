@@ -30,6 +30,9 @@ enum Command {
     /// The paper's success-rate protocol through flat and stairs tunnels (forward, backward,
     /// lateral); prints the table and writes it as Markdown and JSON.
     Eval(EvalArgs),
+    /// One episode through a tunnel recorded as a 3D scene (MCAP for Foxglove): terrain,
+    /// robot shapes and contacts, base frame, true and estimated collision states.
+    Record(RecordArgs),
 }
 
 /// Arguments of `eval`.
@@ -75,7 +78,8 @@ pub struct EvalArgs {
         default_value = "forward,backward,lateral"
     )]
     pub directions: Vec<String>,
-    /// Where to write `eval.md` and `eval.json`; default: `eval/` beside the policy file.
+    /// Where to write `eval.md`, `eval.json` and the `success_<terrain>.png` plots; default:
+    /// `eval/` beside the policy file.
     #[arg(long)]
     pub out: Option<PathBuf>,
     /// Print the report as one JSON object on the last line.
@@ -83,19 +87,102 @@ pub struct EvalArgs {
     pub json: bool,
 }
 
-fn eval(args: EvalArgs) -> anyhow::Result<()> {
-    use crate::eval::{run_eval, EvalDirection, EvalOptions, EvalTerrain};
+/// The run's config, its robot and a policy file: what `eval` and `record` start from.
+fn load_policy_run(
+    config: &ConfigArgs,
+    policy: &std::path::Path,
+) -> anyhow::Result<(
+    RunConfig,
+    crate::sim::RobotDescription,
+    common::nn::PolicyNetworks,
+)> {
     use anyhow::Context;
-    let config = args.config.resolve()?;
+    let config = config.resolve()?;
     let robot = if config.sim.robot_file.is_empty() {
         crate::sim::RobotDescription::go2()
     } else {
         crate::sim::RobotDescription::load(std::path::Path::new(&config.sim.robot_file))?
     };
-    let bytes = std::fs::read(&args.policy)
-        .with_context(|| format!("reading {}", args.policy.display()))?;
+    let bytes = std::fs::read(policy).with_context(|| format!("reading {}", policy.display()))?;
     let networks = common::nn::PolicyNetworks::from_safetensors(&bytes)
-        .with_context(|| format!("{} is not a policy safetensors file", args.policy.display()))?;
+        .with_context(|| format!("{} is not a policy safetensors file", policy.display()))?;
+    Ok((config, robot, networks))
+}
+
+/// Arguments of `record`.
+#[derive(Debug, Clone, Args)]
+pub struct RecordArgs {
+    #[command(flatten)]
+    /// The run's configuration: pass the run's `runs/<name>/config.toml`.
+    pub config: ConfigArgs,
+    /// The policy (safetensors of the acting networks: `learner export --out FILE`).
+    #[arg(long)]
+    pub policy: PathBuf,
+    /// Terrain: `flat_tunnel` or `stairs_tunnel`.
+    #[arg(long, default_value = "flat_tunnel")]
+    pub terrain: String,
+    /// Relative height (tunnel height / 0.20 m).
+    #[arg(long, default_value_t = 1.5)]
+    pub height: f32,
+    /// Direction: `forward`, `backward` or `lateral`.
+    #[arg(long, default_value = "forward")]
+    pub direction: String,
+    /// Longest episode (s).
+    #[arg(long, default_value_t = 20.0)]
+    pub duration_s: f32,
+    /// Commanded speed (m/s).
+    #[arg(long, default_value_t = 0.5)]
+    pub speed_m_s: f32,
+    /// Seed of the course and the reset.
+    #[arg(long, default_value_t = 1)]
+    pub seed: u64,
+    /// The MCAP file to write.
+    #[arg(long, default_value = "scene.mcap")]
+    pub out: PathBuf,
+}
+
+fn record(args: RecordArgs) -> anyhow::Result<()> {
+    use crate::eval::{EvalDirection, EvalTerrain};
+    use anyhow::Context;
+    let (config, robot, networks) = load_policy_run(&args.config, &args.policy)?;
+    let options = crate::scene::SceneOptions {
+        terrain: EvalTerrain::parse(&args.terrain).with_context(|| {
+            format!(
+                "unknown terrain `{}` (expected flat_tunnel or stairs_tunnel)",
+                args.terrain
+            )
+        })?,
+        relative_height: args.height,
+        direction: EvalDirection::parse(&args.direction).with_context(|| {
+            format!(
+                "unknown direction `{}` (expected forward, backward or lateral)",
+                args.direction
+            )
+        })?,
+        duration_s: args.duration_s,
+        speed_m_s: args.speed_m_s,
+        seed: args.seed,
+    };
+    let summary = crate::scene::record_scene(&networks, &config, &robot, &options, &args.out)?;
+    let outcome = match (summary.passed_exit, summary.ended_by) {
+        (true, _) => "passed the tunnel exit".to_owned(),
+        (false, Some(end)) => format!("ended by {end} before the exit"),
+        (false, None) => "did not reach the exit".to_owned(),
+    };
+    println!(
+        "{} steps ({:.1} s), {outcome}; {} messages written to {} (open it in Foxglove: 3D panel, frame `world`)",
+        summary.steps,
+        summary.steps as f32 * common::layout::POLICY_DT_S,
+        summary.messages,
+        args.out.display()
+    );
+    Ok(())
+}
+
+fn eval(args: EvalArgs) -> anyhow::Result<()> {
+    use crate::eval::{run_eval, EvalDirection, EvalOptions, EvalTerrain};
+    use anyhow::Context;
+    let (config, robot, networks) = load_policy_run(&args.config, &args.policy)?;
     let mut terrains = Vec::new();
     for name in &args.terrains {
         let terrain = EvalTerrain::parse(name).with_context(|| {
@@ -144,11 +231,23 @@ fn eval(args: EvalArgs) -> anyhow::Result<()> {
     let json = serde_json::to_string_pretty(&report)?;
     std::fs::write(out_dir.join("eval.md"), &markdown)?;
     std::fs::write(out_dir.join("eval.json"), &json)?;
+    let font = common::plot::find_font();
+    if font.is_none() {
+        tracing::warn!(
+            "no TrueType font found (set PPL_PLOT_FONT to a .ttf file): plots have no labels"
+        );
+    }
+    let plots = report.write_plots(&out_dir, font.as_ref())?;
     println!("{markdown}");
     println!(
-        "written: {}, {}",
+        "written: {}, {}, {}",
         out_dir.join("eval.md").display(),
-        out_dir.join("eval.json").display()
+        out_dir.join("eval.json").display(),
+        plots
+            .iter()
+            .map(|p| p.display().to_string())
+            .collect::<Vec<_>>()
+            .join(", ")
     );
     if args.json {
         println!("{}", serde_json::to_string(&report)?);
@@ -265,6 +364,7 @@ pub fn main() -> ExitCode {
         Command::Bench { json } => crate::bench::run(json),
         Command::SimRobot(args) => sim_robot(args),
         Command::Eval(args) => eval(args),
+        Command::Record(args) => record(args),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,

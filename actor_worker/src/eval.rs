@@ -23,6 +23,7 @@ use crate::terrain::{
 use common::config::{RunConfig, TerrainPreset};
 use common::layout::{NUM_JOINTS, POLICY_DT_S};
 use common::nn::{PolicyNetworks, PolicyWorkspace};
+use common::plot::{bar_panel, Bar, Canvas, FontVec, PngWriteError, BLACK};
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use serde::Serialize;
@@ -112,7 +113,7 @@ impl EvalTerrain {
     }
 
     /// The generator's difficulty for a tunnel `height_m` high.
-    fn difficulty(self, relative: f32) -> Result<f32, EvalError> {
+    pub(crate) fn difficulty(self, relative: f32) -> Result<f32, EvalError> {
         let [easy, hard] = self.clearance_range_m();
         let height_m = relative * CROUCH_HEIGHT_M;
         let difficulty = (easy - height_m) / (easy - hard);
@@ -247,11 +248,48 @@ pub struct EvalReport {
 
 /// One cell and seed to run.
 #[derive(Debug, Clone, Copy)]
-struct CellRun {
-    terrain: EvalTerrain,
-    difficulty: f32,
-    direction: EvalDirection,
-    seed: u64,
+pub(crate) struct CellRun {
+    pub(crate) terrain: EvalTerrain,
+    pub(crate) difficulty: f32,
+    pub(crate) direction: EvalDirection,
+    pub(crate) seed: u64,
+}
+
+/// `n` robots, each on its own course of `cell` (entrance, length and stair width drawn per
+/// robot from the cell's seed), pinned with the cell's traversal and `options.speed_m_s`,
+/// without domain randomization, episodes `options.duration_s` long; and the x (m) each
+/// robot's base must pass to succeed: the tunnel exit plus [`EXIT_MARGIN_M`].
+pub(crate) fn pinned_tunnel_env(
+    config: &RunConfig,
+    robot: &RobotDescription,
+    cell: &CellRun,
+    n: usize,
+    options: &EvalOptions,
+) -> Result<(BatchedEnv, Vec<f32>), EvalError> {
+    let mut sim = config.sim.clone();
+    // Crawl mode turns on the traversal and heading logic; pinned courses replace its mix.
+    sim.terrain = TerrainPreset::CrawlMix;
+    sim.domain_randomization = false;
+    sim.episode_length_s = options.duration_s;
+    let mut env = BatchedEnv::new(n, &sim, &config.reward, robot, cell.seed)?;
+    let mut exits_m = Vec::with_capacity(n);
+    for index in 0..n {
+        let mut rng = ChaCha8Rng::seed_from_u64(cell.seed);
+        rng.set_stream(1_000_000 + index as u64);
+        let course =
+            TerrainCourse::generate_at_difficulty(cell.terrain.kind(), cell.difficulty, &mut rng);
+        let exit_m = course
+            .tunnel
+            .map_or(course.length_m, |tunnel| tunnel.end_m + EXIT_MARGIN_M);
+        exits_m.push(exit_m);
+        env.pin_course(
+            index,
+            course,
+            cell.direction.traversal(index),
+            options.speed_m_s,
+        )?;
+    }
+    Ok((env, exits_m))
 }
 
 /// The success rate of one cell and seed.
@@ -262,30 +300,8 @@ fn run_cell(
     options: &EvalOptions,
     cell: CellRun,
 ) -> Result<f64, EvalError> {
-    let CellRun {
-        terrain,
-        difficulty,
-        direction,
-        seed,
-    } = cell;
-    let mut sim = config.sim.clone();
-    // Crawl mode turns on the traversal and heading logic; pinned courses replace its mix.
-    sim.terrain = TerrainPreset::CrawlMix;
-    sim.domain_randomization = false;
-    sim.episode_length_s = options.duration_s;
     let n = options.robots;
-    let mut env = BatchedEnv::new(n, &sim, &config.reward, robot, seed)?;
-    let mut exits_m = Vec::with_capacity(n);
-    for index in 0..n {
-        let mut rng = ChaCha8Rng::seed_from_u64(seed);
-        rng.set_stream(1_000_000 + index as u64);
-        let course = TerrainCourse::generate_at_difficulty(terrain.kind(), difficulty, &mut rng);
-        let exit_m = course
-            .tunnel
-            .map_or(course.length_m, |tunnel| tunnel.end_m + EXIT_MARGIN_M);
-        exits_m.push(exit_m);
-        env.pin_course(index, course, direction.traversal(index), options.speed_m_s)?;
-    }
+    let (mut env, exits_m) = pinned_tunnel_env(config, robot, &cell, n, options)?;
     let steps = (options.duration_s / POLICY_DT_S).round() as usize;
     let mut workspace = PolicyWorkspace::new(networks, n);
     let mut outcome: Vec<Option<bool>> = vec![None; n];
@@ -407,12 +423,7 @@ impl EvalReport {
     /// The table as Markdown, like the paper's: one row per terrain and height, one column
     /// per direction, success rate mean ± std in percent.
     pub fn to_markdown(&self) -> String {
-        let mut directions: Vec<EvalDirection> = Vec::new();
-        for cell in &self.cells {
-            if !directions.contains(&cell.direction) {
-                directions.push(cell.direction);
-            }
-        }
+        let directions = self.directions();
         let mut text = format!(
             "Success rate (%), mean ± std over {} seeds of {} robots, {} s, {} m/s\n\n| terrain | relative height | height (m) |",
             self.seeds.len(),
@@ -457,15 +468,104 @@ impl EvalReport {
         }
         text
     }
+
+    /// The directions of the report in first-seen order.
+    fn directions(&self) -> Vec<EvalDirection> {
+        let mut directions: Vec<EvalDirection> = Vec::new();
+        for cell in &self.cells {
+            if !directions.contains(&cell.direction) {
+                directions.push(cell.direction);
+            }
+        }
+        directions
+    }
+
+    /// One PNG per terrain, `success_<terrain>.png` in `out_dir`: success rate (%) against
+    /// relative height, a bar per direction with its ± std over seeds, as in the paper's
+    /// figures. Text needs a font ([`common::plot::find_font`]); without one the bars are
+    /// drawn alone. Returns the files written.
+    ///
+    /// # Errors
+    /// [`PngWriteError`] when a file cannot be written.
+    pub fn write_plots(
+        &self,
+        out_dir: &std::path::Path,
+        font: Option<&FontVec>,
+    ) -> Result<Vec<std::path::PathBuf>, PngWriteError> {
+        let directions = self.directions();
+        let names: Vec<&str> = directions.iter().map(|d| d.name()).collect();
+        let mut terrains: Vec<EvalTerrain> = Vec::new();
+        for cell in &self.cells {
+            if !terrains.contains(&cell.terrain) {
+                terrains.push(cell.terrain);
+            }
+        }
+        let mut written = Vec::new();
+        for terrain in terrains {
+            let mut heights: Vec<f32> = Vec::new();
+            for cell in self.cells.iter().filter(|c| c.terrain == terrain) {
+                if !heights.contains(&cell.relative_height) {
+                    heights.push(cell.relative_height);
+                }
+            }
+            let groups: Vec<(String, Vec<Option<Bar>>)> = heights
+                .iter()
+                .map(|&relative| {
+                    let bars = directions
+                        .iter()
+                        .map(|&direction| {
+                            self.cells
+                                .iter()
+                                .find(|c| {
+                                    c.terrain == terrain
+                                        && c.relative_height == relative
+                                        && c.direction == direction
+                                })
+                                .map(|c| Bar {
+                                    value: 100.0 * c.success_mean,
+                                    error: 100.0 * c.success_std,
+                                })
+                        })
+                        .collect();
+                    (format!("{relative:.2}"), bars)
+                })
+                .collect();
+            let width = 260 + 110 * groups.len();
+            let (width, height) = (width.max(640), 420);
+            let mut canvas = Canvas::new(width, height, font);
+            let title = format!(
+                "{}: success rate (%), mean ± std over {} seeds of {} robots",
+                terrain.name(),
+                self.seeds.len(),
+                self.robots
+            );
+            canvas.text(16.0, 8.0, 18.0, &title, BLACK);
+            let rect = (0.0, 36.0, width as f64, (height - 36) as f64);
+            bar_panel(
+                &mut canvas,
+                rect,
+                "",
+                "relative height (tunnel height / 0.20 m)",
+                &names,
+                &groups,
+                (0.0, 100.0),
+            );
+            let path = out_dir.join(format!("success_{}.png", terrain.name()));
+            canvas.write_png(&path)?;
+            written.push(path);
+        }
+        Ok(written)
+    }
 }
 
 #[cfg(test)]
-mod tests {
+pub(crate) mod tests {
     use super::*;
     use common::config::NetworkConfig;
     use common::nn::PplNetworks;
 
-    fn small_policy() -> PolicyNetworks {
+    /// A tiny random policy for tests of the evaluation and the recorder.
+    pub(crate) fn small_policy() -> PolicyNetworks {
         let layout = NetworkConfig {
             proprio_encoder_hidden: vec![16],
             proprio_decoder_hidden: vec![8],
@@ -530,6 +630,55 @@ mod tests {
             ..options
         };
         assert!(run_eval(&policy, &config, &robot, &empty, |_, _| {}).is_err());
+    }
+
+    #[test]
+    fn the_plots_are_one_valid_png_per_terrain() {
+        let cell = |terrain, relative_height: f32, direction, success_mean| EvalCell {
+            terrain,
+            relative_height,
+            height_m: relative_height * CROUCH_HEIGHT_M,
+            direction,
+            success_per_seed: vec![success_mean],
+            success_mean,
+            success_std: 0.05,
+        };
+        let report = EvalReport {
+            robots: 10,
+            seeds: vec![1, 2],
+            duration_s: 20.0,
+            speed_m_s: 0.5,
+            cells: vec![
+                cell(EvalTerrain::FlatTunnel, 1.1, EvalDirection::Forward, 0.4),
+                cell(EvalTerrain::FlatTunnel, 1.1, EvalDirection::Lateral, 0.2),
+                cell(EvalTerrain::FlatTunnel, 2.0, EvalDirection::Forward, 0.9),
+                cell(EvalTerrain::StairsTunnel, 1.5, EvalDirection::Backward, 0.0),
+            ],
+        };
+        let dir = tempfile::tempdir().expect("temp dir");
+        for font in [common::plot::find_font(), None] {
+            let written = report
+                .write_plots(dir.path(), font.as_ref())
+                .expect("plots");
+            let names: Vec<String> = written
+                .iter()
+                .map(|p| p.file_name().expect("name").to_string_lossy().into_owned())
+                .collect();
+            assert_eq!(
+                names,
+                ["success_flat_tunnel.png", "success_stairs_tunnel.png"]
+            );
+            for path in &written {
+                let bytes = std::fs::read(path).expect("read");
+                let decoder = png::Decoder::new(std::io::Cursor::new(bytes));
+                let reader = decoder.read_info().expect("a valid PNG");
+                assert!(reader.info().width >= 640 && reader.info().height == 420);
+            }
+        }
+        let error = report
+            .write_plots(&dir.path().join("missing/folder"), None)
+            .expect_err("no folder");
+        assert!(error.to_string().contains("missing"), "{error}");
     }
 
     #[test]

@@ -6,6 +6,8 @@
 //! - [`env`]: commands, observations, rewards, batched environments, scans, curriculum,
 //!   domain randomization; [`terrain`]: the crawl-space courses of Table II.
 //! - [`worker`]: the worker process loop; [`link`]: its Zenoh entities.
+//! - [`eval`]: the paper's success-rate protocol; [`scene`]: one episode recorded as a 3D
+//!   scene for Foxglove.
 //! - [`cli`]: the `actor_worker` command line; [`bench`]: its benchmark.
 
 pub mod bench;
@@ -13,6 +15,7 @@ pub mod cli;
 pub mod env;
 pub mod eval;
 pub mod link;
+pub mod scene;
 pub mod sim;
 pub mod sim_robot;
 pub mod terrain;

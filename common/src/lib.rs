@@ -10,5 +10,7 @@ pub mod config;
 pub mod keys;
 pub mod layout;
 pub mod nn;
+#[cfg(feature = "plot")]
+pub mod plot;
 pub mod unitree;
 pub mod wire;

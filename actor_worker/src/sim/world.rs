@@ -555,6 +555,22 @@ impl Go2World {
             .map(|(_, distance)| distance)
     }
 
+    /// World poses of the robot's links, base first, then the 12 joint children in Unitree
+    /// order (hip, thigh, calf per leg): (position m, orientation x, y, z, w). The links of
+    /// [`RobotDescription`] in the same order, for drawing the robot (scene recording).
+    pub fn link_poses_world(&self) -> [([f32; 3], [f32; 4]); NUM_JOINTS + 1] {
+        std::array::from_fn(|index| {
+            self.physics.bodies.get(self.robot_bodies[index]).map_or(
+                ([0.0; 3], [0.0, 0.0, 0.0, 1.0]),
+                |body| {
+                    let pose = body.position();
+                    let q = pose.rotation;
+                    (pose.translation.to_array(), [q.x, q.y, q.z, q.w])
+                },
+            )
+        })
+    }
+
     /// The joint targets held in the current step (rad).
     pub fn joint_targets_rad(&self) -> &[f32; NUM_JOINTS] {
         &self.targets_rad
