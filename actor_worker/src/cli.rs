@@ -109,6 +109,20 @@ fn load_policy_run(
     Ok((config, robot, networks))
 }
 
+/// An evaluation terrain by name, or an error listing the names.
+fn parse_terrain(name: &str) -> anyhow::Result<crate::eval::EvalTerrain> {
+    crate::eval::EvalTerrain::parse(name).ok_or_else(|| {
+        anyhow::anyhow!("unknown terrain `{name}` (expected flat_tunnel or stairs_tunnel)")
+    })
+}
+
+/// An evaluation direction by name, or an error listing the names.
+fn parse_direction(name: &str) -> anyhow::Result<crate::eval::EvalDirection> {
+    crate::eval::EvalDirection::parse(name).ok_or_else(|| {
+        anyhow::anyhow!("unknown direction `{name}` (expected forward, backward or lateral)")
+    })
+}
+
 /// Arguments of `record`.
 #[derive(Debug, Clone, Args)]
 pub struct RecordArgs {
@@ -142,23 +156,11 @@ pub struct RecordArgs {
 }
 
 fn record(args: RecordArgs) -> anyhow::Result<()> {
-    use crate::eval::{EvalDirection, EvalTerrain};
-    use anyhow::Context;
     let (config, robot, networks) = load_policy_run(&args.config, &args.policy)?;
     let options = crate::scene::SceneOptions {
-        terrain: EvalTerrain::parse(&args.terrain).with_context(|| {
-            format!(
-                "unknown terrain `{}` (expected flat_tunnel or stairs_tunnel)",
-                args.terrain
-            )
-        })?,
+        terrain: parse_terrain(&args.terrain)?,
         relative_height: args.height,
-        direction: EvalDirection::parse(&args.direction).with_context(|| {
-            format!(
-                "unknown direction `{}` (expected forward, backward or lateral)",
-                args.direction
-            )
-        })?,
+        direction: parse_direction(&args.direction)?,
         duration_s: args.duration_s,
         speed_m_s: args.speed_m_s,
         seed: args.seed,
@@ -180,14 +182,12 @@ fn record(args: RecordArgs) -> anyhow::Result<()> {
 }
 
 fn eval(args: EvalArgs) -> anyhow::Result<()> {
-    use crate::eval::{run_eval, EvalDirection, EvalOptions, EvalTerrain};
+    use crate::eval::{run_eval, EvalOptions};
     use anyhow::Context;
     let (config, robot, networks) = load_policy_run(&args.config, &args.policy)?;
     let mut terrains = Vec::new();
     for name in &args.terrains {
-        let terrain = EvalTerrain::parse(name).with_context(|| {
-            format!("unknown terrain `{name}` (expected flat_tunnel or stairs_tunnel)")
-        })?;
+        let terrain = parse_terrain(name)?;
         let heights = if args.heights.is_empty() {
             terrain.default_relative_heights()
         } else {
@@ -198,11 +198,7 @@ fn eval(args: EvalArgs) -> anyhow::Result<()> {
     let directions = args
         .directions
         .iter()
-        .map(|name| {
-            EvalDirection::parse(name).with_context(|| {
-                format!("unknown direction `{name}` (expected forward, backward or lateral)")
-            })
-        })
+        .map(|name| parse_direction(name))
         .collect::<anyhow::Result<Vec<_>>>()?;
     let options = EvalOptions {
         robots: args.robots,

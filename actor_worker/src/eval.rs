@@ -292,6 +292,32 @@ pub(crate) fn pinned_tunnel_env(
     Ok((env, exits_m))
 }
 
+/// The policy's deterministic action (the mean) for every env of `env` into `actions`
+/// (N × 12); returns the estimator's output (N × 29: v̂, ĉ logits, ẑ).
+///
+/// # Errors
+/// [`EvalError::NonFiniteAction`] when an action is not finite.
+pub(crate) fn act_deterministically<'w>(
+    networks: &PolicyNetworks,
+    env: &BatchedEnv,
+    workspace: &'w mut PolicyWorkspace,
+    actions: &mut [f32],
+) -> Result<&'w [f32], EvalError> {
+    let output = env.output();
+    let forward = networks.forward(
+        output.history,
+        output.proprio,
+        output.command,
+        env.num_envs(),
+        workspace,
+    );
+    if !forward.action_mean.iter().all(|a| a.is_finite()) {
+        return Err(EvalError::NonFiniteAction);
+    }
+    actions.copy_from_slice(forward.action_mean);
+    Ok(forward.estimate)
+}
+
 /// The success rate of one cell and seed.
 fn run_cell(
     networks: &PolicyNetworks,
@@ -307,18 +333,7 @@ fn run_cell(
     let mut outcome: Vec<Option<bool>> = vec![None; n];
     let mut actions = vec![0.0f32; n * NUM_JOINTS];
     for _ in 0..steps {
-        let output = env.output();
-        let forward = networks.forward(
-            output.history,
-            output.proprio,
-            output.command,
-            n,
-            &mut workspace,
-        );
-        if !forward.action_mean.iter().all(|a| a.is_finite()) {
-            return Err(EvalError::NonFiniteAction);
-        }
-        actions.copy_from_slice(forward.action_mean);
+        act_deterministically(networks, &env, &mut workspace, &mut actions)?;
         let output = env.step(&actions)?;
         let dones = output.dones.to_vec();
         for (index, result) in outcome.iter_mut().enumerate() {

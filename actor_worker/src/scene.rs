@@ -14,7 +14,10 @@
 //! `/robot/state.collision_true[1]` against `/robot/state.collision_estimated[1]`.
 
 use crate::env::{BatchedEnv, EpisodeEnd};
-use crate::eval::{pinned_tunnel_env, CellRun, EvalDirection, EvalError, EvalOptions, EvalTerrain};
+use crate::eval::{
+    act_deterministically, pinned_tunnel_env, CellRun, EvalDirection, EvalError, EvalOptions,
+    EvalTerrain,
+};
 use crate::sim::{BodyPart, RobotDescription, ShapeDescription, TerrainCollider};
 use common::config::RunConfig;
 use common::layout::{ESTIMATE_COLLISION_LOGITS, ESTIMATE_VELOCITY, NUM_JOINTS, POLICY_DT_S};
@@ -90,11 +93,15 @@ fn vector(v: Vector3<f32>) -> Value {
     json!({ "x": v.x, "y": v.y, "z": v.z })
 }
 
+fn orientation(rotation: &UnitQuaternion<f32>) -> Value {
+    let q = rotation.quaternion();
+    json!({ "x": q.i, "y": q.j, "z": q.k, "w": q.w })
+}
+
 fn pose(isometry: &Isometry3<f32>) -> Value {
-    let q = isometry.rotation.quaternion();
     json!({
         "position": vector(isometry.translation.vector),
-        "orientation": { "x": q.i, "y": q.j, "z": q.k, "w": q.w },
+        "orientation": orientation(&isometry.rotation),
     })
 }
 
@@ -489,25 +496,15 @@ pub fn record_scene(
         ended_by: None,
         messages: 0,
     };
-    let command = env
-        .commands()
-        .next()
-        .map(|c| c.to_array())
-        .unwrap_or_default();
     for step in 1..=steps {
-        let output = env.output();
-        let forward = networks.forward(
-            output.history,
-            output.proprio,
-            output.command,
-            1,
-            &mut workspace,
-        );
-        if !forward.action_mean.iter().all(|a| a.is_finite()) {
-            return Err(EvalError::NonFiniteAction.into());
-        }
-        actions.copy_from_slice(forward.action_mean);
-        let estimate = forward.estimate.to_vec();
+        // The command this step is taken under (ω_z from the heading control).
+        let command = env
+            .commands()
+            .next()
+            .map(|c| c.to_array())
+            .unwrap_or_default();
+        let estimate =
+            act_deterministically(networks, &env, &mut workspace, &mut actions)?.to_vec();
         let done = env.step(&actions).map_err(EvalError::from)?.dones[0];
         let ns = (step as f64 * f64::from(POLICY_DT_S) * 1e9).round() as u64;
         summary.steps = step;
@@ -532,13 +529,12 @@ pub fn record_scene(
         }
         let robot_update = json!({ "deletions": [], "entities": [robot_entity(ns, &env, robot)] });
         recording.write(1, ns, &robot_update)?;
-        let orientation = pose(&base)["orientation"].clone();
         let transforms = json!({ "transforms": [{
             "timestamp": time(ns),
             "parent_frame_id": "world",
             "child_frame_id": "base",
             "translation": vector(base.translation.vector),
-            "rotation": orientation,
+            "rotation": orientation(&base.rotation),
         }]});
         recording.write(2, ns, &transforms)?;
         let logits = &estimate[ESTIMATE_COLLISION_LOGITS];

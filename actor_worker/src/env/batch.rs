@@ -426,12 +426,7 @@ impl BatchedEnv {
             traversal,
             speed_m_s,
         });
-        reset_slot(slot, &self.shared);
-        let row = self.buffers.row(env);
-        *row.next_proprio = write_first_observation(slot, &self.shared, row.observation);
-        *row.reward = 0.0;
-        *row.done = false;
-        *row.timeout = false;
+        reset_env(slot, &self.shared, &mut self.buffers, env);
         Ok(())
     }
 
@@ -445,12 +440,7 @@ impl BatchedEnv {
     /// cut short by this are not recorded in the summary.
     pub fn reset(&mut self) {
         for (env, slot) in self.slots.iter_mut().enumerate() {
-            reset_slot(slot, &self.shared);
-            let row = self.buffers.row(env);
-            *row.next_proprio = write_first_observation(slot, &self.shared, row.observation);
-            *row.reward = 0.0;
-            *row.done = false;
-            *row.timeout = false;
+            reset_env(slot, &self.shared, &mut self.buffers, env);
         }
     }
 
@@ -592,6 +582,17 @@ impl BatchedEnv {
     pub fn world_mut(&mut self, env: usize) -> Option<&mut Go2World> {
         self.slots.get_mut(env).map(|slot| &mut slot.world)
     }
+}
+
+/// Starts a new episode in `slot` outside a step: its first observations go to row `env`,
+/// whose reward, done and time-out read zero/false.
+fn reset_env(slot: &mut EnvSlot, shared: &Shared, buffers: &mut StepBuffers, env: usize) {
+    reset_slot(slot, shared);
+    let row = buffers.row(env);
+    *row.next_proprio = write_first_observation(slot, shared, row.observation);
+    *row.reward = 0.0;
+    *row.done = false;
+    *row.timeout = false;
 }
 
 /// The base's yaw (rad) from its world-from-base quaternion.
