@@ -803,9 +803,14 @@ fn episode_end(
     {
         return Some(EpisodeEnd::Tilt);
     }
-    // Head (0) and base (1): a contact pushing the trunk up is the ground, not a ceiling.
-    let trunk_on_ground = (0..2)
-        .any(|part| state.body_collisions[part] && state.body_contact_force_world_n[part][2] > 0.0);
+    // Head (0) and base (1) lying on the ground: a contact force pointing more up than
+    // sideways. A ceiling pushes down and a tunnel's entrance face sideways; their friction
+    // can tilt the sum a little upward, which must not end the episode (the robot is meant
+    // to bump into the tunnel and duck, eq. 9–10).
+    let trunk_on_ground = (0..2).any(|part| {
+        let [x, y, z] = state.body_contact_force_world_n[part];
+        state.body_collisions[part] && z > x.hypot(y)
+    });
     if shared.terminate_on_trunk_contact && trunk_on_ground {
         return Some(EpisodeEnd::TrunkContact);
     }
