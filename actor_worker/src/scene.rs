@@ -21,12 +21,11 @@ use crate::eval::{
 use crate::sim::{BodyPart, RobotDescription, ShapeDescription, TerrainCollider};
 use common::config::RunConfig;
 use common::layout::{ESTIMATE_COLLISION_LOGITS, ESTIMATE_VELOCITY, NUM_JOINTS, POLICY_DT_S};
+use common::mcap_file::{object_schema, McapWriteError, McapWriter};
 use common::nn::{PolicyNetworks, PolicyWorkspace};
 use nalgebra::{Isometry3, Quaternion, Translation3, UnitQuaternion, Vector3};
 use serde_json::{json, Value};
 use std::collections::BTreeMap;
-use std::fs::File;
-use std::io::BufWriter;
 use std::path::Path;
 
 /// Why a recording failed.
@@ -353,44 +352,30 @@ fn sigmoid(x: f32) -> f32 {
     1.0 / (1.0 + (-x).exp())
 }
 
-/// The minimal JSON Schema of a topic's messages (Foxglove identifies its own by name).
-fn schema(name: &str, properties: &[&str]) -> Vec<u8> {
-    let properties: serde_json::Map<String, Value> = properties
-        .iter()
-        .map(|p| ((*p).to_owned(), json!({})))
-        .collect();
-    json!({ "title": name, "type": "object", "properties": properties })
-        .to_string()
-        .into_bytes()
+/// The MCAP writer and its channels, in [`TOPICS`] order.
+struct Recording {
+    writer: McapWriter,
+    channels: [u16; 4],
 }
 
-/// The MCAP writer and its channels.
-struct Recording {
-    writer: mcap::Writer<BufWriter<File>>,
-    channels: [u16; 4],
-    path: String,
-    messages: usize,
+impl From<McapWriteError> for SceneError {
+    fn from(error: McapWriteError) -> Self {
+        SceneError::Write {
+            path: error.path,
+            message: error.message,
+        }
+    }
 }
 
 impl Recording {
-    fn error(path: &str, error: impl std::fmt::Display) -> SceneError {
-        SceneError::Write {
-            path: path.to_owned(),
-            message: error.to_string(),
-        }
-    }
-
     fn create(path: &Path) -> Result<Self, SceneError> {
-        let display = path.display().to_string();
-        let file = File::create(path).map_err(|e| Self::error(&display, e))?;
-        let mut writer = mcap::WriteOptions::new()
-            .profile("")
-            .library(concat!("ppl-rs actor_worker ", env!("CARGO_PKG_VERSION")))
-            .create(BufWriter::new(file))
-            .map_err(|e| Self::error(&display, e))?;
-        let scene = schema(SCENE_UPDATE, &["deletions", "entities"]);
-        let transforms = schema(FRAME_TRANSFORMS, &["transforms"]);
-        let state = schema(
+        let mut writer = McapWriter::create(
+            path,
+            concat!("ppl-rs actor_worker ", env!("CARGO_PKG_VERSION")),
+        )?;
+        let scene = object_schema(SCENE_UPDATE, &["deletions", "entities"]);
+        let transforms = object_schema(FRAME_TRANSFORMS, &["transforms"]);
+        let state = object_schema(
             ROBOT_STATE,
             &[
                 "time_s",
@@ -416,40 +401,17 @@ impl Recording {
             ])
             .enumerate()
         {
-            let schema_id = writer
-                .add_schema(name, "jsonschema", data)
-                .map_err(|e| Self::error(&display, e))?;
-            channels[index] = writer
-                .add_channel(schema_id, topic, "json", &BTreeMap::new())
-                .map_err(|e| Self::error(&display, e))?;
+            channels[index] = writer.add_channel(topic, name, data)?;
         }
-        Ok(Self {
-            writer,
-            channels,
-            path: display,
-            messages: 0,
-        })
+        Ok(Self { writer, channels })
     }
 
     fn write(&mut self, topic: usize, ns: u64, message: &Value) -> Result<(), SceneError> {
-        let header = mcap::records::MessageHeader {
-            channel_id: self.channels[topic],
-            sequence: self.messages as u32,
-            log_time: ns,
-            publish_time: ns,
-        };
-        self.writer
-            .write_to_known_channel(&header, message.to_string().as_bytes())
-            .map_err(|e| Self::error(&self.path, e))?;
-        self.messages += 1;
-        Ok(())
+        Ok(self.writer.write(self.channels[topic], ns, message)?)
     }
 
-    fn finish(mut self) -> Result<usize, SceneError> {
-        self.writer
-            .finish()
-            .map_err(|e| Self::error(&self.path, e))?;
-        Ok(self.messages)
+    fn finish(self) -> Result<usize, SceneError> {
+        Ok(self.writer.finish()? as usize)
     }
 }
 

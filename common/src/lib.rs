@@ -9,6 +9,8 @@ pub mod bus;
 pub mod config;
 pub mod keys;
 pub mod layout;
+#[cfg(feature = "mcap")]
+pub mod mcap_file;
 pub mod nn;
 #[cfg(feature = "plot")]
 pub mod plot;

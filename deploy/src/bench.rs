@@ -215,6 +215,8 @@ pub fn bench_control_loop(
         ..DeployRunConfig::default()
     };
     config.robot.name.clone_from(&robot);
+    // The loop alone, as the figures in BENCHMARKS.md were measured: no run record.
+    config.robot.record_dir.clear();
     config.deploy.trusted_weights_public_keys = vec![bench_signing_key().verifying_key().to_hex()];
     // Soft start, then a settling second, then the measured window.
     let settle_s = config.deploy.soft_start_duration_s + 1.0;

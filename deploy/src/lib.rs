@@ -11,12 +11,14 @@
 //! - [`config`]: the deploy section of the run config.
 //!
 //! and the I/O around it: [`link`] (the Zenoh link to the robot's keys), [`run`] (the
-//! deploy process loop on a real clock) and [`bench`] (tick cost and loop timing).
+//! deploy process loop on a real clock), [`record`] (the run's MCAP record) and [`bench`]
+//! (tick cost and loop timing).
 
 pub mod bench;
 pub mod config;
 pub mod controller;
 pub mod link;
+pub mod record;
 pub mod run;
 pub mod safety;
 pub mod unitree;

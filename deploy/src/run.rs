@@ -29,6 +29,7 @@
 use crate::config::DeployConfig;
 use crate::controller::{Controller, VelocityCommand};
 use crate::link::{DeployLink, DeployLinkCounters};
+use crate::record::{DeployRecorder, RecordingSummary};
 use crate::safety::{ControlMode, SafetyEvent};
 use crate::unitree::{LowCmd, LowCmdExt, LowStateExt, WirelessRemote, WirelessRemoteExt};
 use crate::weights::{OfferOutcome, PolicyStore};
@@ -72,6 +73,9 @@ pub struct RobotLinkConfig {
     pub remote_dead_zone: f32,
     /// Refuse `LowState_` messages whose CRC does not match. Default true.
     pub verify_low_state_crc: bool,
+    /// Folder the run's record goes to, `<name>-<unix time>.mcap` ([`crate::record`]);
+    /// empty records nothing. Default `runs/deploy`.
+    pub record_dir: String,
 }
 
 impl Default for RobotLinkConfig {
@@ -84,6 +88,7 @@ impl Default for RobotLinkConfig {
             velocity_source: VelocitySource::Bus,
             remote_dead_zone: 0.05,
             verify_low_state_crc: true,
+            record_dir: "runs/deploy".to_owned(),
         }
     }
 }
@@ -215,11 +220,20 @@ pub struct DeployReport {
     pub final_policy_version: Option<u64>,
     /// When the policy steps ran and how long each tick took.
     pub timing: LoopTiming,
+    /// The run's record, when one was written.
+    pub recording: Option<RecordingSummary>,
 }
 
-/// Logs each event (faults as warnings) and keeps it in the report.
-fn record_events(report: &mut DeployReport, events: Vec<SafetyEvent>) {
+/// Logs each event (faults as warnings), records it and keeps it in the report.
+fn record_events(
+    report: &mut DeployReport,
+    recorder: &mut Option<DeployRecorder>,
+    events: Vec<SafetyEvent>,
+) {
     for event in events {
+        if let Some(recorder) = recorder {
+            recorder.record_event(&event);
+        }
         if event.kind.is_fault() {
             tracing::warn!("{event}");
         } else {
@@ -338,6 +352,24 @@ pub fn run(options: DeployOptions) -> anyhow::Result<DeployReport> {
     let mut last_tick = Instant::now();
     let mut last_state: Option<Instant> = None;
     let mut low_cmd = LowCmd::go2_initial();
+    let mut recorder = if config.robot.record_dir.is_empty() {
+        None
+    } else {
+        let dir = Path::new(&config.robot.record_dir);
+        std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
+        let start_unix = std::time::SystemTime::now()
+            .duration_since(std::time::UNIX_EPOCH)
+            .unwrap_or_default()
+            .saturating_sub(clock.elapsed());
+        let path = dir.join(format!(
+            "{}-{}.mcap",
+            config.robot.name,
+            start_unix.as_secs()
+        ));
+        let recorder = DeployRecorder::start(&path, start_unix.as_nanos() as u64)?;
+        tracing::info!(path = %path.display(), "recording the run");
+        Some(recorder)
+    };
     while !finished() {
         let mut deadline = last_tick + idle_period;
         if let (Some(at), ControlMode::SoftStart | ControlMode::Policy) =
@@ -375,6 +407,9 @@ pub fn run(options: DeployOptions) -> anyhow::Result<DeployReport> {
             VelocitySource::Remote => remote_command,
         };
         let out = controller.tick(time_s, robot_state.as_ref(), command);
+        if let Some(recorder) = &mut recorder {
+            recorder.record_tick(time_s, robot_state.as_ref(), &command, &out);
+        }
         last_tick = now;
         report.ticks += 1;
         if robot_state.is_none() {
@@ -389,13 +424,27 @@ pub fn run(options: DeployOptions) -> anyhow::Result<DeployReport> {
         low_cmd.set_joint_commands(&out.joints);
         low_cmd.update_crc();
         link.publish_low_cmd(&low_cmd)?;
+        if let Some(recorder) = &mut recorder {
+            recorder.record_raw(time_s, state.as_ref(), &low_cmd);
+        }
         if robot_state.is_some() && report.timing.ticks.len() < MAX_TIMED_TICKS {
             report.timing.ticks.push(TickTiming {
                 time_s,
                 state_to_command_s: now.elapsed().as_secs_f64(),
             });
         }
-        record_events(&mut report, controller.take_events());
+        record_events(&mut report, &mut recorder, controller.take_events());
+    }
+    if let Some(recorder) = recorder {
+        let summary = recorder.finish()?;
+        if summary.dropped > 0 {
+            tracing::warn!(
+                dropped = summary.dropped,
+                "the disk fell behind: records were dropped"
+            );
+        }
+        tracing::info!(path = %summary.path.display(), messages = summary.messages, "run recorded");
+        report.recording = Some(summary);
     }
     report.link = link.counters();
     report.final_mode = Some(controller.mode());

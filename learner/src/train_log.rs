@@ -25,9 +25,8 @@
 //! log is rewritten from it ([`TrainLog::create_replaying`]).
 
 use crate::metrics::IterationRecord;
+use common::mcap_file::{McapWriteError, McapWriter};
 use std::collections::BTreeMap;
-use std::fs::File;
-use std::io::BufWriter;
 use std::path::Path;
 
 /// Topic prefix of the training channels.
@@ -85,8 +84,17 @@ pub fn metric_name(group: &str, field: &str) -> String {
     }
 }
 
+impl From<McapWriteError> for TrainLogError {
+    fn from(error: McapWriteError) -> Self {
+        TrainLogError::Mcap {
+            path: error.path,
+            message: error.message,
+        }
+    }
+}
+
 /// The JSON Schema of one group's message: every field a number (null when not finite).
-fn group_schema(group: &str, fields: &[&str]) -> Vec<u8> {
+fn group_schema(group: &str, fields: &[&str]) -> serde_json::Value {
     let number = serde_json::json!({ "type": ["number", "null"] });
     let properties: serde_json::Map<String, serde_json::Value> = fields
         .iter()
@@ -99,18 +107,14 @@ fn group_schema(group: &str, fields: &[&str]) -> Vec<u8> {
         "properties": properties,
         "additionalProperties": number,
     })
-    .to_string()
-    .into_bytes()
 }
 
 /// The MCAP training log being written.
 pub struct TrainLog {
-    writer: mcap::Writer<BufWriter<File>>,
-    path: String,
+    writer: McapWriter,
     channels: BTreeMap<String, u16>,
     /// Unix time (ns) of the run's wall_s = 0.
     run_start_unix_ns: u64,
-    sequence: u32,
 }
 
 impl TrainLog {
@@ -120,29 +124,16 @@ impl TrainLog {
     /// # Errors
     /// [`TrainLogError`] when the file cannot be created.
     pub fn create(path: &Path, wall_s_now: f64) -> Result<Self, TrainLogError> {
-        let display = path.display().to_string();
-        let file = File::create(path).map_err(|source| TrainLogError::Io {
-            path: display.clone(),
-            source,
-        })?;
-        let writer = mcap::WriteOptions::new()
-            .profile("")
-            .library(concat!("ppl-rs learner ", env!("CARGO_PKG_VERSION")))
-            .create(BufWriter::new(file))
-            .map_err(|error| TrainLogError::Mcap {
-                path: display.clone(),
-                message: error.to_string(),
-            })?;
+        let writer =
+            McapWriter::create(path, concat!("ppl-rs learner ", env!("CARGO_PKG_VERSION")))?;
         let now_ns = std::time::SystemTime::now()
             .duration_since(std::time::UNIX_EPOCH)
             .map_or(0, |d| d.as_nanos() as u64);
         let run_start_unix_ns = now_ns.saturating_sub((wall_s_now.max(0.0) * 1e9) as u64);
         Ok(Self {
             writer,
-            path: display,
             channels: BTreeMap::new(),
             run_start_unix_ns,
-            sequence: 0,
         })
     }
 
@@ -165,31 +156,15 @@ impl TrainLog {
         Ok(log)
     }
 
-    fn mcap_error(&self, error: impl std::fmt::Display) -> TrainLogError {
-        TrainLogError::Mcap {
-            path: self.path.clone(),
-            message: error.to_string(),
-        }
-    }
-
     fn channel(&mut self, group: &str, fields: &[&str]) -> Result<u16, TrainLogError> {
         if let Some(&id) = self.channels.get(group) {
             return Ok(id);
         }
-        let schema = group_schema(group, fields);
-        let schema_id = self
-            .writer
-            .add_schema(&format!("ppl.train.{group}"), "jsonschema", &schema)
-            .map_err(|e| self.mcap_error(e))?;
-        let id = self
-            .writer
-            .add_channel(
-                schema_id,
-                &format!("{TOPIC_PREFIX}{group}"),
-                "json",
-                &BTreeMap::new(),
-            )
-            .map_err(|e| self.mcap_error(e))?;
+        let id = self.writer.add_channel(
+            &format!("{TOPIC_PREFIX}{group}"),
+            &format!("ppl.train.{group}"),
+            &group_schema(group, fields),
+        )?;
         self.channels.insert(group.to_owned(), id);
         Ok(id)
     }
@@ -208,7 +183,6 @@ impl TrainLog {
         let log_time = self
             .run_start_unix_ns
             .saturating_add((wall_s.max(0.0) * 1e9) as u64);
-        self.sequence = self.sequence.wrapping_add(1);
         for (group, fields) in groups {
             let names: Vec<&str> = fields.iter().map(|(field, _)| *field).collect();
             let channel_id = self.channel(group, &names)?;
@@ -220,28 +194,18 @@ impl TrainLog {
                     (field.to_owned(), json)
                 })
                 .collect();
-            let data = serde_json::Value::Object(object).to_string();
             self.writer
-                .write_to_known_channel(
-                    &mcap::records::MessageHeader {
-                        channel_id,
-                        sequence: self.sequence,
-                        log_time,
-                        publish_time: log_time,
-                    },
-                    data.as_bytes(),
-                )
-                .map_err(|e| self.mcap_error(e))?;
+                .write(channel_id, log_time, &serde_json::Value::Object(object))?;
         }
-        self.writer.flush().map_err(|e| self.mcap_error(e))
+        Ok(self.writer.flush()?)
     }
 
     /// Writes the summary and closes the file.
     ///
     /// # Errors
     /// [`TrainLogError::Mcap`] when the final write fails.
-    pub fn finish(mut self) -> Result<(), TrainLogError> {
-        self.writer.finish().map_err(|e| self.mcap_error(e))?;
+    pub fn finish(self) -> Result<(), TrainLogError> {
+        self.writer.finish()?;
         Ok(())
     }
 }

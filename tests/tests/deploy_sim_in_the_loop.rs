@@ -47,7 +47,29 @@ fn standing_policy(seed: u64) -> PolicyNetworks {
 
 /// The longest interval between consecutive times (s).
 fn largest_gap_s(times: &[f64]) -> f64 {
-    times.windows(2).map(|w| w[1] - w[0]).fold(0.0, f64::max)
+    largest_gap(times).0
+}
+
+/// The longest interval between consecutive times and the time it starts at (s).
+fn largest_gap(times: &[f64]) -> (f64, f64) {
+    times
+        .windows(2)
+        .map(|w| (w[1] - w[0], w[0]))
+        .fold(
+            (0.0, 0.0),
+            |best, gap| if gap.0 > best.0 { gap } else { best },
+        )
+}
+
+/// The `quantile` (0–1) of the intervals between consecutive times (s); 0 for fewer than two.
+fn gap_percentile_s(times: &[f64], quantile: f64) -> f64 {
+    let mut gaps: Vec<f64> = times.windows(2).map(|w| w[1] - w[0]).collect();
+    if gaps.is_empty() {
+        return 0.0;
+    }
+    gaps.sort_by(f64::total_cmp);
+    let index = ((gaps.len() - 1) as f64 * quantile).round() as usize;
+    gaps[index]
 }
 
 /// Arrival times (s since the test's start) of samples on one key, with their payloads.
@@ -67,6 +89,10 @@ fn deploy_config(keys: &RobotKeys, endpoint: &str, key: &WeightsSigningKey) -> D
     };
     config.robot.name = keys.robot().to_owned();
     config.robot.scope = keys.scope().to_owned();
+    config.robot.record_dir = std::env::temp_dir()
+        .join(format!("ppl-deploy-records-{}", std::process::id()))
+        .display()
+        .to_string();
     config.deploy.trusted_weights_public_keys = vec![key.verifying_key().to_hex()];
     config
 }
@@ -397,26 +423,62 @@ fn check_scenario(scenario: Scenario) {
             assert_eq!((m.kp, m.kd), (20.0, 0.5), "policy gains at {t} s");
         }
     }
-    // Deploy follows the robot: the command stream has no gap the state stream does not
-    // have (a loaded 2-core CI machine can stall both for tens of ms; deploy must add
-    // nothing, the hot swap included).
+    // Deploy follows the robot: the command stream keeps the state stream's rhythm, the
+    // hot swap included. On a loaded 2-core CI machine the scheduler can hold any of the
+    // test's threads (simulator, deploy, bus) for 10–20 ms now and then (the deploy
+    // benchmark's worst jitter is 20 ms), so one such hold is tolerated in the largest gap;
+    // a deploy that regularly lags fails the 99th percentile, one that blocks for longer
+    // (a synchronous reload, a lock) fails the largest gap.
     let command_times: Vec<f64> = policy_cmds.iter().map(|(t, _)| *t).collect();
     let state_times: Vec<f64> = low_states
         .iter()
         .map(|(t, _)| *t)
         .filter(|t| in_window(*t))
         .collect();
-    let (command_gap_s, state_gap_s) = (largest_gap_s(&command_times), largest_gap_s(&state_times));
+    let ((command_gap_s, command_gap_at_s), state_gap_s) =
+        (largest_gap(&command_times), largest_gap_s(&state_times));
     assert!(
-        command_gap_s < state_gap_s.max(0.005) + 0.01,
-        "a {:.1} ms gap in the command stream (states: {:.1} ms)",
+        command_gap_s < state_gap_s.max(0.005) + 0.025,
+        "a {:.1} ms gap in the command stream from {command_gap_at_s:.3} s (states: {:.1} ms; \
+         hot swap at {HOT_SWAP_AT_S} s)",
         command_gap_s * 1e3,
         state_gap_s * 1e3
+    );
+    let (command_p99_s, state_p99_s) = (
+        gap_percentile_s(&command_times, 0.99),
+        gap_percentile_s(&state_times, 0.99),
+    );
+    assert!(
+        command_p99_s < state_p99_s.max(0.005) + 0.0025,
+        "99th percentile of command intervals {:.1} ms (states: {:.1} ms)",
+        command_p99_s * 1e3,
+        state_p99_s * 1e3
     );
     assert!(
         in_window(HOT_SWAP_AT_S),
         "the hot swap is inside {window:?}"
     );
+    // Deploy's own record of the run: every state it acted on, every command it sent, the
+    // policy steps and the events, readable by the mcap reader.
+    let recording = report.recording.as_ref().expect("the run was recorded");
+    assert_eq!(recording.dropped, 0, "records dropped");
+    let bytes = std::fs::read(&recording.path).expect("the record file");
+    let mut per_topic = std::collections::BTreeMap::<String, u64>::new();
+    for message in mcap::MessageStream::new(&bytes).expect("an MCAP file") {
+        let message = message.expect("a complete message");
+        *per_topic.entry(message.channel.topic.clone()).or_default() += 1;
+    }
+    assert_eq!(per_topic.get("/deploy/command"), Some(&report.ticks));
+    assert_eq!(
+        per_topic.get("/deploy/state"),
+        Some(&(report.ticks - report.ticks_without_state))
+    );
+    assert_eq!(per_topic.get("/deploy/policy"), Some(&report.policy_steps));
+    assert_eq!(
+        per_topic.get("/deploy/events").copied().unwrap_or(0),
+        report.events.len() as u64
+    );
+    std::fs::remove_file(&recording.path).ok();
     let policy_duration_s = stale.time_s - engaged_s;
     let expected_steps = policy_duration_s * 50.0;
     assert!(

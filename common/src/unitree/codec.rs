@@ -283,3 +283,69 @@ impl FieldVisitor for CdrReader<'_> {
         }
     }
 }
+
+/// The ROS package of the Go2's messages.
+pub const ROS_PACKAGE: &str = "unitree_go";
+
+/// The message's definition as an MCAP `ros2msg` schema (what Foxglove and the ROS 2 MCAP
+/// tools decode CDR with): its fields as `.msg` lines, nested types written
+/// `unitree_go/<Type>`, then every nested type once, each after a line of 80 `=` and
+/// `MSG: unitree_go/<Type>`. Built from [`UnitreeMessage::visit_fields`], the same
+/// description the codec encodes with, so schema and bytes cannot disagree. The schema's
+/// name is `unitree_go/msg/<MSG_NAME>`.
+pub fn ros2msg_definition<M: UnitreeMessage>() -> String {
+    let mut sections: Vec<(&'static str, String)> = Vec::new();
+    let mut lines = MsgLines::default();
+    M::default().visit_fields(&mut lines);
+    let mut text = lines.text;
+    sections.append(&mut lines.nested);
+    let mut written: Vec<&'static str> = Vec::new();
+    while let Some((name, body)) = (!sections.is_empty()).then(|| sections.remove(0)) {
+        if written.contains(&name) {
+            continue;
+        }
+        written.push(name);
+        text.push_str(&"=".repeat(80));
+        text.push_str(&format!("\nMSG: {ROS_PACKAGE}/{name}\n{body}"));
+    }
+    text
+}
+
+/// Writes `.msg` lines of the fields it visits; nested types are described in `nested`.
+#[derive(Default)]
+struct MsgLines {
+    text: String,
+    nested: Vec<(&'static str, String)>,
+}
+
+impl MsgLines {
+    fn describe<M: UnitreeMessage>(&mut self) {
+        let mut inner = MsgLines::default();
+        M::default().visit_fields(&mut inner);
+        self.nested.push((M::MSG_NAME, inner.text));
+        self.nested.append(&mut inner.nested);
+    }
+}
+
+impl FieldVisitor for MsgLines {
+    fn primitive<P: Primitive>(&mut self, name: &'static str, _: &mut P) {
+        self.text.push_str(&format!("{} {name}\n", P::IDL_TYPE));
+    }
+    fn primitive_array<P: Primitive>(&mut self, name: &'static str, values: &mut [P]) {
+        self.text
+            .push_str(&format!("{}[{}] {name}\n", P::IDL_TYPE, values.len()));
+    }
+    fn message<M: UnitreeMessage>(&mut self, name: &'static str, _: &mut M) {
+        self.text
+            .push_str(&format!("{ROS_PACKAGE}/{} {name}\n", M::MSG_NAME));
+        self.describe::<M>();
+    }
+    fn message_array<M: UnitreeMessage>(&mut self, name: &'static str, values: &mut [M]) {
+        self.text.push_str(&format!(
+            "{ROS_PACKAGE}/{}[{}] {name}\n",
+            M::MSG_NAME,
+            values.len()
+        ));
+        self.describe::<M>();
+    }
+}

@@ -12,7 +12,9 @@ pub mod remote;
 #[cfg(test)]
 mod tests;
 
-pub use codec::{decode_cdr, encode_cdr, encode_cdr_into, CdrError, UnitreeMessage};
+pub use codec::{
+    decode_cdr, encode_cdr, encode_cdr_into, ros2msg_definition, CdrError, UnitreeMessage,
+};
 pub use crc::{unitree_crc32, CrcMismatch};
 pub use joints::{JointMotor, GO2_JOINT_MOTORS};
 pub use messages::{

@@ -567,3 +567,51 @@ fn codec_fields_equal_the_reference_msg_files() {
     check_against_msg::<BmsState>(folder);
     check_against_msg::<BmsCmd>(folder);
 }
+
+#[test]
+fn the_ros2msg_schema_lists_the_codec_fields_and_each_nested_type_once() {
+    let separator = format!("{}\n", "=".repeat(80));
+    let with_package = |fields: Vec<FieldSpec>| -> Vec<FieldSpec> {
+        fields
+            .into_iter()
+            .map(|mut f| {
+                if !f.type_name.starts_with("int")
+                    && !f.type_name.starts_with("uint")
+                    && !f.type_name.starts_with("float")
+                {
+                    f.type_name = format!("unitree_go/{}", f.type_name);
+                }
+                f
+            })
+            .collect()
+    };
+    let text = crate::unitree::ros2msg_definition::<LowState>();
+    let sections: Vec<&str> = text.split(separator.as_str()).collect();
+    assert_eq!(
+        parse_msg(sections[0]),
+        with_package(codec_fields::<LowState>())
+    );
+    let mut names: Vec<&str> = Vec::new();
+    for section in &sections[1..] {
+        let (header, body) = section.split_once('\n').expect("MSG line");
+        let name = header
+            .strip_prefix("MSG: unitree_go/")
+            .expect("MSG: header");
+        names.push(name);
+        let expected = match name {
+            "IMUState" => codec_fields::<ImuState>(),
+            "MotorState" => codec_fields::<MotorState>(),
+            "BmsState" => codec_fields::<BmsState>(),
+            other => panic!("unexpected nested type {other}"),
+        };
+        assert_eq!(parse_msg(body), with_package(expected), "{name}");
+    }
+    names.sort_unstable();
+    assert_eq!(names, ["BmsState", "IMUState", "MotorState"]);
+    let command = crate::unitree::ros2msg_definition::<LowCmd>();
+    assert!(
+        command.contains("unitree_go/MotorCmd[20] motor_cmd\n"),
+        "{command}"
+    );
+    assert_eq!(command.matches("MSG: unitree_go/MotorCmd\n").count(), 1);
+}
