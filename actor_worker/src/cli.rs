@@ -87,6 +87,95 @@ pub struct EvalArgs {
     pub json: bool,
 }
 
+/// The plots' font ([`common::plot::find_font`]), with a warning when there is none.
+pub fn plot_font() -> Option<common::plot::FontVec> {
+    let font = common::plot::find_font();
+    if font.is_none() {
+        tracing::warn!(
+            "no TrueType font found (set PPL_PLOT_FONT to a .ttf file): plots have no labels"
+        );
+    }
+    font
+}
+
+/// Progress of a long command on stderr: a bar with the elapsed time and an estimate of the
+/// time left on a terminal; one line per step otherwise (logs, CI), so that nothing is lost
+/// in a file.
+#[derive(Debug)]
+pub struct Progress {
+    bar: Option<indicatif::ProgressBar>,
+    what: String,
+    total: u64,
+    started: std::time::Instant,
+    lines: bool,
+}
+
+impl Progress {
+    /// Progress over `total` steps of `what` (e.g. "eval: cells×seeds").
+    pub fn new(what: &str, total: u64) -> Self {
+        Self::with_lines(what, total, true)
+    }
+
+    /// As [`Progress::new`], but without a terminal it prints nothing of its own (for
+    /// commands that already print a line per step, such as training).
+    pub fn terminal_only(what: &str, total: u64) -> Self {
+        Self::with_lines(what, total, false)
+    }
+
+    fn with_lines(what: &str, total: u64, lines: bool) -> Self {
+        use std::io::IsTerminal;
+        let bar = std::io::stderr().is_terminal().then(|| {
+            let bar = indicatif::ProgressBar::new(total);
+            if let Ok(style) = indicatif::ProgressStyle::with_template(
+                "{msg} [{bar:30}] {pos}/{len}, {elapsed} elapsed, ≈ {eta} left",
+            ) {
+                bar.set_style(style.progress_chars("=> "));
+            }
+            bar.set_message(what.to_owned());
+            bar
+        });
+        Self {
+            bar,
+            what: what.to_owned(),
+            total,
+            started: std::time::Instant::now(),
+            lines,
+        }
+    }
+
+    /// `done` of the total steps are done.
+    pub fn set(&self, done: u64) {
+        match &self.bar {
+            Some(bar) => bar.set_position(done),
+            None if !self.lines => {}
+            None => {
+                let elapsed_s = self.started.elapsed().as_secs_f64();
+                let left_s =
+                    elapsed_s / done.max(1) as f64 * self.total.saturating_sub(done) as f64;
+                eprintln!(
+                    "{}: {done}/{}, {elapsed_s:.0} s elapsed, ≈ {left_s:.0} s left",
+                    self.what, self.total
+                );
+            }
+        }
+    }
+
+    /// Prints `line` on stdout above the bar.
+    pub fn println(&self, line: &str) {
+        match &self.bar {
+            Some(bar) => bar.println(line),
+            None => println!("{line}"),
+        }
+    }
+
+    /// Removes the bar.
+    pub fn finish(&self) {
+        if let Some(bar) = &self.bar {
+            bar.finish_and_clear();
+        }
+    }
+}
+
 /// The run's config, its robot and a policy file: what `eval` and `record` start from.
 fn load_policy_run(
     config: &ConfigArgs,
@@ -98,11 +187,7 @@ fn load_policy_run(
 )> {
     use anyhow::Context;
     let config = config.resolve()?;
-    let robot = if config.sim.robot_file.is_empty() {
-        crate::sim::RobotDescription::go2()
-    } else {
-        crate::sim::RobotDescription::load(std::path::Path::new(&config.sim.robot_file))?
-    };
+    let robot = crate::sim::RobotDescription::from_config(&config.sim)?;
     let bytes = std::fs::read(policy).with_context(|| format!("reading {}", policy.display()))?;
     let networks = common::nn::PolicyNetworks::from_safetensors(&bytes)
         .with_context(|| format!("{} is not a policy safetensors file", policy.display()))?;
@@ -209,12 +294,15 @@ fn eval(args: EvalArgs) -> anyhow::Result<()> {
         terrains,
         directions,
     };
-    let started = std::time::Instant::now();
+    let mut progress: Option<Progress> = None;
     let report = run_eval(&networks, &config, &robot, &options, |done, total| {
-        let elapsed_s = started.elapsed().as_secs_f64();
-        let left_s = elapsed_s / done as f64 * (total - done) as f64;
-        eprintln!("eval: {done}/{total} cells×seeds, {elapsed_s:.0} s, ≈ {left_s:.0} s left");
+        progress
+            .get_or_insert_with(|| Progress::new("eval: cells×seeds", total as u64))
+            .set(done as u64);
     })?;
+    if let Some(progress) = progress {
+        progress.finish();
+    }
     let out_dir = match args.out {
         Some(dir) => dir,
         None => args
@@ -227,12 +315,7 @@ fn eval(args: EvalArgs) -> anyhow::Result<()> {
     let json = serde_json::to_string_pretty(&report)?;
     std::fs::write(out_dir.join("eval.md"), &markdown)?;
     std::fs::write(out_dir.join("eval.json"), &json)?;
-    let font = common::plot::find_font();
-    if font.is_none() {
-        tracing::warn!(
-            "no TrueType font found (set PPL_PLOT_FONT to a .ttf file): plots have no labels"
-        );
-    }
+    let font = plot_font();
     let plots = report.write_plots(&out_dir, font.as_ref())?;
     println!("{markdown}");
     println!(

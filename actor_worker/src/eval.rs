@@ -20,7 +20,7 @@ use crate::terrain::{
     TerrainCourse, TerrainKind, Traversal, EXIT_MARGIN_M, FLAT_TUNNEL_CLEARANCE_RANGE_M,
     STAIRS_TUNNEL_CLEARANCE_RANGE_M,
 };
-use common::config::{RunConfig, TerrainPreset};
+use common::config::{RunConfig, SimConfig, TerrainPreset};
 use common::layout::{NUM_JOINTS, POLICY_DT_S};
 use common::nn::{PolicyNetworks, PolicyWorkspace};
 use common::plot::{bar_panel, Bar, Canvas, FontVec, PngWriteError, BLACK};
@@ -255,6 +255,17 @@ pub(crate) struct CellRun {
     pub(crate) seed: u64,
 }
 
+/// The simulation settings of pinned-course runs (evaluation, recording, diagnostics): the
+/// run's, in crawl mode (which turns on the traversal and heading logic; pinned courses
+/// replace its mix), without domain randomization, episodes `duration_s` long.
+pub(crate) fn pinned_sim_config(config: &RunConfig, duration_s: f32) -> SimConfig {
+    let mut sim = config.sim.clone();
+    sim.terrain = TerrainPreset::CrawlMix;
+    sim.domain_randomization = false;
+    sim.episode_length_s = duration_s;
+    sim
+}
+
 /// `n` robots, each on its own course of `cell` (entrance, length and stair width drawn per
 /// robot from the cell's seed), pinned with the cell's traversal and `options.speed_m_s`,
 /// without domain randomization, episodes `options.duration_s` long; and the x (m) each
@@ -266,11 +277,7 @@ pub(crate) fn pinned_tunnel_env(
     n: usize,
     options: &EvalOptions,
 ) -> Result<(BatchedEnv, Vec<f32>), EvalError> {
-    let mut sim = config.sim.clone();
-    // Crawl mode turns on the traversal and heading logic; pinned courses replace its mix.
-    sim.terrain = TerrainPreset::CrawlMix;
-    sim.domain_randomization = false;
-    sim.episode_length_s = options.duration_s;
+    let sim = pinned_sim_config(config, options.duration_s);
     let mut env = BatchedEnv::new(n, &sim, &config.reward, robot, cell.seed)?;
     let mut exits_m = Vec::with_capacity(n);
     for index in 0..n {

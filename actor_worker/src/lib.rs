@@ -7,11 +7,12 @@
 //!   domain randomization; [`terrain`]: the crawl-space courses of Table II.
 //! - [`worker`]: the worker process loop; [`link`]: its Zenoh entities.
 //! - [`eval`]: the paper's success-rate protocol; [`scene`]: one episode recorded as a 3D
-//!   scene for Foxglove.
+//!   scene for Foxglove; [`diagnose`]: the estimator diagnostics of Fig. 6.
 //! - [`cli`]: the `actor_worker` command line; [`bench`]: its benchmark.
 
 pub mod bench;
 pub mod cli;
+pub mod diagnose;
 pub mod env;
 pub mod eval;
 pub mod link;

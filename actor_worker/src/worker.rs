@@ -19,7 +19,6 @@ use common::nn::{sample_gaussian_actions, PolicyNetworks, PolicyWorkspace};
 use common::wire::{EpisodeStatistics, TrajectoryChunk};
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
-use std::path::Path;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::Arc;
 use std::time::{Duration, Instant};
@@ -140,11 +139,7 @@ pub fn run(options: WorkerOptions) -> anyhow::Result<WorkerSummary> {
     // A second handler (tests run several workers in one process) is not an error.
     let _ = ctrlc::set_handler(move || flag.store(true, Ordering::SeqCst));
 
-    let robot = if config.sim.robot_file.is_empty() {
-        RobotDescription::go2()
-    } else {
-        RobotDescription::load(Path::new(&config.sim.robot_file))?
-    };
+    let robot = RobotDescription::from_config(&config.sim)?;
     let num_envs = config.bus.envs_per_worker;
     let seed = config.run.seed ^ (u64::from(worker_id) << 32);
     let mut env = BatchedEnv::new(num_envs, &config.sim, &config.reward, &robot, seed)

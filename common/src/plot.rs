@@ -30,8 +30,24 @@ pub const BLACK: Rgb = [20, 20, 20];
 pub const GRID: Rgb = [225, 225, 225];
 /// The first series colour.
 pub const LINE: Rgb = [31, 119, 180];
-/// Series colours in order (matplotlib's tab10 start).
-pub const SERIES_COLORS: [Rgb; 4] = [[31, 119, 180], [255, 127, 14], [44, 160, 44], [214, 39, 40]];
+/// Series colours in order (matplotlib's tab10).
+pub const SERIES_COLORS: [Rgb; 10] = [
+    [31, 119, 180],
+    [255, 127, 14],
+    [44, 160, 44],
+    [214, 39, 40],
+    [148, 103, 189],
+    [140, 86, 75],
+    [227, 119, 194],
+    [127, 127, 127],
+    [188, 189, 34],
+    [23, 190, 207],
+];
+
+/// The colour of series `index` (cycling through [`SERIES_COLORS`]).
+pub fn series_color(index: usize) -> Rgb {
+    SERIES_COLORS[index % SERIES_COLORS.len()]
+}
 
 /// Where TrueType fonts usually are (Debian/Ubuntu, Fedora, Arch, macOS, Windows).
 const FONT_CANDIDATES: &[&str] = &[
@@ -359,9 +375,24 @@ pub fn line_panel(
     x_label: &str,
     points: &[(f64, f64)],
 ) {
+    lines_panel(canvas, rect, title, x_label, &[("", points)], None);
+}
+
+/// A panel of several named line series, each in its [`series_color`] with a legend (series
+/// with an empty name get none); `y_range` fixes the y axis (else it spans the data). A
+/// non-finite point breaks its line.
+pub fn lines_panel(
+    canvas: &mut Canvas<'_>,
+    rect: (f64, f64, f64, f64),
+    title: &str,
+    x_label: &str,
+    series: &[(&str, &[(f64, f64)])],
+    y_range: Option<(f64, f64)>,
+) {
+    let all = || series.iter().flat_map(|(_, points)| points.iter());
     let (Some(x), Some(y)) = (
-        range(points.iter().map(|p| p.0)),
-        range(points.iter().map(|p| p.1)),
+        range(all().map(|p| p.0)),
+        y_range.or_else(|| range(all().map(|p| p.1))),
     ) else {
         empty_panel(canvas, rect, title);
         return;
@@ -369,18 +400,70 @@ pub fn line_panel(
     let area = PlotArea::inside(rect, x, y);
     canvas.text(area.left, rect.1 + 2.0, 15.0, title, BLACK);
     area.draw_axes(canvas, x_label, true);
-    let mut previous: Option<(f64, f64)> = None;
-    for &point in points {
-        if !(point.0.is_finite() && point.1.is_finite()) {
-            previous = None;
+    for (index, (_, points)) in series.iter().enumerate() {
+        let color = series_color(index);
+        let mut previous: Option<(f64, f64)> = None;
+        for &point in *points {
+            if !(point.0.is_finite() && point.1.is_finite()) {
+                previous = None;
+                continue;
+            }
+            let pixel = area.pixel((point.0, point.1.clamp(y.0, y.1)));
+            match previous {
+                Some(from) => canvas.line(from, pixel, color),
+                None => canvas.line(pixel, pixel, color),
+            }
+            previous = Some(pixel);
+        }
+    }
+    let names: Vec<&str> = series.iter().map(|(name, _)| *name).collect();
+    draw_legend(canvas, &area, &names);
+}
+
+/// A scatter panel: every series' points as small squares in its [`series_color`], with a
+/// legend of the names (e.g. a 2-D embedding coloured by class).
+pub fn scatter_panel(
+    canvas: &mut Canvas<'_>,
+    rect: (f64, f64, f64, f64),
+    title: &str,
+    series: &[(&str, &[(f64, f64)])],
+) {
+    let all = || {
+        series
+            .iter()
+            .flat_map(|(_, points)| points.iter())
+            .filter(|p| p.0.is_finite() && p.1.is_finite())
+    };
+    let (Some(x), Some(y)) = (range(all().map(|p| p.0)), range(all().map(|p| p.1))) else {
+        empty_panel(canvas, rect, title);
+        return;
+    };
+    let area = PlotArea::inside(rect, x, y);
+    canvas.text(area.left, rect.1 + 2.0, 15.0, title, BLACK);
+    area.draw_axes(canvas, "", true);
+    for (index, (_, points)) in series.iter().enumerate() {
+        let color = series_color(index);
+        for &point in *points {
+            if point.0.is_finite() && point.1.is_finite() {
+                let (px, py) = area.pixel(point);
+                canvas.fill((px - 1.5, py - 1.5, 3.0, 3.0), color);
+            }
+        }
+    }
+    let names: Vec<&str> = series.iter().map(|(name, _)| *name).collect();
+    draw_legend(canvas, &area, &names);
+}
+
+/// The legend, top right inside the frame: a colour box and the name per non-empty name.
+fn draw_legend(canvas: &mut Canvas<'_>, area: &PlotArea, names: &[&str]) {
+    let mut x = area.left + area.width - 10.0;
+    for (series, name) in names.iter().enumerate().rev() {
+        if name.is_empty() {
             continue;
         }
-        let pixel = area.pixel(point);
-        match previous {
-            Some(from) => canvas.line(from, pixel, LINE),
-            None => canvas.line(pixel, pixel, LINE),
-        }
-        previous = Some(pixel);
+        x -= canvas.text_width(12.0, name) + 22.0;
+        canvas.fill((x, area.top + 8.0, 12.0, 12.0), series_color(series));
+        canvas.text(x + 16.0, area.top + 5.0, 12.0, name, BLACK);
     }
 }
 
@@ -420,7 +503,7 @@ pub fn bar_panel(
             let Some(bar) = bar.filter(|b| b.value.is_finite()) else {
                 continue;
             };
-            let color = SERIES_COLORS[series % SERIES_COLORS.len()];
+            let color = series_color(series);
             let x0 = group_left + series as f64 * bar_width;
             let value = bar.value.clamp(y_range.0, y_range.1);
             let (px0, py_top) = area.pixel((x0, value));
@@ -447,14 +530,7 @@ pub fn bar_panel(
             BLACK,
         );
     }
-    // Legend, top right inside the frame.
-    let mut x = area.left + area.width - 10.0;
-    for (series, name) in series_names.iter().enumerate().rev() {
-        x -= canvas.text_width(12.0, name) + 22.0;
-        let color = SERIES_COLORS[series % SERIES_COLORS.len()];
-        canvas.fill((x, area.top + 8.0, 12.0, 12.0), color);
-        canvas.text(x + 16.0, area.top + 5.0, 12.0, name, BLACK);
-    }
+    draw_legend(canvas, &area, series_names);
 }
 
 #[cfg(test)]
@@ -515,5 +591,42 @@ mod tests {
         // The missing second bar leaves the background.
         let (x, _) = area.pixel((0.1 + 0.8 / 3.0 * 1.45, 50.0));
         assert_eq!(canvas.pixels[y as usize * width + x as usize], WHITE);
+    }
+
+    #[test]
+    fn scatter_points_and_lines_land_in_their_series_colour() {
+        let (width, height) = (300, 200);
+        let rect = (0.0, 0.0, width as f64, height as f64);
+        let first = [(0.0, 0.0), (1.0, 1.0)];
+        let second = [(0.5, 0.5)];
+        let mut canvas = Canvas::new(width, height, None);
+        scatter_panel(&mut canvas, rect, "s", &[("a", &first), ("b", &second)]);
+        let x = range([0.0, 1.0].into_iter()).expect("range");
+        let area = PlotArea::inside(rect, x, x);
+        let at = |canvas: &Canvas<'_>, point: (f64, f64)| {
+            let (px, py) = area.pixel(point);
+            canvas.pixels[py.round() as usize * width + px.round() as usize]
+        };
+        assert_eq!(at(&canvas, (0.5, 0.5)), series_color(1));
+        assert_eq!(at(&canvas, (1.0, 1.0)), series_color(0));
+        let empty = at(&canvas, (0.3, 0.7));
+        assert!(
+            empty != series_color(0) && empty != series_color(1),
+            "no point at (0.3, 0.7)"
+        );
+
+        let mut canvas = Canvas::new(width, height, None);
+        let rising = [(0.0, 0.0), (1.0, 1.0)];
+        let flat = [(0.0, 0.25), (1.0, 0.25)];
+        lines_panel(
+            &mut canvas,
+            rect,
+            "l",
+            "x",
+            &[("up", &rising), ("flat", &flat)],
+            Some(x),
+        );
+        assert_eq!(at(&canvas, (0.5, 0.5)), series_color(0));
+        assert_eq!(at(&canvas, (0.5, 0.25)), series_color(1));
     }
 }

@@ -53,6 +53,9 @@ enum Command {
         #[arg(long)]
         out: Option<std::path::PathBuf>,
     },
+    /// Estimator diagnostics (paper Fig. 6) of a run's latest checkpoint: collision states,
+    /// ‖ẑ‖/‖z_l‖, cos(ẑ, z_l) and t-SNE over a scripted five-terrain course.
+    Diagnose(crate::diagnose::DiagnoseArgs),
     /// Run a Zenoh router (what `zenohd` does) for a cluster.
     Router {
         /// Endpoint to listen on.
@@ -80,6 +83,10 @@ struct TrainArgs {
     /// Continue from the run's latest checkpoint.
     #[arg(long)]
     resume: bool,
+    /// Start from the networks of another run's latest checkpoint (its folder, e.g.
+    /// `runs/flat`; same `[network]` shapes): fresh optimiser, iteration 0.
+    #[arg(long)]
+    init_from: Option<std::path::PathBuf>,
     /// Worker processes to start with --local; overrides `bus.local_workers`.
     #[arg(long)]
     workers: Option<usize>,
@@ -113,6 +120,7 @@ fn run(cli: Cli) -> anyhow::Result<()> {
                 max_iterations: args.max_iterations,
                 max_minutes: args.max_minutes,
                 resume: args.resume,
+                init_from: args.init_from,
             })
         }
         Command::Bench {
@@ -153,6 +161,7 @@ fn run(cli: Cli) -> anyhow::Result<()> {
             }
             train::export_policy(&config, &out)
         }
+        Command::Diagnose(args) => crate::diagnose::run(args),
         Command::Router { listen } => crate::router::run(&listen).context("router"),
     }
 }

@@ -74,6 +74,17 @@ pub enum TrainerError {
     /// The thread pool could not be built.
     #[error("cannot start the trainer's thread pool: {0}")]
     ThreadPool(String),
+    /// Networks to start from have another shape than the run's `[network]`.
+    #[error(
+        "the networks to start from do not match this run's [network] section: \
+         theirs {theirs}, this run's {ours}"
+    )]
+    NetworkMismatch {
+        /// The source networks' config.
+        theirs: String,
+        /// This run's.
+        ours: String,
+    },
 }
 
 /// What one update did: every metric PPO users look at (CleanRL names in [`UpdateStats::metrics`]).
@@ -340,6 +351,38 @@ impl PplTrainer {
             rng,
             normalizer,
             compute,
+        )
+    }
+
+    /// A fresh trainer whose networks, action σ and observation normaliser are `source`'s
+    /// (warm start, e.g. crawl-space training from a flat-ground walker): Adam state,
+    /// learning rate, iteration and random stream start anew as in [`PplTrainer::new`].
+    ///
+    /// # Errors
+    /// [`TrainerError::NetworkMismatch`] when `source`'s network shapes are not `network`'s;
+    /// [`TrainerError::ThreadPool`] if the pool cannot start.
+    pub fn warm_started(
+        network: &NetworkConfig,
+        config: &PpoConfig,
+        seed: u64,
+        source: &PplTrainer,
+    ) -> Result<Self, TrainerError> {
+        let theirs = source.networks.layout().config();
+        if theirs != network {
+            return Err(TrainerError::NetworkMismatch {
+                theirs: format!("{theirs:?}"),
+                ours: format!("{network:?}"),
+            });
+        }
+        Self::from_parts(
+            config,
+            source.networks.clone(),
+            AdamState::new(0),
+            f64::from(config.learning_rate),
+            0,
+            ChaCha8Rng::seed_from_u64(seed),
+            source.normalizer.clone(),
+            source.compute,
         )
     }
 
@@ -1087,6 +1130,34 @@ mod tests {
         assert!(matches!(
             PplTrainer::from_checkpoint(&damaged, &config, ComputeOptions::default()),
             Err(TrainerError::Weights(_))
+        ));
+    }
+
+    #[test]
+    fn a_warm_start_takes_the_networks_and_starts_training_anew() {
+        let config = PpoConfig {
+            observation_normalizer: true,
+            ..PpoConfig::default()
+        };
+        let mut source = PplTrainer::new(&small_networks(), &config, 3).expect("trainer");
+        let mut rng = ChaCha8Rng::seed_from_u64(4);
+        let mut env = PointMass::new(8, &mut rng);
+        let batch = collect(&mut env, &source.to_policy_networks(), 6, &mut rng);
+        source.update(&batch).expect("update");
+        let warm =
+            PplTrainer::warm_started(&small_networks(), &config, 9, &source).expect("warm start");
+        assert_eq!(warm.networks(), source.networks());
+        assert_eq!(warm.normalizer(), source.normalizer());
+        assert_eq!(warm.iteration(), 0);
+        assert_eq!(warm.learning_rate(), f64::from(config.learning_rate));
+        assert!(warm.adam_state.first_moment.iter().all(|m| *m == 0.0));
+        let other = NetworkConfig {
+            actor_hidden: vec![8],
+            ..small_networks()
+        };
+        assert!(matches!(
+            PplTrainer::warm_started(&other, &config, 9, &source),
+            Err(TrainerError::NetworkMismatch { .. })
         ));
     }
 

@@ -8,6 +8,7 @@ use crate::metrics::{batch_tracking_lin_vel, IterationInputs, IterationRecord, M
 use crate::ppo::{ComputeOptions, PplTrainer};
 use crate::run_checkpoint::RunCheckpoint;
 use crate::train_log::TrainLog;
+use actor_worker::cli::Progress as ProgressBar;
 use anyhow::{bail, Context};
 use common::config::{BusMode, RunConfig};
 use common::keys::RunKeys;
@@ -36,6 +37,9 @@ pub struct TrainOptions {
     pub max_minutes: Option<f64>,
     /// Continue from the run's checkpoint.
     pub resume: bool,
+    /// Start a new run from the networks of another run's latest checkpoint (its folder,
+    /// e.g. `runs/flat`): warm start, see [`PplTrainer::warm_started`].
+    pub init_from: Option<std::path::PathBuf>,
 }
 
 /// Episode statistics over a window of at least this many recent episodes (rsl_rl keeps 100).
@@ -54,7 +58,13 @@ pub fn run(options: TrainOptions) -> anyhow::Result<()> {
         max_iterations,
         max_minutes,
         resume,
+        init_from,
     } = options;
+    if resume && init_from.is_some() {
+        bail!(
+            "--resume continues this run's own checkpoint; --init-from starts a new run: pass one"
+        );
+    }
     let run_dir = Path::new(&config.run.output_dir).join(&config.run.name);
     std::fs::create_dir_all(&run_dir)
         .with_context(|| format!("creating the run folder {}", run_dir.display()))?;
@@ -77,7 +87,29 @@ pub fn run(options: TrainOptions) -> anyhow::Result<()> {
                 run_dir.display()
             );
         }
-        let trainer = PplTrainer::new(&config.network, &config.ppo, config.run.seed)?;
+        let trainer = match &init_from {
+            Some(source_dir) => {
+                let source = RunCheckpoint::read(&RunCheckpoint::latest_path(source_dir))?;
+                let source_trainer = PplTrainer::from_checkpoint(
+                    &source.trainer_state,
+                    &config.ppo,
+                    ComputeOptions::default(),
+                )
+                .context("reading the trainer state of the run to start from")?;
+                tracing::info!(
+                    from = %source_dir.display(),
+                    iteration = source.iteration,
+                    "starting from another run's networks"
+                );
+                PplTrainer::warm_started(
+                    &config.network,
+                    &config.ppo,
+                    config.run.seed,
+                    &source_trainer,
+                )?
+            }
+            None => PplTrainer::new(&config.network, &config.ppo, config.run.seed)?,
+        };
         (trainer, Progress::fresh(config.run.seed))
     };
 
@@ -129,6 +161,15 @@ pub fn run(options: TrainOptions) -> anyhow::Result<()> {
         batch_env_steps,
         run_dir.display()
     );
+    // A bar towards the run's limit, on a terminal (the iteration lines are the log).
+    let start_iteration = progress.iteration;
+    let limit = match (max_iterations, max_minutes) {
+        (Some(max), _) => Some(("iterations", max.saturating_sub(start_iteration))),
+        (None, Some(minutes)) => Some(("seconds", (minutes * 60.0).round() as u64)),
+        (None, None) => None,
+    };
+    let bar =
+        limit.map(|(unit, total)| ProgressBar::terminal_only(&format!("train ({unit})"), total));
     let stop_reason = loop {
         if stop.load(Ordering::SeqCst) {
             break "interrupted";
@@ -219,7 +260,17 @@ pub fn run(options: TrainOptions) -> anyhow::Result<()> {
             batch_env_steps: samples,
             regularization_scale: f64::from(regularization_scale),
         });
-        println!("{}", record.progress_line());
+        match (&bar, limit) {
+            (Some(bar), Some((unit, _))) => {
+                bar.println(&record.progress_line());
+                bar.set(if unit == "iterations" {
+                    progress.iteration - start_iteration
+                } else {
+                    started.elapsed().as_secs()
+                });
+            }
+            _ => println!("{}", record.progress_line()),
+        }
         metrics.append(&record)?;
         if let Some(log) = &mut train_log {
             if let Err(error) = log.append(&record) {
@@ -239,6 +290,9 @@ pub fn run(options: TrainOptions) -> anyhow::Result<()> {
             write_checkpoint(&trainer, &progress, &checkpoint_path)?;
         }
     };
+    if let Some(bar) = &bar {
+        bar.finish();
+    }
     progress.wall_s = wall_offset_s + started.elapsed().as_secs_f64();
     write_checkpoint(&trainer, &progress, &checkpoint_path)?;
     if let Some(log) = train_log {
@@ -263,14 +317,7 @@ pub fn run(options: TrainOptions) -> anyhow::Result<()> {
 /// # Errors
 /// When the checkpoint is missing or damaged, or `out` cannot be written.
 pub fn export_policy(config: &RunConfig, out: &Path) -> anyhow::Result<()> {
-    let run_dir = Path::new(&config.run.output_dir).join(&config.run.name);
-    let checkpoint = RunCheckpoint::read(&RunCheckpoint::latest_path(&run_dir))?;
-    let trainer = PplTrainer::from_checkpoint(
-        &checkpoint.trainer_state,
-        &config.ppo,
-        ComputeOptions::default(),
-    )
-    .context("reading the trainer state of the checkpoint")?;
+    let (checkpoint, trainer) = read_trainer(config)?;
     std::fs::write(out, trainer.policy_safetensors()?)
         .with_context(|| format!("writing {}", out.display()))?;
     println!(
@@ -280,6 +327,23 @@ pub fn export_policy(config: &RunConfig, out: &Path) -> anyhow::Result<()> {
         out.display()
     );
     Ok(())
+}
+
+/// The run's latest checkpoint (`<output_dir>/<name>/checkpoint.bin`) and the trainer it
+/// holds: what `export` and `diagnose` start from.
+///
+/// # Errors
+/// When the checkpoint is missing, truncated or damaged.
+pub fn read_trainer(config: &RunConfig) -> anyhow::Result<(RunCheckpoint, PplTrainer)> {
+    let run_dir = Path::new(&config.run.output_dir).join(&config.run.name);
+    let checkpoint = RunCheckpoint::read(&RunCheckpoint::latest_path(&run_dir))?;
+    let trainer = PplTrainer::from_checkpoint(
+        &checkpoint.trainer_state,
+        &config.ppo,
+        ComputeOptions::default(),
+    )
+    .context("reading the trainer state of the checkpoint")?;
+    Ok((checkpoint, trainer))
 }
 
 fn write_checkpoint(trainer: &PplTrainer, progress: &Progress, path: &Path) -> anyhow::Result<()> {

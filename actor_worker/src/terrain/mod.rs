@@ -123,6 +123,11 @@ impl TerrainKind {
         }
     }
 
+    /// The kind of a [`TerrainKind::name`], e.g. `stairs_tunnel_up`.
+    pub fn parse(name: &str) -> Option<Self> {
+        Self::ALL.into_iter().find(|kind| kind.name() == name)
+    }
+
     /// Whether the course has a ceiling (its traversals include backward and lateral ones).
     pub const fn is_tunnel(self) -> bool {
         matches!(

@@ -17,7 +17,8 @@ pub use gaussian::{gaussian_entropy, gaussian_log_prob, sample_gaussian_actions,
 pub use mlp::{dense_forward, elu, elu_derivative_from_output, Mlp, MlpShape, MlpWorkspace};
 pub use networks::{
     assemble_actor_input, assemble_critic_input, assemble_decoder_input, critic_input, Network,
-    PolicyNetworks, PolicyOutput, PolicyWorkspace, PplLayout, PplNetworks, ACTOR_INPUT_ESTIMATE,
+    PolicyNetworks, PolicyOutput, PolicyWorkspace, PplLayout, PplNetworks, TerrainLatentWorkspace,
+    ACTOR_INPUT_ESTIMATE,
 };
 pub use normalizer::{ProprioNormalizer, NORMALIZER_EPSILON};
 pub use scalar::Scalar;

@@ -229,6 +229,53 @@ impl<T: Scalar> PplNetworks<T> {
 }
 
 impl PplNetworks<f32> {
+    /// The privileged terrain latent z_l of a batch (eq. 7): the ground and space encoders on
+    /// the two scan halves (`ground_scan [batch, ground input]`, `space_scan [batch, space
+    /// input]`, as the worker sends them), then the feature encoder on `[z_g, z_o]`; returns
+    /// `[batch, 20]`. The target the estimator's ẑ learns, for diagnostics (paper Fig. 6).
+    ///
+    /// # Panics
+    /// If a scan length disagrees with `batch` and the encoders' input widths.
+    pub fn terrain_latent<'w>(
+        &self,
+        ground_scan: &[f32],
+        space_scan: &[f32],
+        batch: usize,
+        workspace: &'w mut TerrainLatentWorkspace,
+    ) -> &'w [f32] {
+        let ground_dim = self.layout.shape(Network::GroundEncoder).output_dim();
+        let space_dim = self.layout.shape(Network::SpaceEncoder).output_dim();
+        let ground = self.layout.shape(Network::GroundEncoder).forward(
+            self.network(Network::GroundEncoder),
+            ground_scan,
+            batch,
+            &mut workspace.ground,
+        );
+        let space = self.layout.shape(Network::SpaceEncoder).forward(
+            self.network(Network::SpaceEncoder),
+            space_scan,
+            batch,
+            &mut workspace.space,
+        );
+        let width = ground_dim + space_dim;
+        workspace.feature_input.resize(batch * width, 0.0);
+        for (i, row) in workspace
+            .feature_input
+            .chunks_exact_mut(width)
+            .take(batch)
+            .enumerate()
+        {
+            row[..ground_dim].copy_from_slice(&ground[i * ground_dim..][..ground_dim]);
+            row[ground_dim..].copy_from_slice(&space[i * space_dim..][..space_dim]);
+        }
+        self.layout.shape(Network::FeatureEncoder).forward(
+            self.network(Network::FeatureEncoder),
+            &workspace.feature_input[..batch * width],
+            batch,
+            &mut workspace.feature,
+        )
+    }
+
     /// The acting part (estimator, actor, log σ) with the given normaliser.
     pub fn to_policy_networks(&self, normalizer: Option<ProprioNormalizer>) -> PolicyNetworks {
         let mlp = |network: Network| {
@@ -314,6 +361,15 @@ pub mod critic_input {
 
 /// Offset of the estimate `[v̂, sigmoid(ĉ), ẑ]` inside the actor input.
 pub const ACTOR_INPUT_ESTIMATE: Range<usize> = PROPRIO_DIM + COMMAND_DIM..ACTOR_INPUT_DIM;
+
+/// Buffers for [`PplNetworks::terrain_latent`]; they grow to the largest batch seen.
+#[derive(Debug, Clone, Default)]
+pub struct TerrainLatentWorkspace {
+    ground: MlpWorkspace<f32>,
+    space: MlpWorkspace<f32>,
+    feature_input: Vec<f32>,
+    feature: MlpWorkspace<f32>,
+}
 
 /// The acting networks: estimator and actor (plus log σ and the optional normaliser), what
 /// rollout workers and deploy run.
@@ -460,6 +516,56 @@ mod tests {
     use super::*;
     use rand::SeedableRng;
     use rand_chacha::ChaCha8Rng;
+
+    #[test]
+    fn terrain_latent_is_the_feature_encoder_on_both_scan_encodings() {
+        let config = NetworkConfig {
+            ground_encoder_hidden: vec![8],
+            space_encoder_hidden: vec![8],
+            feature_encoder_hidden: vec![8],
+            ..NetworkConfig::default()
+        };
+        let mut rng = ChaCha8Rng::seed_from_u64(5);
+        let networks: PplNetworks<f32> = PplNetworks::new(&config, 0.5, &mut rng);
+        let layout = networks.layout();
+        let (ground_in, space_in) = (
+            layout.shape(Network::GroundEncoder).input_dim(),
+            layout.shape(Network::SpaceEncoder).input_dim(),
+        );
+        let batch = 3;
+        let ground: Vec<f32> = (0..batch * ground_in)
+            .map(|i| ((i * 5) % 11) as f32 * 0.09)
+            .collect();
+        let space: Vec<f32> = (0..batch * space_in)
+            .map(|i| ((i * 3) % 7) as f32 * 0.14)
+            .collect();
+        let mut workspace = TerrainLatentWorkspace::default();
+        let latent = networks
+            .terrain_latent(&ground, &space, batch, &mut workspace)
+            .to_vec();
+        assert_eq!(latent.len(), batch * LATENT_DIM);
+        let single = |network: Network, input: &[f32]| {
+            let shape = layout.shape(network);
+            let mut ws = MlpWorkspace::new(shape, 1);
+            shape
+                .forward(networks.network(network), input, 1, &mut ws)
+                .to_vec()
+        };
+        for b in 0..batch {
+            let mut features = single(
+                Network::GroundEncoder,
+                &ground[b * ground_in..][..ground_in],
+            );
+            features.extend(single(
+                Network::SpaceEncoder,
+                &space[b * space_in..][..space_in],
+            ));
+            let expected = single(Network::FeatureEncoder, &features);
+            for (got, want) in latent[b * LATENT_DIM..][..LATENT_DIM].iter().zip(&expected) {
+                assert!((got - want).abs() < 1e-5, "sample {b}: {got} vs {want}");
+            }
+        }
+    }
 
     #[test]
     fn policy_forward_follows_the_documented_data_flow() {
