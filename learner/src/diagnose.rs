@@ -2,7 +2,7 @@
 //! checkpoint ([`actor_worker::diagnose`]). It lives with the learner because z_l needs the
 //! scan encoders and the feature encoder, which only the training checkpoint carries.
 
-use crate::train::read_trainer;
+use crate::train::{read_trainer, run_dir};
 use actor_worker::cli::{plot_font, ConfigArgs, Progress};
 use actor_worker::diagnose::{run_diagnostics, DiagnoseOptions, DEFAULT_COURSE};
 use actor_worker::sim::RobotDescription;
@@ -81,7 +81,7 @@ pub fn run(args: DiagnoseArgs) -> anyhow::Result<()> {
     if !(0.0..=1.0).contains(&args.difficulty) {
         anyhow::bail!("--difficulty {} is outside 0–1", args.difficulty);
     }
-    let (checkpoint, trainer) = read_trainer(&config)?;
+    let (checkpoint, trainer) = read_trainer(&run_dir(&config), &config.ppo)?;
     let robot = RobotDescription::from_config(&config.sim)?;
     let options = DiagnoseOptions {
         course,
@@ -109,11 +109,9 @@ pub fn run(args: DiagnoseArgs) -> anyhow::Result<()> {
     if let Some(progress) = progress {
         progress.finish();
     }
-    let out_dir = args.out.unwrap_or_else(|| {
-        PathBuf::from(&config.run.output_dir)
-            .join(&config.run.name)
-            .join("diagnostics")
-    });
+    let out_dir = args
+        .out
+        .unwrap_or_else(|| run_dir(&config).join("diagnostics"));
     std::fs::create_dir_all(&out_dir).with_context(|| format!("creating {}", out_dir.display()))?;
     let markdown = format!(
         "Checkpoint of iteration {} (policy version {}).\n\n{}",

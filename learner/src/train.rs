@@ -65,19 +65,13 @@ pub fn run(options: TrainOptions) -> anyhow::Result<()> {
             "--resume continues this run's own checkpoint; --init-from starts a new run: pass one"
         );
     }
-    let run_dir = Path::new(&config.run.output_dir).join(&config.run.name);
+    let run_dir = run_dir(&config);
     std::fs::create_dir_all(&run_dir)
         .with_context(|| format!("creating the run folder {}", run_dir.display()))?;
     let checkpoint_path = RunCheckpoint::latest_path(&run_dir);
 
     let (mut trainer, mut progress) = if resume {
-        let checkpoint = RunCheckpoint::read(&checkpoint_path)?;
-        let trainer = PplTrainer::from_checkpoint(
-            &checkpoint.trainer_state,
-            &config.ppo,
-            ComputeOptions::default(),
-        )
-        .context("restoring the trainer from the checkpoint")?;
+        let (checkpoint, trainer) = read_trainer(&run_dir, &config.ppo)?;
         tracing::info!(iteration = checkpoint.iteration, "resuming");
         (trainer, Progress::from_checkpoint(&checkpoint))
     } else {
@@ -89,13 +83,7 @@ pub fn run(options: TrainOptions) -> anyhow::Result<()> {
         }
         let trainer = match &init_from {
             Some(source_dir) => {
-                let source = RunCheckpoint::read(&RunCheckpoint::latest_path(source_dir))?;
-                let source_trainer = PplTrainer::from_checkpoint(
-                    &source.trainer_state,
-                    &config.ppo,
-                    ComputeOptions::default(),
-                )
-                .context("reading the trainer state of the run to start from")?;
+                let (source, source_trainer) = read_trainer(source_dir, &config.ppo)?;
                 tracing::info!(
                     from = %source_dir.display(),
                     iteration = source.iteration,
@@ -161,15 +149,20 @@ pub fn run(options: TrainOptions) -> anyhow::Result<()> {
         batch_env_steps,
         run_dir.display()
     );
-    // A bar towards the run's limit, on a terminal (the iteration lines are the log).
+    // A bar towards the run's limit, on a terminal (the iteration lines are the log):
+    // iterations when that limit is set, else seconds.
     let start_iteration = progress.iteration;
-    let limit = match (max_iterations, max_minutes) {
-        (Some(max), _) => Some(("iterations", max.saturating_sub(start_iteration))),
-        (None, Some(minutes)) => Some(("seconds", (minutes * 60.0).round() as u64)),
+    let bar = match (max_iterations, max_minutes) {
+        (Some(max), _) => Some(ProgressBar::terminal_only(
+            "train (iterations)",
+            max.saturating_sub(start_iteration),
+        )),
+        (None, Some(minutes)) => Some(ProgressBar::terminal_only(
+            "train (seconds)",
+            (minutes * 60.0).round() as u64,
+        )),
         (None, None) => None,
     };
-    let bar =
-        limit.map(|(unit, total)| ProgressBar::terminal_only(&format!("train ({unit})"), total));
     let stop_reason = loop {
         if stop.load(Ordering::SeqCst) {
             break "interrupted";
@@ -260,16 +253,16 @@ pub fn run(options: TrainOptions) -> anyhow::Result<()> {
             batch_env_steps: samples,
             regularization_scale: f64::from(regularization_scale),
         });
-        match (&bar, limit) {
-            (Some(bar), Some((unit, _))) => {
+        match &bar {
+            Some(bar) => {
                 bar.println(&record.progress_line());
-                bar.set(if unit == "iterations" {
+                bar.set(if max_iterations.is_some() {
                     progress.iteration - start_iteration
                 } else {
                     started.elapsed().as_secs()
                 });
             }
-            _ => println!("{}", record.progress_line()),
+            None => println!("{}", record.progress_line()),
         }
         metrics.append(&record)?;
         if let Some(log) = &mut train_log {
@@ -317,7 +310,7 @@ pub fn run(options: TrainOptions) -> anyhow::Result<()> {
 /// # Errors
 /// When the checkpoint is missing or damaged, or `out` cannot be written.
 pub fn export_policy(config: &RunConfig, out: &Path) -> anyhow::Result<()> {
-    let (checkpoint, trainer) = read_trainer(config)?;
+    let (checkpoint, trainer) = read_trainer(&run_dir(config), &config.ppo)?;
     std::fs::write(out, trainer.policy_safetensors()?)
         .with_context(|| format!("writing {}", out.display()))?;
     println!(
@@ -329,20 +322,25 @@ pub fn export_policy(config: &RunConfig, out: &Path) -> anyhow::Result<()> {
     Ok(())
 }
 
-/// The run's latest checkpoint (`<output_dir>/<name>/checkpoint.bin`) and the trainer it
-/// holds: what `export` and `diagnose` start from.
+/// The folder of the run `config` names: `<output_dir>/<name>`.
+pub fn run_dir(config: &RunConfig) -> std::path::PathBuf {
+    Path::new(&config.run.output_dir).join(&config.run.name)
+}
+
+/// The latest checkpoint in `run_dir` and the trainer it holds (with `ppo` as its PPO
+/// settings): what resuming, `--init-from`, `export` and `diagnose` start from.
 ///
 /// # Errors
 /// When the checkpoint is missing, truncated or damaged.
-pub fn read_trainer(config: &RunConfig) -> anyhow::Result<(RunCheckpoint, PplTrainer)> {
-    let run_dir = Path::new(&config.run.output_dir).join(&config.run.name);
-    let checkpoint = RunCheckpoint::read(&RunCheckpoint::latest_path(&run_dir))?;
-    let trainer = PplTrainer::from_checkpoint(
-        &checkpoint.trainer_state,
-        &config.ppo,
-        ComputeOptions::default(),
-    )
-    .context("reading the trainer state of the checkpoint")?;
+pub fn read_trainer(
+    run_dir: &Path,
+    ppo: &common::config::PpoConfig,
+) -> anyhow::Result<(RunCheckpoint, PplTrainer)> {
+    let path = RunCheckpoint::latest_path(run_dir);
+    let checkpoint = RunCheckpoint::read(&path)?;
+    let trainer =
+        PplTrainer::from_checkpoint(&checkpoint.trainer_state, ppo, ComputeOptions::default())
+            .with_context(|| format!("reading the trainer state of {}", path.display()))?;
     Ok((checkpoint, trainer))
 }
 

@@ -350,7 +350,7 @@ pub fn run_diagnostics(
         let mut active = vec![true; n];
         for _ in 0..steps {
             let estimate =
-                act_deterministically(&policy, &env, &mut policy_workspace, &mut actions)?.to_vec();
+                act_deterministically(&policy, &env, &mut policy_workspace, &mut actions)?;
             let output = env.output();
             let latent = networks.terrain_latent(
                 output.ground_scan,
@@ -460,6 +460,15 @@ pub fn run_diagnostics(
     })
 }
 
+/// `(name, points)` pairs for a panel: one series per terrain.
+fn named<'a>(names: &[&'a str], values: &'a [Vec<(f64, f64)>]) -> Vec<(&'a str, &'a [(f64, f64)])> {
+    names
+        .iter()
+        .zip(values)
+        .map(|(name, points)| (*name, points.as_slice()))
+        .collect()
+}
+
 fn summary_cell(summary: &Summary) -> String {
     format!(
         "{:.4} ± {:.4} [{:.4}, {:.4}]",
@@ -516,11 +525,15 @@ impl DiagnoseReport {
         out
     }
 
-    /// The trace's values as one (time, value) series per terrain, for colour by terrain.
-    fn by_terrain(&self, value: impl Fn(&TraceStep) -> f64) -> Vec<Vec<(f64, f64)>> {
+    /// Points of trace steps, `(trace index, point)`, as one series per terrain (to colour
+    /// by terrain).
+    fn by_terrain(
+        &self,
+        points: impl IntoIterator<Item = (usize, (f64, f64))>,
+    ) -> Vec<Vec<(f64, f64)>> {
         let mut series = vec![Vec::new(); self.course.len()];
-        for step in &self.trace {
-            series[step.terrain].push((step.time_s, value(step)));
+        for (index, point) in points {
+            series[self.trace[index].terrain].push(point);
         }
         series
     }
@@ -572,22 +585,22 @@ impl DiagnoseReport {
         written.push(dir.join("collision_states.png"));
         canvas.write_png(&written[written.len() - 1])?;
 
+        let trace = || self.trace.iter().enumerate();
         let mut canvas = Canvas::new(width, 2 * 340, font);
         for (row, (title, values)) in [
-            ("norm ratio ‖ẑ‖ / ‖z_l‖", self.by_terrain(|s| s.norm_ratio)),
+            (
+                "norm ratio ‖ẑ‖ / ‖z_l‖",
+                self.by_terrain(trace().map(|(i, s)| (i, (s.time_s, s.norm_ratio)))),
+            ),
             (
                 "cosine similarity cos(ẑ, z_l)",
-                self.by_terrain(|s| s.cosine),
+                self.by_terrain(trace().map(|(i, s)| (i, (s.time_s, s.cosine)))),
             ),
         ]
         .into_iter()
         .enumerate()
         {
-            let series: Vec<(&str, &[(f64, f64)])> = names
-                .iter()
-                .zip(&values)
-                .map(|(name, points)| (*name, points.as_slice()))
-                .collect();
+            let series = named(&names, &values);
             let rect = (0.0, (row * 340) as f64, width as f64, 340.0);
             lines_panel(&mut canvas, rect, title, "time (s)", &series, None);
         }
@@ -596,16 +609,12 @@ impl DiagnoseReport {
 
         let mut canvas = Canvas::new(width, 2 * 340 + 560, font);
         for axis in 0..2 {
-            let mut values = vec![Vec::new(); self.course.len()];
-            for &(index, point) in &self.tsne_latent {
-                let step = &self.trace[index];
-                values[step.terrain].push((step.time_s, point[axis]));
-            }
-            let series: Vec<(&str, &[(f64, f64)])> = names
-                .iter()
-                .zip(&values)
-                .map(|(name, points)| (*name, points.as_slice()))
-                .collect();
+            let values = self.by_terrain(
+                self.tsne_latent
+                    .iter()
+                    .map(|&(i, point)| (i, (self.trace[i].time_s, point[axis]))),
+            );
+            let series = named(&names, &values);
             let rect = (0.0, (axis * 340) as f64, width as f64, 340.0);
             lines_panel(
                 &mut canvas,
@@ -623,15 +632,12 @@ impl DiagnoseReport {
         .into_iter()
         .enumerate()
         {
-            let mut values = vec![Vec::new(); self.course.len()];
-            for &(index, point) in embedding {
-                values[self.trace[index].terrain].push((point[0], point[1]));
-            }
-            let series: Vec<(&str, &[(f64, f64)])> = names
-                .iter()
-                .zip(&values)
-                .map(|(name, points)| (*name, points.as_slice()))
-                .collect();
+            let values = self.by_terrain(
+                embedding
+                    .iter()
+                    .map(|&(i, point)| (i, (point[0], point[1]))),
+            );
+            let series = named(&names, &values);
             let half = width as f64 / 2.0;
             let rect = (column as f64 * half, 680.0, half, 560.0);
             scatter_panel(&mut canvas, rect, title, &series);
