@@ -33,6 +33,53 @@ enum Command {
     /// One episode through a tunnel recorded as a 3D scene (MCAP for Foxglove): terrain,
     /// robot shapes and contacts, base frame, true and estimated collision states.
     Record(RecordArgs),
+    /// A policy on its run's training mix at the curriculum's own levels: per terrain kind
+    /// and traversal, how episodes end, distance walked against course length, promotions
+    /// and demotions.
+    Mix(MixArgs),
+}
+
+/// Arguments of `mix`.
+#[derive(Debug, Clone, Args)]
+pub struct MixArgs {
+    #[command(flatten)]
+    /// The run's configuration: pass the run's `runs/<name>/config.toml` (a crawl-mix run).
+    pub config: ConfigArgs,
+    /// The policy (safetensors of the acting networks: `learner export --out FILE`).
+    #[arg(long)]
+    pub policy: PathBuf,
+    /// Environments, spread over the kinds in the mix's proportions.
+    #[arg(long, default_value_t = 140)]
+    pub robots: usize,
+    /// Simulated time (s).
+    #[arg(long, default_value_t = 60.0)]
+    pub duration_s: f32,
+    /// Seed.
+    #[arg(long, default_value_t = 7)]
+    pub seed: u64,
+    /// Turn domain randomization and pushes off (on by default, as the run trained).
+    #[arg(long)]
+    pub no_randomization: bool,
+    /// Print the report as one JSON object instead of Markdown.
+    #[arg(long)]
+    pub json: bool,
+}
+
+fn mix(args: MixArgs) -> anyhow::Result<()> {
+    let (config, robot, networks) = load_policy_run(&args.config, &args.policy)?;
+    let options = crate::mix_report::MixOptions {
+        robots: args.robots,
+        duration_s: args.duration_s,
+        seed: args.seed,
+        domain_randomization: config.sim.domain_randomization && !args.no_randomization,
+    };
+    let report = crate::mix_report::run_mix_report(&networks, &config, &robot, &options)?;
+    if args.json {
+        println!("{}", serde_json::to_string(&report)?);
+    } else {
+        print!("{}", report.to_markdown());
+    }
+    Ok(())
 }
 
 /// Arguments of `eval`.
@@ -444,6 +491,7 @@ pub fn main() -> ExitCode {
         Command::SimRobot(args) => sim_robot(args),
         Command::Eval(args) => eval(args),
         Command::Record(args) => record(args),
+        Command::Mix(args) => mix(args),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,

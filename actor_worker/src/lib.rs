@@ -16,6 +16,7 @@ pub mod diagnose;
 pub mod env;
 pub mod eval;
 pub mod link;
+pub mod mix_report;
 pub mod scene;
 pub mod sim;
 pub mod sim_robot;

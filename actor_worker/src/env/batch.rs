@@ -23,8 +23,8 @@
 //! (`sim.domain_randomization`) draws Table III at every reset and pushes the robot.
 
 use super::command::{Command, CommandSampler};
-use super::curriculum::{level_change, next_level};
-use super::episode::{EpisodeEnd, EpisodeSummary, FinishedEpisode};
+use super::curriculum::{level_change, next_level, LevelChange};
+use super::episode::{CourseOutcome, EpisodeEnd, EpisodeSummary, FinishedEpisode};
 use super::observe::{write_privileged, write_proprioception, BaseFrameMotion, ProprioHistory};
 use super::randomize::{delay_observation, PushSchedule, RobotRandomization};
 use super::reward::{
@@ -252,6 +252,8 @@ pub struct BatchedEnv {
     buffers: StepBuffers,
     pool: Option<rayon::ThreadPool>,
     summary: EpisodeSummary,
+    /// Every finished episode since the last take, when asked for (off in training).
+    finished_log: Option<Vec<FinishedEpisode>>,
 }
 
 /// Height of the ground under the base (m), from the course's exact profile.
@@ -377,6 +379,7 @@ impl BatchedEnv {
             buffers: StepBuffers::new(num_envs, dims),
             pool,
             summary: EpisodeSummary::default(),
+            finished_log: None,
         };
         batch.reset();
         Ok(batch)
@@ -551,6 +554,9 @@ impl BatchedEnv {
         for slot in &mut self.slots {
             if let Some(finished) = slot.finished.take() {
                 self.summary.record(&finished);
+                if let Some(log) = &mut self.finished_log {
+                    log.push(finished);
+                }
             }
         }
         Ok(self.buffers.view())
@@ -560,6 +566,21 @@ impl BatchedEnv {
     /// (the trainer takes one per iteration).
     pub fn take_episode_summary(&mut self) -> EpisodeSummary {
         std::mem::take(&mut self.summary)
+    }
+
+    /// Keeps every finished episode (its end, level and [`CourseOutcome`]) for
+    /// [`BatchedEnv::take_finished_episodes`]; off by default, as training needs only the
+    /// summary.
+    pub fn keep_finished_episodes(&mut self, keep: bool) {
+        self.finished_log = keep.then(Vec::new);
+    }
+
+    /// The episodes finished since the last call (empty unless kept).
+    pub fn take_finished_episodes(&mut self) -> Vec<FinishedEpisode> {
+        self.finished_log
+            .as_mut()
+            .map(std::mem::take)
+            .unwrap_or_default()
     }
 
     /// Sets the scale of the regularization penalties for the steps that follow: the worker
@@ -666,11 +687,26 @@ fn hold_heading(slot: &mut EnvSlot, shared: &Shared, yaw_rad: f32) {
     slot.command.ang_vel_z_rad_s = (HEADING_GAIN * error).clamp(low.min(0.0), high.max(0.0));
 }
 
+/// How far from its traversal's heading a robot spawns on a crawl course: uniform in
+/// ±`course_spawn_yaw_offset_rad`, none on pinned (evaluation) courses. The heading control
+/// then asks for a turn, so ω_z tracking is earned, not paid for standing.
+fn spawn_yaw_offset_rad(
+    pinned: Option<PinnedCourse>,
+    sim: &SimConfig,
+    rng: &mut ChaCha8Rng,
+) -> f32 {
+    let limit = sim.course_spawn_yaw_offset_rad;
+    if pinned.is_some() || limit <= 0.0 {
+        return 0.0;
+    }
+    rng.random_range(-limit..=limit)
+}
+
 /// The curriculum step at the end of an episode (crawl mix only): the level the next
-/// course is built at.
-fn update_curriculum(slot: &mut EnvSlot, shared: &Shared) {
+/// course is built at; returns the verdict.
+fn update_curriculum(slot: &mut EnvSlot, shared: &Shared) -> Option<LevelChange> {
     if !shared.crawl || slot.pinned.is_some() {
-        return;
+        return None;
     }
     let walked_m = slot.world.state().base_position_m[0];
     let commanded_m = slot.course_speed_m_s * shared.sim.episode_length_s;
@@ -681,6 +717,22 @@ fn update_curriculum(slot: &mut EnvSlot, shared: &Shared) {
         change,
         &mut slot.rng,
     );
+    Some(change)
+}
+
+/// How the episode now ending went along its crawl course (none on flat ground); the
+/// curriculum's verdict is filled in by [`update_curriculum`].
+fn course_outcome(slot: &EnvSlot, shared: &Shared) -> Option<CourseOutcome> {
+    let traversal = slot
+        .traversal
+        .filter(|_| shared.crawl || slot.pinned.is_some())?;
+    Some(CourseOutcome {
+        traversal,
+        walked_m: slot.world.state().base_position_m[0],
+        course_length_m: slot.course.length_m,
+        speed_m_s: slot.course_speed_m_s,
+        level_change: None,
+    })
 }
 
 /// New episode: on crawl courses a fresh course at the env's level, the robot turned to one
@@ -717,7 +769,9 @@ fn reset_slot(slot: &mut EnvSlot, shared: &Shared) {
         None => shared.crawl.then(|| Traversal::sample(rng)),
     };
     let yaw_rad = match slot.traversal {
-        Some(traversal) => traversal.yaw_rad(),
+        Some(traversal) => {
+            traversal.yaw_rad() + spawn_yaw_offset_rad(slot.pinned, &shared.sim, rng)
+        }
         None => rng.random_range(-std::f32::consts::PI..std::f32::consts::PI),
     };
     if shared.domain_randomization {
@@ -928,12 +982,10 @@ where
             slot.command.write_observation(row.observation.command);
         }
         Some(end) => {
-            slot.finished = Some(finish_episode(
-                &slot.episode,
-                end,
-                slot.course.kind,
-                slot.course.level,
-            ));
+            let mut finished =
+                finish_episode(&slot.episode, end, slot.course.kind, slot.course.level);
+            finished.course = course_outcome(slot, shared);
+            slot.finished = Some(finished);
             if end == EpisodeEnd::Diverged {
                 // A world whose state went non-finite is rebuilt rather than trusted again
                 // (crawl courses rebuild theirs at every reset anyway).
@@ -941,8 +993,10 @@ where
                 {
                     slot.world = world;
                 }
-            } else {
-                update_curriculum(slot, shared);
+            } else if let Some(change) = update_curriculum(slot, shared) {
+                if let Some(course) = slot.finished.as_mut().and_then(|f| f.course.as_mut()) {
+                    course.level_change = Some(change);
+                }
             }
             reset_slot(slot, shared);
             write_first_observation(slot, shared, row.observation);
@@ -960,6 +1014,7 @@ fn finish_episode(
     let steps = episode.steps.max(1);
     let duration_s = steps as f32 * POLICY_DT_S;
     FinishedEpisode {
+        course: None,
         end,
         length_steps: episode.steps,
         return_sum: episode.return_sum,
@@ -1428,6 +1483,61 @@ mod tests {
         }
     }
 
+    /// Signed yaw from `slot`'s traversal heading to its base, wrapped to (−π, π].
+    fn heading_error_rad(env: &BatchedEnv, env_index: usize) -> f32 {
+        let slot = &env.slots[env_index];
+        let traversal = slot.traversal.expect("a crawl course has a traversal");
+        let yaw = yaw_of(slot.world.state());
+        (yaw - traversal.yaw_rad() + std::f32::consts::PI).rem_euclid(std::f32::consts::TAU)
+            - std::f32::consts::PI
+    }
+
+    #[test]
+    fn a_spawn_yaw_offset_turns_the_robot_and_the_heading_control_asks_to_turn_back() {
+        let limit = 1.0;
+        let sim = SimConfig {
+            course_spawn_yaw_offset_rad: limit,
+            ..SimConfig::default()
+        };
+        let env = crawl(24, sim, 9);
+        let errors: Vec<f32> = (0..24).map(|i| heading_error_rad(&env, i)).collect();
+        assert!(errors.iter().all(|e| e.abs() <= limit + 1e-3), "{errors:?}");
+        // Spread over the range, both ways.
+        assert!(errors.iter().any(|&e| e > 0.5 * limit), "{errors:?}");
+        assert!(errors.iter().any(|&e| e < -0.5 * limit), "{errors:?}");
+        // ω_z turns the base back toward the traversal heading.
+        for (env_index, command) in env.commands().enumerate() {
+            let expected = (-HEADING_GAIN * errors[env_index]).clamp(-1.0, 1.0);
+            assert!(
+                (command.ang_vel_z_rad_s - expected).abs() < 1e-4,
+                "env {env_index}: {command:?} vs {expected}"
+            );
+        }
+        // Without the offset, and on pinned courses, the robot spawns on its heading.
+        let on_heading = crawl(8, SimConfig::default(), 9);
+        assert!((0..8).all(|i| heading_error_rad(&on_heading, i).abs() < 1e-4));
+        let mut pinned_env = crawl(
+            2,
+            SimConfig {
+                course_spawn_yaw_offset_rad: limit,
+                ..SimConfig::default()
+            },
+            9,
+        );
+        for env_index in 0..2 {
+            let course = TerrainCourse::generate(
+                TerrainKind::FlatTunnel,
+                0,
+                10,
+                &mut ChaCha8Rng::seed_from_u64(env_index as u64),
+            );
+            pinned_env
+                .pin_course(env_index, course, Traversal::LeftSideFirst, 0.4)
+                .expect("pins");
+            assert!(heading_error_rad(&pinned_env, env_index).abs() < 1e-4);
+        }
+    }
+
     #[test]
     fn the_curriculum_promotes_crossers_and_demotes_stallers() {
         let sim = SimConfig {
@@ -1437,6 +1547,7 @@ mod tests {
             ..SimConfig::default()
         };
         let mut env = crawl(10, sim, 4);
+        env.keep_finished_episodes(true);
         let before: Vec<usize> = env.terrain_levels().map(|(_, level)| level).collect();
         let first_kind = env.terrain_levels().next().expect("env").0;
         let zero = vec![0.0; 10 * NUM_JOINTS];
@@ -1462,6 +1573,21 @@ mod tests {
             }
             assert_eq!(env.course(env_index).expect("env").level, after[env_index]);
         }
+        // Each kept record says how its course went and what that did to its level.
+        let finished = env.take_finished_episodes();
+        assert_eq!(finished.len(), 10);
+        for (env_index, episode) in finished.iter().enumerate() {
+            let course = episode.course.expect("a crawl course");
+            assert_eq!(episode.terrain_level, before[env_index]);
+            if env_index % 2 == 0 {
+                assert!(course.walked_m > course.course_length_m, "{course:?}");
+                assert_eq!(course.level_change, Some(LevelChange::Promoted));
+            } else {
+                assert!(course.walked_m.abs() < 0.2, "{course:?}");
+                assert_eq!(course.level_change, Some(LevelChange::Demoted));
+            }
+        }
+        assert!(env.take_finished_episodes().is_empty());
         let summary = env.take_episode_summary();
         let counted: u32 = summary.terrain_level_counts().map(|(_, n)| n).sum();
         assert_eq!(counted, 10);

@@ -1,8 +1,9 @@
 //! Episode statistics: what each ended episode contributes to the trainer's per-iteration
 //! logs (per-term reward rates, return, length, the tracking metric, how episodes ended).
 
+use super::curriculum::LevelChange;
 use super::reward::{RewardTerm, TermValues, NUM_REWARD_TERMS};
-use crate::terrain::TerrainKind;
+use crate::terrain::{TerrainKind, Traversal};
 use common::config::MAX_CURRICULUM_LEVELS;
 
 /// Why an episode ended.
@@ -62,6 +63,23 @@ pub struct FinishedEpisode {
     pub terrain: TerrainKind,
     /// Its curriculum level (0 on flat ground).
     pub terrain_level: usize,
+    /// On crawl courses: how it crossed its course, and what that did to its level.
+    pub course: Option<CourseOutcome>,
+}
+
+/// How an episode on a crawl course went along the course (the curriculum's measure).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct CourseOutcome {
+    /// How the robot was turned to the course.
+    pub traversal: Traversal,
+    /// The base's displacement along the course (+x) over the episode (m).
+    pub walked_m: f32,
+    /// The distance that crosses the obstacle (m).
+    pub course_length_m: f32,
+    /// Commanded speed along the course (m/s).
+    pub speed_m_s: f32,
+    /// The curriculum's verdict; `None` on pinned (evaluation) courses, which keep theirs.
+    pub level_change: Option<LevelChange>,
 }
 
 /// Sums over the episodes that ended since the summary was started; the trainer takes one
@@ -206,6 +224,7 @@ mod tests {
             mean_tracking_lin_vel: 0.8,
             terrain: TerrainKind::FlatTunnel,
             terrain_level: 3,
+            course: None,
         };
         let second = FinishedEpisode {
             end: EpisodeEnd::Tilt,
@@ -215,6 +234,7 @@ mod tests {
             mean_tracking_lin_vel: 0.4,
             terrain: TerrainKind::Flat,
             terrain_level: 0,
+            course: None,
         };
         summary.record(&first);
         summary.record(&second);

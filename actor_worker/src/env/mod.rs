@@ -27,7 +27,7 @@ pub use batch::{
 };
 pub use bench::{env_steps_per_s, env_steps_per_s_crawl, scan_us};
 pub use command::{Command, CommandSampler};
-pub use episode::{EpisodeEnd, EpisodeSummary, FinishedEpisode};
+pub use episode::{CourseOutcome, EpisodeEnd, EpisodeSummary, FinishedEpisode};
 pub use observe::{write_privileged, write_proprioception, BaseFrameMotion, ProprioHistory};
 pub use reward::{RewardInputs, RewardTerm, RewardTracker, TermValues, NUM_REWARD_TERMS};
 

@@ -175,6 +175,16 @@ impl Traversal {
         Traversal::RightSideFirst,
     ];
 
+    /// Name for reports.
+    pub const fn name(self) -> &'static str {
+        match self {
+            Traversal::Forward => "forward",
+            Traversal::Backward => "backward",
+            Traversal::LeftSideFirst => "left_side_first",
+            Traversal::RightSideFirst => "right_side_first",
+        }
+    }
+
     /// The robot's yaw in the world (rad).
     pub fn yaw_rad(self) -> f32 {
         use std::f32::consts::{FRAC_PI_2, PI};

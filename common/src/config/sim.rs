@@ -78,6 +78,14 @@ pub struct SimConfig {
     /// commands so that "walk very slowly" is not a separate, ill-posed task) (m/s).
     /// Default 0.1.
     pub command_min_lin_vel_m_s: f32,
+    /// On crawl courses the robot spawns turned from its traversal's heading by a uniform
+    /// angle in ±this (rad), and the heading control (ω_z = 0.5 × yaw error) turns it back.
+    /// With 0 the heading error is 0 from the start, so a robot standing still earns the
+    /// whole yaw-rate tracking term: the crawl-space runs learned to stand (BENCHMARKS.md,
+    /// issue #6). legged_gym samples the heading itself; here it must still point through
+    /// the tunnel, so the offset is in the spawn pose. Pinned (evaluation) courses never
+    /// turn the robot. Default 0.
+    pub course_spawn_yaw_offset_rad: f32,
     /// Terminate when the trunk touches the ground (flat preset, SPEC §9). Default true.
     pub terminate_on_trunk_contact: bool,
     /// At reset each joint starts at its default position plus uniform noise of ±this (rad),
@@ -131,6 +139,7 @@ impl Default for SimConfig {
             command_ang_vel_z_rad_s: [-1.0, 1.0],
             zero_command_fraction: 0.1,
             command_min_lin_vel_m_s: 0.1,
+            course_spawn_yaw_offset_rad: 0.0,
             terminate_on_trunk_contact: true,
             reset_joint_pos_noise_rad: 0.1,
             terminate_tilt_rad: 1.0,
@@ -183,6 +192,9 @@ impl SimConfig {
         }
         if self.command_min_lin_vel_m_s.is_nan() || self.command_min_lin_vel_m_s < 0.0 {
             return bad("command_min_lin_vel_m_s", "must be non-negative");
+        }
+        if !(0.0..=std::f32::consts::PI).contains(&self.course_spawn_yaw_offset_rad) {
+            return bad("course_spawn_yaw_offset_rad", "must lie in [0, π]");
         }
         if self.reset_joint_pos_noise_rad.is_nan() || self.reset_joint_pos_noise_rad < 0.0 {
             return bad("reset_joint_pos_noise_rad", "must be non-negative");
