@@ -285,6 +285,10 @@ pub struct RecordArgs {
     /// The MCAP file to write.
     #[arg(long, default_value = "scene.mcap")]
     pub out: PathBuf,
+    /// Also play the episode live, at real time, on a Foxglove WebSocket at HOST:PORT (e.g.
+    /// 127.0.0.1:8765); it starts when a client connects (or after 60 s).
+    #[arg(long, value_name = "HOST:PORT")]
+    pub live_view: Option<String>,
 }
 
 fn record(args: RecordArgs) -> anyhow::Result<()> {
@@ -297,7 +301,22 @@ fn record(args: RecordArgs) -> anyhow::Result<()> {
         speed_m_s: args.speed_m_s,
         seed: args.seed,
     };
-    let summary = crate::scene::record_scene(&networks, &config, &robot, &options, &args.out)?;
+    let live = match &args.live_view {
+        Some(address) => {
+            let view = common::live_view::LiveView::start(address, "ppl-rs record")?;
+            println!(
+                "live view on ws://{address}: in Foxglove, Open connection → Foxglove WebSocket; waiting for a client…"
+            );
+            let deadline = std::time::Instant::now() + std::time::Duration::from_secs(60);
+            while view.client_count() == 0 && std::time::Instant::now() < deadline {
+                std::thread::sleep(std::time::Duration::from_millis(100));
+            }
+            Some(view)
+        }
+        None => None,
+    };
+    let summary =
+        crate::scene::record_scene(&networks, &config, &robot, &options, &args.out, live)?;
     let outcome = match (summary.passed_exit, summary.ended_by) {
         (true, _) => "passed the tunnel exit".to_owned(),
         (false, Some(end)) => format!("ended by {end} before the exit"),

@@ -21,12 +21,15 @@ use crate::eval::{
 use crate::sim::{BodyPart, RobotDescription, ShapeDescription, TerrainCollider};
 use common::config::RunConfig;
 use common::layout::{ESTIMATE_COLLISION_LOGITS, ESTIMATE_VELOCITY, NUM_JOINTS, POLICY_DT_S};
+use common::live_view::LiveView;
 use common::mcap_file::{object_schema, McapWriteError, McapWriter};
 use common::nn::{PolicyNetworks, PolicyWorkspace};
 use nalgebra::{Isometry3, Quaternion, Translation3, UnitQuaternion, Vector3};
 use serde_json::{json, Value};
 use std::collections::BTreeMap;
 use std::path::Path;
+use std::sync::Arc;
+use std::time::{Duration, Instant};
 
 /// Why a recording failed.
 #[derive(Debug, thiserror::Error)]
@@ -368,11 +371,12 @@ impl From<McapWriteError> for SceneError {
 }
 
 impl Recording {
-    fn create(path: &Path) -> Result<Self, SceneError> {
+    fn create(path: &Path, live: Option<Arc<LiveView>>) -> Result<Self, SceneError> {
         let mut writer = McapWriter::create(
             path,
             concat!("ppl-rs actor_worker ", env!("CARGO_PKG_VERSION")),
         )?;
+        writer.mirror_to(live);
         let scene = object_schema(SCENE_UPDATE, &["deletions", "entities"]);
         let transforms = object_schema(FRAME_TRANSFORMS, &["transforms"]);
         let state = object_schema(
@@ -418,6 +422,10 @@ impl Recording {
 /// Runs `networks` (deterministic: the action mean) on one course of `options` and records
 /// the episode into `path`. Log times start at 0 and advance by the policy dt.
 ///
+/// With `live`, the episode also plays on that live view at real time (one policy step per
+/// 20 ms of wall time), the terrain re-sent every second so that a client connecting late
+/// sees it; without, it runs as fast as it can.
+///
 /// # Errors
 /// [`SceneError`] when the course cannot be built, the policy returns non-finite actions, or
 /// the file cannot be written.
@@ -427,6 +435,7 @@ pub fn record_scene(
     robot: &RobotDescription,
     options: &SceneOptions,
     path: &Path,
+    live: Option<Arc<LiveView>>,
 ) -> Result<SceneSummary, SceneError> {
     let cell = CellRun {
         terrain: options.terrain,
@@ -444,11 +453,16 @@ pub fn record_scene(
         directions: vec![options.direction],
     };
     let (mut env, exits_m) = pinned_tunnel_env(config, robot, &cell, 1, &eval_options)?;
-    let mut recording = Recording::create(path)?;
-    if let Some(course) = env.course(0) {
-        let terrain = json!({ "deletions": [], "entities": [terrain_entity(&course.colliders, course.length_m)] });
-        recording.write(0, 0, &terrain)?;
+    let real_time = live.is_some();
+    let mut recording = Recording::create(path, live)?;
+    let terrain = env.course(0).map(|course| {
+        json!({ "deletions": [], "entities": [terrain_entity(&course.colliders, course.length_m)] })
+    });
+    if let Some(terrain) = &terrain {
+        recording.write(0, 0, terrain)?;
     }
+    let started = Instant::now();
+    let steps_per_second = (1.0 / POLICY_DT_S).round() as usize;
     let steps = (options.duration_s / POLICY_DT_S).round() as usize;
     let mut workspace = PolicyWorkspace::new(networks, 1);
     let mut actions = [0.0f32; NUM_JOINTS];
@@ -469,6 +483,13 @@ pub fn record_scene(
             act_deterministically(networks, &env, &mut workspace, &mut actions)?.to_vec();
         let done = env.step(&actions).map_err(EvalError::from)?.dones[0];
         let ns = (step as f64 * f64::from(POLICY_DT_S) * 1e9).round() as u64;
+        if real_time {
+            let due = started + Duration::from_nanos(ns);
+            std::thread::sleep(due.saturating_duration_since(Instant::now()));
+            if let Some(terrain) = terrain.as_ref().filter(|_| step % steps_per_second == 0) {
+                recording.write(0, ns, terrain)?;
+            }
+        }
         summary.steps = step;
         if done {
             let ended = env.take_episode_summary();
@@ -543,6 +564,7 @@ mod tests {
             &RobotDescription::go2(),
             &options,
             &path,
+            None,
         )
         .expect("records");
         assert!(summary.steps >= 1 && summary.steps <= 25, "{summary:?}");
@@ -604,6 +626,7 @@ mod tests {
             &RobotDescription::go2(),
             &options,
             &dir.path().join("no/such/folder/scene.mcap"),
+            None,
         )
         .expect_err("no folder");
         assert!(error.to_string().contains("no/such/folder"), "{error}");
@@ -617,6 +640,7 @@ mod tests {
             &RobotDescription::go2(),
             &too_low,
             &dir.path().join("scene.mcap"),
+            None,
         )
         .expect_err("too low");
         assert!(error.to_string().contains("outside"), "{error}");

@@ -1,14 +1,17 @@
 //! What the PPL-rs processes share, and nothing else: the observation and action layout,
 //! network inference, the run configuration, the wire messages and the Zenoh key space.
 //!
-//! `common` does no I/O of its own (no sockets, no threads) but for [`bus`], behind the `bus`
-//! feature, which opens a Zenoh session from the config; the role crates do the rest.
+//! `common` does no I/O of its own but behind features: `bus` opens a Zenoh session from the
+//! config, `mcap` writes recordings, `live_view` serves them on a Foxglove WebSocket; the role
+//! crates do the rest.
 
 #[cfg(feature = "bus")]
 pub mod bus;
 pub mod config;
 pub mod keys;
 pub mod layout;
+#[cfg(feature = "live_view")]
+pub mod live_view;
 #[cfg(feature = "mcap")]
 pub mod mcap_file;
 pub mod nn;

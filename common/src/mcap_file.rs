@@ -30,11 +30,20 @@ pub fn object_schema(title: &str, properties: &[&str]) -> Value {
     serde_json::json!({ "title": title, "type": "object", "properties": properties })
 }
 
-/// An MCAP file being written.
+/// An MCAP file being written, and optionally mirrored onto a live view.
 pub struct McapWriter {
     writer: mcap::Writer<BufWriter<File>>,
     path: String,
     messages: u32,
+    #[cfg(feature = "live_view")]
+    live: Option<LiveMirror>,
+}
+
+/// The live view a writer mirrors to, and its channels there by the file's channel id.
+#[cfg(feature = "live_view")]
+struct LiveMirror {
+    view: std::sync::Arc<crate::live_view::LiveView>,
+    channels: BTreeMap<u16, std::sync::Arc<foxglove::RawChannel>>,
 }
 
 impl std::fmt::Debug for McapWriter {
@@ -74,7 +83,19 @@ impl McapWriter {
             writer,
             path: display,
             messages: 0,
+            #[cfg(feature = "live_view")]
+            live: None,
         })
+    }
+
+    /// Mirrors every channel added from now on, and every message written on it, onto
+    /// `view` (`None`: the file only). Call it before adding channels.
+    #[cfg(feature = "live_view")]
+    pub fn mirror_to(&mut self, view: Option<std::sync::Arc<crate::live_view::LiveView>>) {
+        self.live = view.map(|view| LiveMirror {
+            view,
+            channels: BTreeMap::new(),
+        });
     }
 
     /// Adds a channel on `topic` whose messages are JSON of `schema` (a JSON Schema) named
@@ -114,9 +135,23 @@ impl McapWriter {
             .writer
             .add_schema(schema_name, schema_encoding, schema_data)
             .map_err(|e| self.error(e))?;
-        self.writer
+        let id = self
+            .writer
             .add_channel(schema_id, topic, message_encoding, &BTreeMap::new())
-            .map_err(|e| self.error(e))
+            .map_err(|e| self.error(e))?;
+        #[cfg(feature = "live_view")]
+        if let Some(live) = &mut self.live {
+            if let Some(channel) = live.view.channel(
+                topic,
+                schema_name,
+                schema_encoding,
+                schema_data,
+                message_encoding,
+            ) {
+                live.channels.insert(id, channel);
+            }
+        }
+        Ok(id)
     }
 
     /// Writes `message` on `channel` at `log_time_ns` (also its publish time).
@@ -152,6 +187,10 @@ impl McapWriter {
             .write_to_known_channel(&header, data)
             .map_err(|e| self.error(e))?;
         self.messages = self.messages.wrapping_add(1);
+        #[cfg(feature = "live_view")]
+        if let Some(channel) = self.live.as_ref().and_then(|l| l.channels.get(&channel)) {
+            crate::live_view::send(channel, log_time_ns, data);
+        }
         Ok(())
     }
 

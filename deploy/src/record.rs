@@ -28,11 +28,13 @@ use crate::unitree::{LowCmd, LowState};
 use common::layout::{
     COLLISION_NAMES, ESTIMATE_COLLISION_LOGITS, ESTIMATE_LATENT, ESTIMATE_VELOCITY,
 };
+use common::live_view::LiveView;
 use common::mcap_file::{object_schema, McapWriteError, McapWriter};
 use common::unitree::{ros2msg_definition, UnitreeMessage};
 use serde_json::{json, Value};
 use std::path::{Path, PathBuf};
 use std::sync::mpsc::{sync_channel, SyncSender, TrySendError};
+use std::sync::Arc;
 use std::thread::JoinHandle;
 
 /// Records the queue holds before the loop starts dropping them (≈ 5 s at 200 Hz × 3).
@@ -129,13 +131,18 @@ fn sigmoid(x: f32) -> f32 {
 
 impl DeployRecorder {
     /// Creates `path` and starts the writer thread; `start_unix_ns` is the unix time of
-    /// deploy time 0.
+    /// deploy time 0. With `live`, the writer thread also serves every record there.
     ///
     /// # Errors
     /// When the file cannot be created or the thread cannot start.
-    pub fn start(path: &Path, start_unix_ns: u64) -> Result<Self, McapWriteError> {
+    pub fn start(
+        path: &Path,
+        start_unix_ns: u64,
+        live: Option<Arc<LiveView>>,
+    ) -> Result<Self, McapWriteError> {
         let mut writer =
             McapWriter::create(path, concat!("ppl-rs deploy ", env!("CARGO_PKG_VERSION")))?;
+        writer.mirror_to(live);
         let mut channels = [0u16; TOPICS.len() + 2];
         for (channel, (topic, schema, fields)) in channels.iter_mut().zip(TOPICS) {
             *channel = writer.add_channel(topic, schema, &object_schema(schema, fields))?;
@@ -338,7 +345,7 @@ mod tests {
         std::fs::create_dir_all(&dir).expect("dir");
         let path = dir.join("run.mcap");
         let start_ns = 1_700_000_000_000_000_000;
-        let mut recorder = DeployRecorder::start(&path, start_ns).expect("start");
+        let mut recorder = DeployRecorder::start(&path, start_ns, None).expect("start");
         let state = RobotLowState {
             joint_pos_rad: [0.1; NUM_JOINTS],
             joint_vel_rad_s: [0.0; NUM_JOINTS],
@@ -436,7 +443,7 @@ mod tests {
 
     #[test]
     fn an_unwritable_path_is_refused_at_start() {
-        let error = DeployRecorder::start(Path::new("/no/such/dir/run.mcap"), 0)
+        let error = DeployRecorder::start(Path::new("/no/such/dir/run.mcap"), 0, None)
             .expect_err("cannot create");
         assert!(error.path.contains("/no/such/dir"), "{error}");
     }

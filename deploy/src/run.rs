@@ -37,6 +37,7 @@ use anyhow::Context;
 use common::bus::open_session;
 use common::config::{BusConfig, NetworkConfig};
 use common::keys::RobotKeys;
+use common::live_view::LiveView;
 use serde::{Deserialize, Serialize};
 use std::path::Path;
 use std::sync::atomic::{AtomicBool, Ordering};
@@ -76,6 +77,10 @@ pub struct RobotLinkConfig {
     /// Folder the run's record goes to, `<name>-<unix time>.mcap` ([`crate::record`]);
     /// empty records nothing. Default `runs/deploy`.
     pub record_dir: String,
+    /// Also serve the record's channels live on a Foxglove WebSocket at `HOST:PORT`
+    /// (`common::live_view`), e.g. `0.0.0.0:8765` to watch from a laptop on the robot's
+    /// network; needs `record_dir`. Empty: off. Default empty.
+    pub live_view: String,
 }
 
 impl Default for RobotLinkConfig {
@@ -89,6 +94,7 @@ impl Default for RobotLinkConfig {
             remote_dead_zone: 0.05,
             verify_low_state_crc: true,
             record_dir: "runs/deploy".to_owned(),
+            live_view: String::new(),
         }
     }
 }
@@ -144,6 +150,10 @@ impl DeployRunConfig {
         anyhow::ensure!(
             (0.0..1.0).contains(&self.robot.remote_dead_zone),
             "robot.remote_dead_zone must be in [0, 1)"
+        );
+        anyhow::ensure!(
+            self.robot.live_view.is_empty() || !self.robot.record_dir.is_empty(),
+            "robot.live_view serves the run's record: set robot.record_dir too"
         );
         Ok(())
     }
@@ -366,7 +376,17 @@ pub fn run(options: DeployOptions) -> anyhow::Result<DeployReport> {
             config.robot.name,
             start_unix.as_secs()
         ));
-        let recorder = DeployRecorder::start(&path, start_unix.as_nanos() as u64)?;
+        let live_view = if config.robot.live_view.is_empty() {
+            None
+        } else {
+            let view = LiveView::start(
+                &config.robot.live_view,
+                &format!("ppl-rs deploy `{}`", config.robot.name),
+            )?;
+            tracing::info!(address = %config.robot.live_view, "live view on a Foxglove WebSocket");
+            Some(view)
+        };
+        let recorder = DeployRecorder::start(&path, start_unix.as_nanos() as u64, live_view)?;
         tracing::info!(path = %path.display(), "recording the run");
         Some(recorder)
     };
@@ -486,6 +506,28 @@ mod tests {
             ..DeployRunConfig::default()
         };
         assert!(bad.validate().is_err());
+    }
+
+    #[test]
+    fn a_live_view_without_a_record_is_refused() {
+        let live_only = DeployRunConfig {
+            robot: RobotLinkConfig {
+                record_dir: String::new(),
+                live_view: "127.0.0.1:8765".to_owned(),
+                ..RobotLinkConfig::default()
+            },
+            ..DeployRunConfig::default()
+        };
+        let error = live_only.validate().expect_err("needs a record");
+        assert!(error.to_string().contains("robot.record_dir"), "{error}");
+        let with_record = DeployRunConfig {
+            robot: RobotLinkConfig {
+                live_view: "127.0.0.1:8765".to_owned(),
+                ..RobotLinkConfig::default()
+            },
+            ..DeployRunConfig::default()
+        };
+        with_record.validate().expect("valid");
     }
 
     #[test]

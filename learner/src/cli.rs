@@ -90,6 +90,10 @@ struct TrainArgs {
     /// Worker processes to start with --local; overrides `bus.local_workers`.
     #[arg(long)]
     workers: Option<usize>,
+    /// Also serve the training log's channels on a Foxglove WebSocket at HOST:PORT (e.g.
+    /// 127.0.0.1:8765) while the run goes; off by default.
+    #[arg(long, value_name = "HOST:PORT")]
+    live_view: Option<String>,
 }
 
 /// Parses the command line and runs the command; errors are printed with their causes.
@@ -121,6 +125,7 @@ fn run(cli: Cli) -> anyhow::Result<()> {
                 max_minutes: args.max_minutes,
                 resume: args.resume,
                 init_from: args.init_from,
+                live_view: args.live_view,
             })
         }
         Command::Bench {

@@ -169,7 +169,7 @@ mod tests {
     fn a_short_runs_log_gives_non_empty_pngs_with_and_without_a_font() {
         let dir = tempfile::tempdir().expect("temp dir");
         let run_dir = dir.path();
-        let mut log = TrainLog::create(&run_dir.join("train.mcap"), 0.0).expect("create");
+        let mut log = TrainLog::create(&run_dir.join("train.mcap"), 0.0, None).expect("create");
         for iteration in 1..=20 {
             let i = f64::from(iteration);
             log.append(&IterationRecord {

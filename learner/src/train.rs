@@ -16,6 +16,7 @@ use common::layout::{
     COMMAND_DIM, HISTORY_DIM, NUM_JOINTS, PRIVILEGED_DIM, PROPRIO_DIM, SCAN_HALF_DIM,
     SCAN_MAX_RANGE_M,
 };
+use common::live_view::LiveView;
 use common::wire::{EpisodeStatistics, MetricsMessage, TrajectoryChunk};
 use std::collections::VecDeque;
 use std::path::{Path, PathBuf};
@@ -40,6 +41,8 @@ pub struct TrainOptions {
     /// Start a new run from the networks of another run's latest checkpoint (its folder,
     /// e.g. `runs/flat`): warm start, see [`PplTrainer::warm_started`].
     pub init_from: Option<std::path::PathBuf>,
+    /// Serve the training log's channels live on a Foxglove WebSocket at this `HOST:PORT`.
+    pub live_view: Option<String>,
 }
 
 /// Episode statistics over a window of at least this many recent episodes (rsl_rl keeps 100).
@@ -59,6 +62,7 @@ pub fn run(options: TrainOptions) -> anyhow::Result<()> {
         max_minutes,
         resume,
         init_from,
+        live_view,
     } = options;
     if resume && init_from.is_some() {
         bail!(
@@ -69,6 +73,18 @@ pub fn run(options: TrainOptions) -> anyhow::Result<()> {
     std::fs::create_dir_all(&run_dir)
         .with_context(|| format!("creating the run folder {}", run_dir.display()))?;
     let checkpoint_path = RunCheckpoint::latest_path(&run_dir);
+    // Before the bus and the workers: a taken port fails the run before anything starts.
+    let live_view = match &live_view {
+        Some(address) => {
+            let view = LiveView::start(address, &format!("ppl-rs learner `{}`", config.run.name))?;
+            println!(
+                "live view: Foxglove → Open connection → Foxglove WebSocket → ws://{address} (port {})",
+                view.port()
+            );
+            Some(view)
+        }
+        None => None,
+    };
 
     let (mut trainer, mut progress) = if resume {
         let (checkpoint, trainer) = read_trainer(&run_dir, &config.ppo)?;
@@ -136,6 +152,7 @@ pub fn run(options: TrainOptions) -> anyhow::Result<()> {
         &run_dir.join("train.mcap"),
         &metrics_path,
         progress.wall_s,
+        live_view.clone(),
     )?);
     let mut metrics = MetricsLog::open(&metrics_path)?;
     let mut window: VecDeque<EpisodeStatistics> = VecDeque::new();

@@ -25,9 +25,11 @@
 //! log is rewritten from it ([`TrainLog::create_replaying`]).
 
 use crate::metrics::IterationRecord;
+use common::live_view::LiveView;
 use common::mcap_file::{McapWriteError, McapWriter};
 use std::collections::BTreeMap;
 use std::path::Path;
+use std::sync::Arc;
 
 /// Topic prefix of the training channels.
 pub const TOPIC_PREFIX: &str = "/train/";
@@ -118,14 +120,20 @@ pub struct TrainLog {
 }
 
 impl TrainLog {
-    /// Creates (truncating) the log at `path`. `wall_s_now` is the run's wall time now
-    /// (non-zero on resume), which fixes the unix time of its start.
+    /// Creates (truncating) the log at `path`, mirrored onto `live` when given. `wall_s_now`
+    /// is the run's wall time now (non-zero on resume), which fixes the unix time of its
+    /// start.
     ///
     /// # Errors
     /// [`TrainLogError`] when the file cannot be created.
-    pub fn create(path: &Path, wall_s_now: f64) -> Result<Self, TrainLogError> {
-        let writer =
+    pub fn create(
+        path: &Path,
+        wall_s_now: f64,
+        live: Option<Arc<LiveView>>,
+    ) -> Result<Self, TrainLogError> {
+        let mut writer =
             McapWriter::create(path, concat!("ppl-rs learner ", env!("CARGO_PKG_VERSION")))?;
+        writer.mirror_to(live);
         let now_ns = std::time::SystemTime::now()
             .duration_since(std::time::UNIX_EPOCH)
             .map_or(0, |d| d.as_nanos() as u64);
@@ -137,7 +145,7 @@ impl TrainLog {
         })
     }
 
-    /// Creates the log at `path` and writes the records already in `metrics_jsonl` (a
+    /// Creates the log at `path` (mirrored onto `live`) and writes the records already in `metrics_jsonl` (a
     /// resumed run's history) into it first.
     ///
     /// # Errors
@@ -146,8 +154,9 @@ impl TrainLog {
         path: &Path,
         metrics_jsonl: &Path,
         wall_s_now: f64,
+        live: Option<Arc<LiveView>>,
     ) -> Result<Self, TrainLogError> {
-        let mut log = Self::create(path, wall_s_now)?;
+        let mut log = Self::create(path, wall_s_now, live)?;
         if metrics_jsonl.exists() {
             for record in read_metrics_jsonl(metrics_jsonl)? {
                 log.append(&record)?;
@@ -356,7 +365,7 @@ mod tests {
     fn the_log_opens_with_the_mcap_reader_and_holds_every_iteration() {
         let dir = tempfile::tempdir().expect("temp dir");
         let path = dir.path().join("train.mcap");
-        let mut log = TrainLog::create(&path, 0.0).expect("create");
+        let mut log = TrainLog::create(&path, 0.0, None).expect("create");
         for iteration in 1..=3 {
             log.append(&record(f64::from(iteration), 0.1 * f64::from(iteration)))
                 .expect("append");
@@ -409,7 +418,7 @@ mod tests {
     fn a_cut_off_log_is_read_up_to_the_cut_and_garbage_is_an_error() {
         let dir = tempfile::tempdir().expect("temp dir");
         let path = dir.path().join("train.mcap");
-        let mut log = TrainLog::create(&path, 10.0).expect("create");
+        let mut log = TrainLog::create(&path, 10.0, None).expect("create");
         for iteration in 1..=4 {
             log.append(&record(f64::from(iteration), 0.5))
                 .expect("append");
@@ -434,7 +443,7 @@ mod tests {
         )
         .expect("write");
         let path = dir.path().join("train.mcap");
-        let mut log = TrainLog::create_replaying(&path, &jsonl, 4.0).expect("replay");
+        let mut log = TrainLog::create_replaying(&path, &jsonl, 4.0, None).expect("replay");
         log.append(&record(3.0, 0.6)).expect("append");
         log.finish().expect("finish");
         let series = read_train_log(&path).expect("read");
