@@ -462,6 +462,7 @@ pub fn record_scene(
         recording.write(0, 0, terrain)?;
     }
     let started = Instant::now();
+    let step_ns = (f64::from(POLICY_DT_S) * 1e9).round() as u64;
     let steps_per_second = (1.0 / POLICY_DT_S).round() as usize;
     let steps = (options.duration_s / POLICY_DT_S).round() as usize;
     let mut workspace = PolicyWorkspace::new(networks, 1);
@@ -482,7 +483,9 @@ pub fn record_scene(
         let estimate =
             act_deterministically(networks, &env, &mut workspace, &mut actions)?.to_vec();
         let done = env.step(&actions).map_err(EvalError::from)?.dones[0];
-        let ns = (step as f64 * f64::from(POLICY_DT_S) * 1e9).round() as u64;
+        // Whole nanoseconds per step first: the f32 dt is 0.0199999996 s, whose product with
+        // the step drifts off the 20 ms grid.
+        let ns = step as u64 * step_ns;
         if real_time {
             let due = started + Duration::from_nanos(ns);
             std::thread::sleep(due.saturating_duration_since(Instant::now()));
