@@ -17,12 +17,20 @@ const SCAN_BENCH_REPEATS: usize = 200;
 /// Never at present; the signature leaves room for benchmarks that build worlds from files.
 pub fn run(json: bool) -> anyhow::Result<()> {
     let seed = 7;
+    // On stderr: the table and the JSON line on stdout stay as they are.
+    let progress = crate::cli::Progress::new("bench: figures", 5);
     let explicit = physics_steps_per_s_for(ActuatorModel::ExplicitTorque, seed);
+    progress.set(1);
     let implicit = physics_steps_per_s_for(ActuatorModel::ImplicitMotor, seed);
+    progress.set(2);
     let env_steps = crate::env::env_steps_per_s(ENV_BENCH_ENVS, ENV_BENCH_POLICY_STEPS, seed);
+    progress.set(3);
     let scan_us = crate::env::scan_us(SCAN_BENCH_REPEATS, seed);
+    progress.set(4);
     let crawl_steps =
         crate::env::env_steps_per_s_crawl(ENV_BENCH_ENVS, ENV_BENCH_POLICY_STEPS, seed);
+    progress.set(5);
+    progress.finish();
     let rows = [
         (
             "physics_steps_per_s",

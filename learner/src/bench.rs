@@ -87,11 +87,15 @@ pub fn run_bench() -> anyhow::Result<serde_json::Value> {
     let compute = ComputeOptions::default();
     let mut trainer = PplTrainer::with_compute(&network, &config, 1, compute)?;
     let batch = synthetic_batch(BENCH_ENVS, BENCH_STEPS, 2);
+    // On stderr, so that the figures and the JSON line on stdout stay as they are.
+    let progress = actor_worker::cli::Progress::new("bench: warm-up, update, inference, GEMM", 4);
     // The first update sizes every workspace; the second is the measurement.
     let warm_up = trainer.update(&batch)?;
+    progress.set(1);
     let started = Instant::now();
     let stats = trainer.update(&batch)?;
     let update_s = started.elapsed().as_secs_f64();
+    progress.set(2);
     let sample_passes =
         (batch.len() / config.minibatches * config.minibatches * config.epochs) as f64;
     let samples_per_s = sample_passes / update_s;
@@ -116,8 +120,11 @@ pub fn run_bench() -> anyhow::Result<serde_json::Value> {
             .action_mean[0];
     }
     let inference_us = started.elapsed().as_secs_f64() * 1e6 / f64::from(repetitions);
+    progress.set(3);
 
     let gemm_gflops = gemm_benchmark(compute.threads)?;
+    progress.set(4);
+    progress.finish();
     Ok(serde_json::json!({
         "ppo_update_samples_per_s": samples_per_s,
         "update_s": update_s,
