@@ -81,10 +81,11 @@ pub struct SimConfig {
     /// On crawl courses the robot spawns turned from its traversal's heading by a uniform
     /// angle in ±this (rad), and the heading control (ω_z = 0.5 × yaw error) turns it back.
     /// With 0 the heading error is 0 from the start, so a robot standing still earns the
-    /// whole yaw-rate tracking term: the crawl-space runs learned to stand (BENCHMARKS.md,
-    /// issue #6). legged_gym samples the heading itself; here it must still point through
-    /// the tunnel, so the offset is in the spawn pose. Pinned (evaluation) courses never
-    /// turn the robot. Default 0.
+    /// whole yaw-rate tracking term. legged_gym samples the heading itself; here it must
+    /// still point through the tunnel, so the offset is in the spawn pose. Pinned
+    /// (evaluation) courses never turn the robot. Tried at π/2 against the crawl runs'
+    /// standing optimum (issue #6) and not adopted: the error is turned away within seconds,
+    /// after which standing earns the term again (BENCHMARKS.md). Default 0 (the paper).
     pub course_spawn_yaw_offset_rad: f32,
     /// Terminate when the trunk touches the ground (flat preset, SPEC §9). Default true.
     pub terminate_on_trunk_contact: bool,
