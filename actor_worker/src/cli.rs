@@ -73,7 +73,16 @@ fn mix(args: MixArgs) -> anyhow::Result<()> {
         seed: args.seed,
         domain_randomization: config.sim.domain_randomization && !args.no_randomization,
     };
-    let report = crate::mix_report::run_mix_report(&networks, &config, &robot, &options)?;
+    let mut progress: Option<Progress> = None;
+    let report =
+        crate::mix_report::run_mix_report(&networks, &config, &robot, &options, |done, total| {
+            progress
+                .get_or_insert_with(|| Progress::new("mix: policy steps", total as u64))
+                .set(done as u64);
+        })?;
+    if let Some(progress) = progress {
+        progress.finish();
+    }
     if args.json {
         println!("{}", serde_json::to_string(&report)?);
     } else {

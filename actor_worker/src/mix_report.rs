@@ -130,7 +130,8 @@ pub struct MixReport {
     pub final_mean_levels: Vec<(&'static str, f32)>,
 }
 
-/// Runs `networks` on the crawl mix of `config` for `options.duration_s`.
+/// Runs `networks` on the crawl mix of `config` for `options.duration_s`; `progress` is
+/// called with (policy steps done, total) once per simulated second.
 ///
 /// # Errors
 /// [`EvalError::Empty`] when there are no robots or `config` is not a crawl-mix run;
@@ -140,6 +141,7 @@ pub fn run_mix_report(
     config: &RunConfig,
     robot: &RobotDescription,
     options: &MixOptions,
+    mut progress: impl FnMut(usize, usize),
 ) -> Result<MixReport, EvalError> {
     if options.robots == 0 {
         return Err(EvalError::Empty("no robots"));
@@ -157,10 +159,14 @@ pub fn run_mix_report(
     let mut actions = vec![0.0f32; options.robots * NUM_JOINTS];
     let steps = (options.duration_s / POLICY_DT_S).round() as usize;
     let mut finished = Vec::new();
-    for _ in 0..steps {
+    let steps_per_second = (1.0 / POLICY_DT_S).round() as usize;
+    for step in 1..=steps {
         act_deterministically(networks, &env, &mut workspace, &mut actions)?;
         env.step(&actions)?;
         finished.append(&mut env.take_finished_episodes());
+        if step % steps_per_second == 0 || step == steps {
+            progress(step, steps);
+        }
     }
     let kinds = TerrainKind::CRAWL_MIX
         .iter()
@@ -284,8 +290,17 @@ mod tests {
         let mut config = crawl_config();
         // Short episodes so that every robot ends a few within the second.
         config.sim.episode_length_s = 0.3;
-        let report = run_mix_report(&small_policy(), &config, &RobotDescription::go2(), &options)
-            .expect("runs");
+        let mut calls = Vec::new();
+        let report = run_mix_report(
+            &small_policy(),
+            &config,
+            &RobotDescription::go2(),
+            &options,
+            |done, total| calls.push((done, total)),
+        )
+        .expect("runs");
+        // Once per simulated second, the last call at the end.
+        assert_eq!(calls, [(50, 50)]);
         assert_eq!(report.kinds.len(), TerrainKind::CRAWL_MIX.len());
         let by_kind: usize = report.kinds.iter().map(|g| g.episodes).sum();
         let by_traversal: usize = report.traversals.iter().map(|g| g.episodes).sum();
@@ -304,8 +319,14 @@ mod tests {
         assert!(markdown.contains("| flat_tunnel |"), "{markdown}");
         assert!(markdown.contains("| left_side_first |"), "{markdown}");
         // The same seed gives the same report.
-        let again = run_mix_report(&small_policy(), &config, &RobotDescription::go2(), &options)
-            .expect("runs");
+        let again = run_mix_report(
+            &small_policy(),
+            &config,
+            &RobotDescription::go2(),
+            &options,
+            |_, _| {},
+        )
+        .expect("runs");
         assert_eq!(again, report);
     }
 
@@ -317,6 +338,7 @@ mod tests {
             &flat,
             &RobotDescription::go2(),
             &MixOptions::default(),
+            |_, _| {},
         )
         .expect_err("flat");
         assert!(error.to_string().contains("crawl_mix"), "{error}");
@@ -328,7 +350,8 @@ mod tests {
             &small_policy(),
             &crawl_config(),
             &RobotDescription::go2(),
-            &none
+            &none,
+            |_, _| {}
         )
         .is_err());
     }
