@@ -9,6 +9,7 @@ use common::wire::{
     WireError,
 };
 use std::collections::{BTreeMap, BTreeSet};
+use std::ops::RangeInclusive;
 use std::sync::{Arc, Mutex, PoisonError};
 use std::time::Duration;
 use zenoh::handlers::FifoChannelHandler;
@@ -27,7 +28,8 @@ pub struct ReceiveCounters {
     pub malformed: u64,
     /// Messages of another run.
     pub foreign_run: u64,
-    /// Chunks beyond the policy-lag bound.
+    /// Chunks outside the accepted policy versions: older than the lag bound, or newer than
+    /// the learner's own (weights of a learner that died after its last checkpoint).
     pub stale: u64,
     /// Chunks missing by sequence number (lost in transit).
     pub lost: u64,
@@ -192,11 +194,11 @@ impl LearnerLink {
     }
 
     /// Waits up to `timeout` for the next acceptable chunk, refusing (and counting) what is
-    /// malformed, foreign, or older than `oldest_acceptable_version`.
+    /// malformed, foreign, or of a policy version outside `acceptable_versions`.
     pub fn receive_chunk(
         &mut self,
         timeout: Duration,
-        oldest_acceptable_version: u64,
+        acceptable_versions: RangeInclusive<u64>,
     ) -> Option<ReceivedChunk> {
         let deadline = std::time::Instant::now() + timeout;
         loop {
@@ -210,10 +212,10 @@ impl LearnerLink {
                 }
             };
             let key = sample.key_expr().as_str().to_owned();
-            match self.check_chunk(&sample.payload().to_bytes(), oldest_acceptable_version) {
+            match self.check_chunk(&sample.payload().to_bytes(), &acceptable_versions) {
                 Ok(chunk) => return Some(chunk),
-                // Stale chunks are the expected cost of the lag bound: counted, logged
-                // quietly; anything else is a defect worth a warning.
+                // Stale chunks are the expected cost of the lag bound (and of a resume):
+                // counted, logged quietly; anything else is a defect worth a warning.
                 Err(refusal @ Refusal::Stale { .. }) => {
                     tracing::debug!(key, %refusal, "dropped a stale trajectory chunk");
                 }
@@ -231,7 +233,7 @@ impl LearnerLink {
     pub fn check_chunk(
         &mut self,
         bytes: &[u8],
-        oldest_acceptable_version: u64,
+        acceptable_versions: &RangeInclusive<u64>,
     ) -> Result<ReceivedChunk, Refusal> {
         let (header, message) = match wire::decode(bytes) {
             Ok(decoded) => decoded,
@@ -257,12 +259,9 @@ impl LearnerLink {
                 self.counters.lost += header.sequence - last - 1;
             }
         }
-        if header.policy_version < oldest_acceptable_version {
+        if let Err(refusal) = check_version(header.policy_version, acceptable_versions) {
             self.counters.stale += 1;
-            return Err(Refusal::Stale {
-                policy_version: header.policy_version,
-                oldest_acceptable: oldest_acceptable_version,
-            });
+            return Err(refusal);
         }
         self.counters.accepted += 1;
         Ok(ReceivedChunk {
@@ -309,14 +308,61 @@ pub enum Refusal {
     /// Not a trajectory.
     #[error("a {0} message on a trajectory key")]
     UnexpectedKind(&'static str),
-    /// Beyond the policy-lag bound.
-    #[error(
-        "policy version {policy_version} is older than the oldest accepted, {oldest_acceptable}"
-    )]
+    /// Outside the accepted versions: beyond the policy-lag bound, or newer than the
+    /// learner's own version.
+    #[error("policy version {policy_version} is outside the accepted {oldest_acceptable}..={newest_acceptable}")]
     Stale {
         /// The chunk's version.
         policy_version: u64,
-        /// The bound.
+        /// The oldest version accepted (the lag bound).
         oldest_acceptable: u64,
+        /// The newest: the learner's own version. A chunk beyond it was acted with weights a
+        /// learner published after its last checkpoint and died; this learner, resumed from
+        /// that checkpoint, never had them.
+        newest_acceptable: u64,
     },
+}
+
+/// Whether a chunk of `policy_version` may enter the batch.
+///
+/// # Errors
+/// [`Refusal::Stale`] outside `acceptable`.
+pub fn check_version(policy_version: u64, acceptable: &RangeInclusive<u64>) -> Result<(), Refusal> {
+    if acceptable.contains(&policy_version) {
+        Ok(())
+    } else {
+        Err(Refusal::Stale {
+            policy_version,
+            oldest_acceptable: *acceptable.start(),
+            newest_acceptable: *acceptable.end(),
+        })
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn versions_outside_the_lag_bound_or_ahead_of_the_learner_are_refused() {
+        let acceptable = 5..=8;
+        for version in [5, 6, 8] {
+            assert!(check_version(version, &acceptable).is_ok(), "{version}");
+        }
+        // Too old for the lag bound.
+        let old = check_version(4, &acceptable).expect_err("stale");
+        assert!(
+            old.to_string().contains("outside the accepted 5..=8"),
+            "{old}"
+        );
+        // Newer than the learner: weights of a learner that died after its checkpoint.
+        assert!(matches!(
+            check_version(9, &acceptable),
+            Err(Refusal::Stale {
+                policy_version: 9,
+                newest_acceptable: 8,
+                ..
+            })
+        ));
+    }
 }

@@ -204,7 +204,7 @@ pub fn run(options: TrainOptions) -> anyhow::Result<()> {
                 break;
             }
             workers.restart_dead(&config_path, &run_dir)?;
-            match link.receive_chunk(Duration::from_millis(500), oldest) {
+            match link.receive_chunk(Duration::from_millis(500), oldest..=progress.policy_version) {
                 Some(received) => {
                     samples += (received.chunk.num_envs * received.chunk.num_steps) as usize;
                     chunks.push(received);
@@ -226,7 +226,7 @@ pub fn run(options: TrainOptions) -> anyhow::Result<()> {
         let learn_started = Instant::now();
         let policy_lag = chunks
             .iter()
-            .map(|c| (progress.policy_version - c.policy_version) as f64)
+            .map(|c| progress.policy_version.saturating_sub(c.policy_version) as f64)
             .sum::<f64>()
             / chunks.len() as f64;
         let parts: Vec<RolloutBatch> = chunks

@@ -232,7 +232,7 @@ pub fn run_transport_bench(seconds: f64) -> anyhow::Result<serde_json::Value> {
         let mut received = 0u64;
         let mut first: Option<Instant> = None;
         while began.elapsed().as_secs_f64() < seconds {
-            if let Some(got) = learner.receive_chunk(Duration::from_millis(500), 0) {
+            if let Some(got) = learner.receive_chunk(Duration::from_millis(500), 0..=u64::MAX) {
                 first.get_or_insert_with(Instant::now);
                 received += 1;
                 std::hint::black_box(&got);
@@ -243,7 +243,7 @@ pub fn run_transport_bench(seconds: f64) -> anyhow::Result<serde_json::Value> {
         // Drain what is in flight so the publishers unblock.
         let mut published_total = 0;
         while handles.iter().any(|h| !h.is_finished()) {
-            let _ = learner.receive_chunk(Duration::from_millis(50), 0);
+            let _ = learner.receive_chunk(Duration::from_millis(50), 0..=u64::MAX);
         }
         for handle in handles {
             let (worker, published, error) = handle
@@ -256,7 +256,7 @@ pub fn run_transport_bench(seconds: f64) -> anyhow::Result<serde_json::Value> {
             workers.push(worker);
         }
         while learner
-            .receive_chunk(Duration::from_millis(200), 0)
+            .receive_chunk(Duration::from_millis(200), 0..=u64::MAX)
             .is_some()
         {}
         let chunk_bytes = message_len(&chunk);
