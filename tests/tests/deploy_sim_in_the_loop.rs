@@ -8,7 +8,7 @@
 //! whole estimator + actor path every 20 ms.
 
 use actor_worker::sim_robot::{self, SimRobotCounters, SimRobotOptions};
-use common::config::{BusConfig, NetworkConfig};
+use common::config::BusConfig;
 use common::keys::RobotKeys;
 use common::layout::{NUM_JOINTS, NUM_LEGS};
 use common::nn::PolicyNetworks;
@@ -28,21 +28,9 @@ const DEPLOY_DURATION_S: f64 = 6.6;
 const BAD_WEIGHTS_AT_S: f64 = 3.5;
 const HOT_SWAP_AT_S: f64 = 4.0;
 
-fn small_layout() -> NetworkConfig {
-    NetworkConfig {
-        proprio_encoder_hidden: vec![32, 16],
-        proprio_decoder_hidden: vec![8],
-        ground_encoder_hidden: vec![8],
-        space_encoder_hidden: vec![8],
-        feature_encoder_hidden: vec![8],
-        actor_hidden: vec![32, 16],
-        critic_hidden: vec![8],
-    }
-}
-
 /// Random networks whose actor output layer is zero (action 0: stand at the default pose).
 fn standing_policy(seed: u64) -> PolicyNetworks {
-    deploy::bench::standing_policy_networks(&small_layout(), seed)
+    deploy::bench::standing_policy_networks(&integration::small_network_layout(), seed)
 }
 
 /// The longest interval between consecutive times (s).
@@ -84,7 +72,7 @@ fn deploy_config(keys: &RobotKeys, endpoint: &str, key: &WeightsSigningKey) -> D
             vec!["tcp/127.0.0.1:0".to_owned()],
             vec![endpoint.to_owned()],
         ),
-        network: small_layout(),
+        network: integration::small_network_layout(),
         ..DeployRunConfig::default()
     };
     config.robot.name = keys.robot().to_owned();

@@ -6,7 +6,7 @@
 //! Needs python3 with `mcap mcap-ros2-support websocket-client`; without them the test says it
 //! skipped, unless `PPL_REQUIRE_FOXGLOVE_READERS=1` (set by `.ci/run`, which installs them).
 
-use common::config::{NetworkConfig, RunConfig};
+use common::config::RunConfig;
 use common::live_view::LiveView;
 use deploy::record::DeployRecorder;
 use deploy::unitree::{LowCmd, LowState};
@@ -48,18 +48,6 @@ fn report(output: &Output) -> BTreeMap<String, BTreeMap<String, u64>> {
     serde_json::from_slice(&output.stdout).expect("the script prints one JSON object")
 }
 
-fn small_layout() -> NetworkConfig {
-    NetworkConfig {
-        proprio_encoder_hidden: vec![16],
-        proprio_decoder_hidden: vec![8],
-        ground_encoder_hidden: vec![8],
-        space_encoder_hidden: vec![8],
-        feature_encoder_hidden: vec![8],
-        actor_hidden: vec![16],
-        critic_hidden: vec![8],
-    }
-}
-
 fn write_train_log(path: &Path) {
     let mut log = TrainLog::create(path, 0.0, None).expect("train log");
     for iteration in 1..=3 {
@@ -82,7 +70,7 @@ fn write_scene(path: &Path) {
     use actor_worker::eval::{EvalDirection, EvalTerrain};
     use actor_worker::scene::{record_scene, SceneOptions};
     let config = RunConfig {
-        network: small_layout(),
+        network: integration::small_network_layout(),
         ..RunConfig::default()
     };
     let networks = deploy::bench::standing_policy_networks(&config.network, 3);

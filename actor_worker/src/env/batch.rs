@@ -674,15 +674,18 @@ fn sample_command(slot: &mut EnvSlot, shared: &Shared) {
     }
 }
 
+/// `angle_rad` wrapped to [−π, π).
+fn wrapped_rad(angle_rad: f32) -> f32 {
+    (angle_rad + std::f32::consts::PI).rem_euclid(std::f32::consts::TAU) - std::f32::consts::PI
+}
+
 /// legged_gym's heading command on crawl courses: ω_z = 0.5 × (target yaw − yaw), wrapped
 /// and clipped to the ω_z range.
 fn hold_heading(slot: &mut EnvSlot, shared: &Shared, yaw_rad: f32) {
     let Some(traversal) = slot.traversal else {
         return;
     };
-    let error = (traversal.yaw_rad() - yaw_rad + std::f32::consts::PI)
-        .rem_euclid(std::f32::consts::TAU)
-        - std::f32::consts::PI;
+    let error = wrapped_rad(traversal.yaw_rad() - yaw_rad);
     let [low, high] = shared.sim.command_ang_vel_z_rad_s;
     slot.command.ang_vel_z_rad_s = (HEADING_GAIN * error).clamp(low.min(0.0), high.max(0.0));
 }
@@ -702,13 +705,12 @@ fn spawn_yaw_offset_rad(
     rng.random_range(-limit..=limit)
 }
 
-/// The curriculum step at the end of an episode (crawl mix only): the level the next
-/// course is built at; returns the verdict.
-fn update_curriculum(slot: &mut EnvSlot, shared: &Shared) -> Option<LevelChange> {
+/// The curriculum step at the end of an episode (crawl mix only) in which the base moved
+/// `walked_m` along the course: the level the next course is built at; returns the verdict.
+fn update_curriculum(slot: &mut EnvSlot, shared: &Shared, walked_m: f32) -> Option<LevelChange> {
     if !shared.crawl || slot.pinned.is_some() {
         return None;
     }
-    let walked_m = slot.world.state().base_position_m[0];
     let commanded_m = slot.course_speed_m_s * shared.sim.episode_length_s;
     let change = level_change(walked_m, slot.course.length_m, commanded_m);
     slot.level = next_level(
@@ -718,21 +720,6 @@ fn update_curriculum(slot: &mut EnvSlot, shared: &Shared) -> Option<LevelChange>
         &mut slot.rng,
     );
     Some(change)
-}
-
-/// How the episode now ending went along its crawl course (none on flat ground); the
-/// curriculum's verdict is filled in by [`update_curriculum`].
-fn course_outcome(slot: &EnvSlot, shared: &Shared) -> Option<CourseOutcome> {
-    let traversal = slot
-        .traversal
-        .filter(|_| shared.crawl || slot.pinned.is_some())?;
-    Some(CourseOutcome {
-        traversal,
-        walked_m: slot.world.state().base_position_m[0],
-        course_length_m: slot.course.length_m,
-        speed_m_s: slot.course_speed_m_s,
-        level_change: None,
-    })
 }
 
 /// New episode: on crawl courses a fresh course at the env's level, the robot turned to one
@@ -982,22 +969,27 @@ where
             slot.command.write_observation(row.observation.command);
         }
         Some(end) => {
-            let mut finished =
-                finish_episode(&slot.episode, end, slot.course.kind, slot.course.level);
-            finished.course = course_outcome(slot, shared);
-            slot.finished = Some(finished);
-            if end == EpisodeEnd::Diverged {
+            let walked_m = slot.world.state().base_position_m[0];
+            let level_change = if end == EpisodeEnd::Diverged {
                 // A world whose state went non-finite is rebuilt rather than trusted again
                 // (crawl courses rebuild theirs at every reset anyway).
                 if let Ok(world) = Go2World::new(&shared.robot, &shared.sim, &slot.course.colliders)
                 {
                     slot.world = world;
                 }
-            } else if let Some(change) = update_curriculum(slot, shared) {
-                if let Some(course) = slot.finished.as_mut().and_then(|f| f.course.as_mut()) {
-                    course.level_change = Some(change);
-                }
-            }
+                None
+            } else {
+                update_curriculum(slot, shared, walked_m)
+            };
+            // Crawl and pinned courses have a traversal; flat ground has none.
+            let course = slot.traversal.map(|traversal| CourseOutcome {
+                traversal,
+                walked_m,
+                course_length_m: slot.course.length_m,
+                speed_m_s: slot.course_speed_m_s,
+                level_change,
+            });
+            slot.finished = Some(finish_episode(&slot.episode, end, &slot.course, course));
             reset_slot(slot, shared);
             write_first_observation(slot, shared, row.observation);
         }
@@ -1008,20 +1000,20 @@ where
 fn finish_episode(
     episode: &EpisodeAccumulator,
     end: EpisodeEnd,
-    terrain: TerrainKind,
-    terrain_level: usize,
+    terrain: &TerrainCourse,
+    course: Option<CourseOutcome>,
 ) -> FinishedEpisode {
     let steps = episode.steps.max(1);
     let duration_s = steps as f32 * POLICY_DT_S;
     FinishedEpisode {
-        course: None,
+        course,
         end,
         length_steps: episode.steps,
         return_sum: episode.return_sum,
         term_rates_per_s: episode.term_sums.map(|sum| sum / duration_s),
         mean_tracking_lin_vel: episode.tracking_metric_sum / steps as f32,
-        terrain,
-        terrain_level,
+        terrain: terrain.kind,
+        terrain_level: terrain.level,
     }
 }
 
@@ -1483,13 +1475,11 @@ mod tests {
         }
     }
 
-    /// Signed yaw from `slot`'s traversal heading to its base, wrapped to (−π, π].
+    /// Signed yaw from `slot`'s traversal heading to its base, wrapped to [−π, π).
     fn heading_error_rad(env: &BatchedEnv, env_index: usize) -> f32 {
         let slot = &env.slots[env_index];
         let traversal = slot.traversal.expect("a crawl course has a traversal");
-        let yaw = yaw_of(slot.world.state());
-        (yaw - traversal.yaw_rad() + std::f32::consts::PI).rem_euclid(std::f32::consts::TAU)
-            - std::f32::consts::PI
+        wrapped_rad(yaw_of(slot.world.state()) - traversal.yaw_rad())
     }
 
     #[test]
