@@ -33,7 +33,7 @@ use super::reward::{
 use super::scan::{view_dims, write_view, ScanPattern};
 use super::EnvError;
 use crate::sim::{Go2World, RobotDescription, RobotState};
-use crate::terrain::{TerrainCourse, TerrainKind, Traversal};
+use crate::terrain::{LevelScale, TerrainCourse, TerrainKind, Traversal};
 use common::config::{PrivilegedView, RewardConfig, SimConfig, TerrainPreset};
 use common::layout::{
     ACTION_SCALE, COMMAND_DIM, HISTORY_DIM, NUM_JOINTS, POLICY_DT_S, PRIVILEGED_DIM, PROPRIO_DIM,
@@ -342,7 +342,7 @@ impl BatchedEnv {
                 (TerrainKind::Flat, 0)
             };
             let course =
-                TerrainCourse::generate(kind, level, sim_config.curriculum_levels, &mut rng);
+                TerrainCourse::generate(kind, level, LevelScale::from_config(sim_config), &mut rng);
             slots.push(EnvSlot {
                 world: Go2World::new(robot, sim_config, &course.colliders)?,
                 course,
@@ -715,7 +715,7 @@ fn update_curriculum(slot: &mut EnvSlot, shared: &Shared, walked_m: f32) -> Opti
     let change = level_change(walked_m, slot.course.length_m, commanded_m);
     slot.level = next_level(
         slot.level,
-        shared.sim.curriculum_levels,
+        shared.sim.total_curriculum_levels(),
         change,
         &mut slot.rng,
     );
@@ -732,7 +732,7 @@ fn reset_slot(slot: &mut EnvSlot, shared: &Shared) {
         let course = TerrainCourse::generate(
             slot.kind,
             slot.level,
-            shared.sim.curriculum_levels,
+            LevelScale::from_config(&shared.sim),
             &mut slot.rng,
         );
         // The generators' colliders are valid by construction (tested); should a world still
@@ -1518,7 +1518,7 @@ mod tests {
             let course = TerrainCourse::generate(
                 TerrainKind::FlatTunnel,
                 0,
-                10,
+                LevelScale::table_ii(10),
                 &mut ChaCha8Rng::seed_from_u64(env_index as u64),
             );
             pinned_env

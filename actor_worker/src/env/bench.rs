@@ -4,7 +4,7 @@
 use super::batch::BatchedEnv;
 use super::scan::ScanPattern;
 use crate::sim::{Go2World, RobotDescription};
-use crate::terrain::{TerrainCourse, TerrainKind};
+use crate::terrain::{LevelScale, TerrainCourse, TerrainKind};
 use common::config::{RewardConfig, SimConfig, TerrainPreset};
 use common::layout::{NUM_JOINTS, SCAN_HALF_DIM};
 use rand::SeedableRng;
@@ -51,7 +51,7 @@ pub fn scan_us(repeats: usize, seed: u64) -> f64 {
     let mut elapsed_s = 0.0;
     let mut scans = 0usize;
     for (kind, _) in TerrainKind::CRAWL_MIX {
-        let course = TerrainCourse::generate(kind, 9, 10, &mut rng);
+        let course = TerrainCourse::generate(kind, 9, LevelScale::table_ii(10), &mut rng);
         let Ok(world) = Go2World::new(&robot, &SimConfig::default(), &course.colliders) else {
             return 0.0;
         };

@@ -422,7 +422,7 @@ pub fn write_view(
 mod tests {
     use super::*;
     use crate::sim::{RobotDescription, TerrainCollider};
-    use crate::terrain::{TerrainCourse, TerrainKind};
+    use crate::terrain::{LevelScale, TerrainCourse, TerrainKind};
     use common::config::SimConfig;
     use rand::SeedableRng;
     use rand_chacha::ChaCha8Rng;
@@ -556,7 +556,7 @@ mod tests {
         let pattern = ScanPattern::new();
         let mut rng = ChaCha8Rng::seed_from_u64(3);
         for kind in TerrainKind::ALL {
-            let course = TerrainCourse::generate(kind, 9, 10, &mut rng);
+            let course = TerrainCourse::generate(kind, 9, LevelScale::table_ii(10), &mut rng);
             let world = world_on(&course.colliders);
             let tunnel_middle = course
                 .tunnel
@@ -602,7 +602,8 @@ mod tests {
     #[test]
     fn elevation_map_follows_the_stairs_and_the_yaw() {
         let mut rng = ChaCha8Rng::seed_from_u64(5);
-        let course = TerrainCourse::generate(TerrainKind::StairsUp, 9, 10, &mut rng);
+        let course =
+            TerrainCourse::generate(TerrainKind::StairsUp, 9, LevelScale::table_ii(10), &mut rng);
         let mut map = vec![0.0; ELEVATION_MAP_DIM];
         let base = [0.3, 0.0, 0.35];
         elevation_map(&course.ground, base, 0.0, &mut map);

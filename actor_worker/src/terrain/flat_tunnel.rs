@@ -2,9 +2,9 @@
 //! corridor from behind the spawn point to past the exit (the way along is through it).
 
 use super::{
-    box_between, lerp, tunnel_walls, uniform, GroundProfile, TerrainCourse, TerrainKind,
-    TunnelSpan, EXIT_MARGIN_M, SLAB_THICKNESS_M, TUNNEL_HALF_WIDTH_M, TUNNEL_LENGTH_RANGE_M,
-    TUNNEL_START_RANGE_M,
+    at_difficulty, box_between, tunnel_walls, uniform, GroundProfile, TerrainCourse, TerrainKind,
+    TunnelSpan, ENTRY_CLEARANCE_M, EXIT_MARGIN_M, SLAB_THICKNESS_M, TUNNEL_HALF_WIDTH_M,
+    TUNNEL_LENGTH_RANGE_M, TUNNEL_START_RANGE_M,
 };
 use crate::sim::TerrainCollider;
 use rand::Rng;
@@ -15,7 +15,7 @@ pub const CLEARANCE_RANGE_M: [f32; 2] = [0.40, 0.22];
 /// The course: flat ground and a tunnel starting 0.75–1.0 m from the spawn point, 0.8–1.2 m
 /// long.
 pub(super) fn build(difficulty: f32, rng: &mut impl Rng) -> TerrainCourse {
-    let clearance = lerp(CLEARANCE_RANGE_M[0], CLEARANCE_RANGE_M[1], difficulty);
+    let clearance = at_difficulty(ENTRY_CLEARANCE_M, CLEARANCE_RANGE_M, difficulty);
     let start = uniform(rng, TUNNEL_START_RANGE_M);
     let end = start + uniform(rng, TUNNEL_LENGTH_RANGE_M);
     let half_width = TUNNEL_HALF_WIDTH_M + SLAB_THICKNESS_M;

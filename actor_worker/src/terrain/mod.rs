@@ -8,12 +8,16 @@
 //! has (issue 6 §7), and every course has an exact [`GroundProfile`] for base heights and the
 //! baseline's elevation map.
 //!
-//! | kind | curriculum parameter (level 0 → L − 1) | share |
+//! | kind | curriculum parameter (Table II's easiest → hardest) | share |
 //! |---|---|---|
 //! | slope up / down | ramp angle 0.05 → 0.4 rad | 0.05 / 0.05 |
 //! | stairs up / down | step height 0.05 → 0.15 m | 0.20 / 0.15 |
 //! | stairs tunnel up / down | step 0.05 → 0.1 m, clearance above the stair slope plane 0.35 → 0.25 m | 0.20 / 0.15 |
 //! | flat tunnel | clearance 0.40 → 0.22 m | 0.20 |
+//!
+//! Optional entry levels ([`LevelScale`]) lie below Table II's easiest: at the first there is
+//! no obstacle (ramps of 0 rad, steps of 0 m, ceilings [`ENTRY_CLEARANCE_M`] high), and each
+//! next one closes evenly on Table II's easiest.
 //!
 //! Randomized per course (Table III): stair width 0.25–0.3 m, tunnel start 0.75–1.0 m from the
 //! spawn point, tunnel length 0.8–1.2 m. Tunnels stand in a corridor 1.2 m wide (a Go2 fits
@@ -30,6 +34,7 @@ pub use stairs_tunnel::CLEARANCE_RANGE_M as STAIRS_TUNNEL_CLEARANCE_RANGE_M;
 pub use stairs_tunnel::STEP_HEIGHT_RANGE_M as STAIRS_TUNNEL_STEP_HEIGHT_RANGE_M;
 
 use crate::sim::TerrainCollider;
+use common::config::SimConfig;
 use rand::Rng;
 
 /// Half width (m, along y) of every course's ground pieces; beyond it lies the flat ground.
@@ -62,6 +67,9 @@ pub const STAIR_WIDTH_RANGE_M: [f32; 2] = [0.25, 0.3];
 pub const TUNNEL_START_RANGE_M: [f32; 2] = [0.75, 1.0];
 /// Randomized tunnel length (Table III) (m).
 pub const TUNNEL_LENGTH_RANGE_M: [f32; 2] = [0.8, 1.2];
+/// Tunnel clearance at the obstacle-free entry level (m): a Go2 standing with its default
+/// joint angles is 0.40 m high (paper §IV), so it passes untouched.
+pub const ENTRY_CLEARANCE_M: f32 = 0.50;
 
 /// The terrain kinds of Table II, and the flat ground of the flat preset.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, PartialOrd, Ord)]
@@ -326,34 +334,30 @@ impl TerrainCourse {
         }
     }
 
-    /// Builds a course of `kind` at curriculum `level` of `num_levels` (clamped), drawing the
-    /// Table III terrain parameters from `rng`.
+    /// Builds a course of `kind` at curriculum `level` of `scale` (clamped to its last
+    /// level), drawing the Table III terrain parameters from `rng`.
     pub fn generate(
         kind: TerrainKind,
         level: usize,
-        num_levels: usize,
+        scale: LevelScale,
         rng: &mut impl Rng,
     ) -> TerrainCourse {
-        let level = level.min(num_levels.saturating_sub(1));
-        let difficulty = if num_levels > 1 {
-            level as f32 / (num_levels - 1) as f32
-        } else {
-            1.0
-        };
-        let mut course = Self::generate_at_difficulty(kind, difficulty, rng);
+        let level = level.min(scale.count().saturating_sub(1));
+        let mut course = Self::generate_at_difficulty(kind, scale.difficulty(level), rng);
         course.level = level;
         course
     }
 
-    /// Builds a course of `kind` at `difficulty` in [0, 1] (0 = level 0, 1 = the hardest of
-    /// Table II; clamped), drawing the Table III terrain parameters from `rng`. Evaluation
-    /// uses it to build a tunnel of a given height; the course's `level` is 0.
+    /// Builds a course of `kind` at `difficulty` in [−1, 1] (clamped): 0 is Table II's
+    /// easiest, 1 its hardest, −1 the obstacle-free entry level ([`LevelScale`]), drawing the
+    /// Table III terrain parameters from `rng`. Evaluation uses it to build a tunnel of a
+    /// given height; the course's `level` is 0.
     pub fn generate_at_difficulty(
         kind: TerrainKind,
         difficulty: f32,
         rng: &mut impl Rng,
     ) -> TerrainCourse {
-        let difficulty = difficulty.clamp(0.0, 1.0);
+        let difficulty = difficulty.clamp(-1.0, 1.0);
         match kind {
             TerrainKind::SlopeUp => slope::build(difficulty, true),
             TerrainKind::SlopeDown => slope::build(difficulty, false),
@@ -364,6 +368,66 @@ impl TerrainCourse {
             TerrainKind::FlatTunnel => flat_tunnel::build(difficulty, rng),
             TerrainKind::Flat => TerrainCourse::flat(),
         }
+    }
+}
+
+/// How curriculum levels map to terrain difficulty: `entry_levels` levels below Table II's
+/// easiest, from no obstacle at level 0 up to it, then `table_levels` levels spanning
+/// Table II from its easiest to its hardest (`SimConfig::curriculum_entry_levels`,
+/// `SimConfig::curriculum_levels`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct LevelScale {
+    /// Levels below Table II's easiest.
+    pub entry_levels: usize,
+    /// Levels spanning Table II (at least 1).
+    pub table_levels: usize,
+}
+
+impl LevelScale {
+    /// The scale a run's configuration asks for.
+    pub fn from_config(sim: &SimConfig) -> Self {
+        Self {
+            entry_levels: sim.curriculum_entry_levels,
+            table_levels: sim.curriculum_levels,
+        }
+    }
+
+    /// Table II's ranges alone over `levels` levels (no entry levels).
+    pub fn table_ii(levels: usize) -> Self {
+        Self {
+            entry_levels: 0,
+            table_levels: levels,
+        }
+    }
+
+    /// Number of levels.
+    pub fn count(self) -> usize {
+        self.entry_levels + self.table_levels
+    }
+
+    /// The difficulty of `level`: −1 at level 0 when there are entry levels (no obstacle),
+    /// rising evenly to 0 at Table II's easiest (level `entry_levels`), then evenly to 1 at
+    /// the last level (a single Table II level is its hardest).
+    pub fn difficulty(self, level: usize) -> f32 {
+        if level < self.entry_levels {
+            return -((self.entry_levels - level) as f32) / self.entry_levels as f32;
+        }
+        let table_level = level - self.entry_levels;
+        if self.table_levels > 1 {
+            (table_level as f32 / (self.table_levels - 1) as f32).min(1.0)
+        } else {
+            1.0
+        }
+    }
+}
+
+/// A curriculum parameter at signed `difficulty` ([`LevelScale::difficulty`]): from `entry`
+/// (−1) to Table II's easiest `range[0]` (0), then to its hardest `range[1]` (1).
+pub(crate) fn at_difficulty(entry: f32, range: [f32; 2], difficulty: f32) -> f32 {
+    if difficulty < 0.0 {
+        lerp(range[0], entry, -difficulty)
+    } else {
+        lerp(range[0], range[1], difficulty)
     }
 }
 

@@ -1,7 +1,7 @@
 //! Slope up / slope down (Table II): a ramp of 0.05 → 0.4 rad between two plateaus.
 
 use super::{
-    box_between, lerp, sloped_slab, GroundProfile, TerrainCourse, TerrainKind,
+    at_difficulty, box_between, sloped_slab, GroundProfile, TerrainCourse, TerrainKind,
     COURSE_HALF_LENGTH_M, COURSE_HALF_WIDTH_M, EXIT_MARGIN_M, OBSTACLE_START_M,
 };
 use crate::sim::TerrainCollider;
@@ -16,14 +16,15 @@ const RAMP_THICKNESS_M: f32 = 1.0;
 /// The course: flat ground, the ramp from [`OBSTACLE_START_M`] over [`RAMP_RUN_M`], then a
 /// plateau. `up` climbs along +x; otherwise the robot starts on the high plateau.
 pub(super) fn build(difficulty: f32, up: bool) -> TerrainCourse {
-    let angle = lerp(SLOPE_RANGE_RAD[0], SLOPE_RANGE_RAD[1], difficulty);
+    let angle = at_difficulty(0.0, SLOPE_RANGE_RAD, difficulty);
     let x_start = OBSTACLE_START_M;
     let x_end = x_start + RAMP_RUN_M;
     let height = RAMP_RUN_M * angle.tan();
     let (z_start, z_end) = if up { (0.0, height) } else { (height, 0.0) };
-    let mut colliders = vec![
-        TerrainCollider::flat_ground(),
-        sloped_slab(
+    let mut colliders = vec![TerrainCollider::flat_ground()];
+    // A ramp of 0 rad (the entry level) is the flat ground itself.
+    if height > 0.0 {
+        colliders.push(sloped_slab(
             x_start,
             x_end,
             z_start,
@@ -31,19 +32,19 @@ pub(super) fn build(difficulty: f32, up: bool) -> TerrainCourse {
             COURSE_HALF_WIDTH_M,
             RAMP_THICKNESS_M,
             true,
-        ),
-    ];
-    colliders.push(if up {
-        box_between(
-            [x_end, -COURSE_HALF_WIDTH_M, 0.0],
-            [COURSE_HALF_LENGTH_M, COURSE_HALF_WIDTH_M, height],
-        )
-    } else {
-        box_between(
-            [-COURSE_HALF_LENGTH_M, -COURSE_HALF_WIDTH_M, 0.0],
-            [x_start, COURSE_HALF_WIDTH_M, height],
-        )
-    });
+        ));
+        colliders.push(if up {
+            box_between(
+                [x_end, -COURSE_HALF_WIDTH_M, 0.0],
+                [COURSE_HALF_LENGTH_M, COURSE_HALF_WIDTH_M, height],
+            )
+        } else {
+            box_between(
+                [-COURSE_HALF_LENGTH_M, -COURSE_HALF_WIDTH_M, 0.0],
+                [x_start, COURSE_HALF_WIDTH_M, height],
+            )
+        });
+    }
     TerrainCourse {
         kind: if up {
             TerrainKind::SlopeUp

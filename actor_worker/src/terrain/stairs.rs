@@ -1,7 +1,7 @@
 //! Stairs up / stairs down (Table II): steps of 0.05 → 0.15 m, stair width 0.25–0.3 m.
 
 use super::{
-    box_between, lerp, uniform, GroundProfile, StairSpec, TerrainCourse, TerrainKind,
+    at_difficulty, box_between, uniform, GroundProfile, StairSpec, TerrainCourse, TerrainKind,
     COURSE_HALF_LENGTH_M, COURSE_HALF_WIDTH_M, EXIT_MARGIN_M, OBSTACLE_START_M,
     STAIR_WIDTH_RANGE_M,
 };
@@ -34,7 +34,7 @@ pub(super) fn staircase(
         }
     };
     let mut knots = vec![[x_start, if up { 0.0 } else { steps as f32 * height }]];
-    if !up {
+    if !up && height > 0.0 {
         colliders.push(box_between(
             [-COURSE_HALF_LENGTH_M, -half_width, 0.0],
             [x_start, half_width, steps as f32 * height],
@@ -61,7 +61,7 @@ pub(super) fn staircase(
 /// The course: flat ground, then the staircase from [`OBSTACLE_START_M`] over at least
 /// [`STAIRS_RUN_M`].
 pub(super) fn build(difficulty: f32, up: bool, rng: &mut impl Rng) -> TerrainCourse {
-    let height = lerp(STEP_HEIGHT_RANGE_M[0], STEP_HEIGHT_RANGE_M[1], difficulty);
+    let height = at_difficulty(0.0, STEP_HEIGHT_RANGE_M, difficulty);
     let width = uniform(rng, STAIR_WIDTH_RANGE_M);
     let steps = (STAIRS_RUN_M / width).ceil() as usize;
     let (colliders, ground) = staircase(OBSTACLE_START_M, width, height, steps, up);

@@ -4,9 +4,9 @@
 
 use super::stairs::staircase;
 use super::{
-    lerp, sloped_slab, tunnel_walls, uniform, StairSpec, TerrainCourse, TerrainKind, TunnelSpan,
-    EXIT_MARGIN_M, OBSTACLE_START_M, SLAB_THICKNESS_M, STAIR_WIDTH_RANGE_M, TUNNEL_HALF_WIDTH_M,
-    TUNNEL_LENGTH_RANGE_M, TUNNEL_START_RANGE_M,
+    at_difficulty, sloped_slab, tunnel_walls, uniform, StairSpec, TerrainCourse, TerrainKind,
+    TunnelSpan, ENTRY_CLEARANCE_M, EXIT_MARGIN_M, OBSTACLE_START_M, SLAB_THICKNESS_M,
+    STAIR_WIDTH_RANGE_M, TUNNEL_HALF_WIDTH_M, TUNNEL_LENGTH_RANGE_M, TUNNEL_START_RANGE_M,
 };
 use rand::Rng;
 
@@ -21,8 +21,8 @@ const STAIRS_PAST_EXIT_M: f32 = 0.5;
 /// starting 0.75–1.0 m from the spawn point and 0.8–1.2 m long, in a walled corridor
 /// ([`super::tunnel_walls`]).
 pub(super) fn build(difficulty: f32, up: bool, rng: &mut impl Rng) -> TerrainCourse {
-    let height = lerp(STEP_HEIGHT_RANGE_M[0], STEP_HEIGHT_RANGE_M[1], difficulty);
-    let clearance = lerp(CLEARANCE_RANGE_M[0], CLEARANCE_RANGE_M[1], difficulty);
+    let height = at_difficulty(0.0, STEP_HEIGHT_RANGE_M, difficulty);
+    let clearance = at_difficulty(ENTRY_CLEARANCE_M, CLEARANCE_RANGE_M, difficulty);
     let width = uniform(rng, STAIR_WIDTH_RANGE_M);
     let start = uniform(rng, TUNNEL_START_RANGE_M);
     let end = start + uniform(rng, TUNNEL_LENGTH_RANGE_M);

@@ -33,7 +33,8 @@ fn the_mix_deals_environments_in_the_table_ii_proportions() {
 #[test]
 fn curriculum_levels_span_the_table_ii_ranges() {
     let mut rng = ChaCha8Rng::seed_from_u64(1);
-    let mut course = |kind, level| TerrainCourse::generate(kind, level, 10, &mut rng);
+    let mut course =
+        |kind, level| TerrainCourse::generate(kind, level, LevelScale::table_ii(10), &mut rng);
     let slope = |c: &TerrainCourse| c.slope_rad.expect("slope");
     let step = |c: &TerrainCourse| c.stairs.expect("stairs").height_m;
     let clearance = |c: &TerrainCourse| c.tunnel.expect("tunnel").clearance_m;
@@ -61,11 +62,69 @@ fn curriculum_levels_span_the_table_ii_ranges() {
 }
 
 #[test]
+fn entry_levels_close_on_table_ii_from_no_obstacle() {
+    let scale = LevelScale {
+        entry_levels: 3,
+        table_levels: 10,
+    };
+    assert_eq!(scale.count(), 13);
+    let difficulties: Vec<f32> = (0..13).map(|level| scale.difficulty(level)).collect();
+    assert!(difficulties.windows(2).all(|pair| pair[0] < pair[1]));
+    assert_eq!(
+        (difficulties[0], difficulties[3], difficulties[12]),
+        (-1.0, 0.0, 1.0)
+    );
+
+    let mut rng = ChaCha8Rng::seed_from_u64(4);
+    let mut course = |kind, level| TerrainCourse::generate(kind, level, scale, &mut rng);
+    let slope = |c: &TerrainCourse| c.slope_rad.expect("slope");
+    let step = |c: &TerrainCourse| c.stairs.expect("stairs").height_m;
+    let clearance = |c: &TerrainCourse| c.tunnel.expect("tunnel").clearance_m;
+    let close = |a: f32, b: f32| (a - b).abs() < 1e-6;
+    // Level 0: no obstacle. The ground is flat under every course and a standing Go2
+    // (0.40 m) fits under every ceiling.
+    for kind in TerrainKind::CRAWL_MIX.map(|(kind, _)| kind) {
+        let entry = course(kind, 0);
+        assert_eq!(entry.level, 0);
+        for step in 0..80 {
+            let x = -1.0 + 0.05 * step as f32;
+            assert_eq!(entry.ground.height_m(x, 0.0), 0.0, "{kind:?} at x {x}");
+        }
+        if let Some(tunnel) = entry.tunnel {
+            assert!(close(tunnel.clearance_m, ENTRY_CLEARANCE_M) && tunnel.clearance_m > 0.45);
+        }
+        world_on(&entry);
+    }
+    // Level 1 lies a third of the way to Table II's easiest, which is level 3; the last level
+    // is Table II's hardest.
+    assert!(close(step(&course(TerrainKind::StairsUp, 1)), 0.05 / 3.0));
+    assert!(close(
+        clearance(&course(TerrainKind::FlatTunnel, 1)),
+        0.5 - 0.1 / 3.0
+    ));
+    assert!(close(slope(&course(TerrainKind::SlopeDown, 3)), 0.05));
+    assert!(close(step(&course(TerrainKind::StairsDown, 3)), 0.05));
+    let easiest = course(TerrainKind::StairsTunnelUp, 3);
+    assert!(close(step(&easiest), 0.05) && close(clearance(&easiest), 0.35));
+    assert!(close(clearance(&course(TerrainKind::FlatTunnel, 3)), 0.4));
+    assert!(close(clearance(&course(TerrainKind::FlatTunnel, 12)), 0.22));
+    assert!(close(slope(&course(TerrainKind::SlopeUp, 12)), 0.4));
+    // Without entry levels, level 0 is Table II's easiest.
+    assert_eq!(LevelScale::table_ii(10).difficulty(0), 0.0);
+    assert_eq!(LevelScale::table_ii(1).difficulty(0), 1.0);
+}
+
+#[test]
 fn terrain_parameters_are_randomized_within_table_iii() {
     let mut rng = ChaCha8Rng::seed_from_u64(2);
     let mut widths = Vec::new();
     for _ in 0..50 {
-        let stairs = TerrainCourse::generate(TerrainKind::StairsTunnelUp, 4, 10, &mut rng);
+        let stairs = TerrainCourse::generate(
+            TerrainKind::StairsTunnelUp,
+            4,
+            LevelScale::table_ii(10),
+            &mut rng,
+        );
         let spec = stairs.stairs.expect("stairs");
         let tunnel = stairs.tunnel.expect("tunnel");
         assert!((0.25..=0.3).contains(&spec.width_m));
@@ -83,9 +142,19 @@ fn terrain_parameters_are_randomized_within_table_iii() {
 #[test]
 fn colliders_match_the_ground_profile_and_the_ceilings_the_clearance() {
     let mut rng = ChaCha8Rng::seed_from_u64(3);
+    let with_entry = LevelScale {
+        entry_levels: 2,
+        table_levels: 10,
+    };
+    let table_ii = LevelScale::table_ii(10);
     for kind in TerrainKind::ALL {
-        for level in [0, 9] {
-            let course = TerrainCourse::generate(kind, level, 10, &mut rng);
+        for (scale, level) in [
+            (table_ii, 0),
+            (table_ii, 9),
+            (with_entry, 0),
+            (with_entry, 1),
+        ] {
+            let course = TerrainCourse::generate(kind, level, scale, &mut rng);
             let world = world_on(&course);
             let mut x = -0.5;
             while x < 4.0 {
@@ -102,7 +171,7 @@ fn colliders_match_the_ground_profile_and_the_ceilings_the_clearance() {
                         .expect("ground below");
                     assert!(
                         (down - 0.1).abs() < 2e-3,
-                        "{kind:?} level {level} x {x}: ground {} vs profile {ground}",
+                        "{kind:?} level {level} of {scale:?} x {x}: ground {} vs profile {ground}",
                         origin[2] - down
                     );
                     if let Some(tunnel) = course.tunnel {
@@ -115,7 +184,7 @@ fn colliders_match_the_ground_profile_and_the_ceilings_the_clearance() {
                                 course.stairs.map_or(0.0, |stairs| stairs.slope_plane_m(x));
                             assert!(
                                 (ceiling - reference - tunnel.clearance_m).abs() < 2e-3,
-                                "{kind:?} level {level} x {x}: ceiling {ceiling}, plane \
+                                "{kind:?} level {level} of {scale:?} x {x}: ceiling {ceiling}, plane \
                                  {reference}, clearance {}",
                                 tunnel.clearance_m
                             );
@@ -311,7 +380,12 @@ fn walking_into_a_wall_sets_head_collision_horizontal_force_and_the_stuck_window
 #[test]
 fn a_sideways_push_into_a_tunnel_wall_sets_the_hip_collisions() {
     let mut rng = ChaCha8Rng::seed_from_u64(5);
-    let course = TerrainCourse::generate(TerrainKind::FlatTunnel, 0, 10, &mut rng);
+    let course = TerrainCourse::generate(
+        TerrainKind::FlatTunnel,
+        0,
+        LevelScale::table_ii(10),
+        &mut rng,
+    );
     let tunnel = course.tunnel.expect("tunnel");
     let x = 0.5 * (tunnel.start_m + tunnel.end_m);
     // Base 0.45 m from the right wall's inner face (at y = −0.6): the hips are ≈ 0.14 m

@@ -293,6 +293,26 @@ mod tests {
     }
 
     #[test]
+    fn curriculum_levels_are_counted_with_their_entry_levels() {
+        let mut config = RunConfig::default();
+        config
+            .apply_override("sim.curriculum_entry_levels=3")
+            .expect("entry levels");
+        config
+            .apply_override("sim.curriculum_initial_max_level=12")
+            .expect("last level");
+        assert_eq!(config.sim.total_curriculum_levels(), 13);
+        assert!(matches!(
+            config.apply_override("sim.curriculum_initial_max_level=13"),
+            Err(ConfigError::OutOfRange { key, .. }) if key == "sim.curriculum_levels"
+        ));
+        assert!(config
+            .apply_override("sim.curriculum_entry_levels=23")
+            .is_err());
+        assert_eq!(config.sim.curriculum_entry_levels, 3, "refused: unchanged");
+    }
+
+    #[test]
     fn missing_file_is_a_clear_error() {
         let err = RunConfig::load(Path::new("/nonexistent/ppl.toml")).expect_err("missing");
         assert!(err.to_string().contains("/nonexistent/ppl.toml"));

@@ -106,11 +106,17 @@ pub struct SimConfig {
     pub scans: bool,
     /// What the scans are. Default `polar_point_cloud`.
     pub privileged_view: PrivilegedView,
-    /// Difficulty levels L of the terrain curriculum (level 0 easiest, L − 1 the hardest of
-    /// Table II). Default 10 (legged_gym).
+    /// Difficulty levels L spanning Table II's ranges (its easiest to its hardest). Default
+    /// 10 (legged_gym).
     pub curriculum_levels: usize,
+    /// Entry levels E below Table II's easiest, for a policy that cannot walk yet: level 0
+    /// has no obstacle (a flat ramp, zero-height steps, ceilings a standing Go2 clears), the
+    /// next levels close evenly on Table II's easiest, which is level E; Table II's levels
+    /// are E..E + L. Legged_gym's level 0 is flat for the same reason. Default 0 (level 0 is
+    /// Table II's easiest).
+    pub curriculum_entry_levels: usize,
     /// New environments start at a uniform level in 0..=this (legged_gym's
-    /// `max_init_terrain_level`). Default 0.
+    /// `max_init_terrain_level`), counted from level 0 including entry levels. Default 0.
     pub curriculum_initial_max_level: usize,
     /// Sample the robot's parameters of Table III at every reset and push the robot.
     /// Default false (the flat preset).
@@ -149,6 +155,7 @@ impl Default for SimConfig {
             scans: false,
             privileged_view: PrivilegedView::PolarPointCloud,
             curriculum_levels: 10,
+            curriculum_entry_levels: 0,
             curriculum_initial_max_level: 0,
             domain_randomization: false,
             push_interval_s: 8.0,
@@ -159,6 +166,11 @@ impl Default for SimConfig {
 }
 
 impl SimConfig {
+    /// Every curriculum level, entry levels and Table II's: E + L.
+    pub fn total_curriculum_levels(&self) -> usize {
+        self.curriculum_entry_levels + self.curriculum_levels
+    }
+
     /// Range checks.
     ///
     /// # Errors
@@ -204,12 +216,13 @@ impl SimConfig {
             return bad("terminate_tilt_rad", "must be positive");
         }
         if self.curriculum_levels == 0
-            || self.curriculum_levels > MAX_CURRICULUM_LEVELS
-            || self.curriculum_initial_max_level >= self.curriculum_levels
+            || self.total_curriculum_levels() > MAX_CURRICULUM_LEVELS
+            || self.curriculum_initial_max_level >= self.total_curriculum_levels()
         {
             return bad(
                 "curriculum_levels",
-                "needs 1..=32 levels, and curriculum_initial_max_level below it",
+                "needs at least 1 level, at most 32 with curriculum_entry_levels, and \
+                 curriculum_initial_max_level below their sum",
             );
         }
         for (key, value) in [
