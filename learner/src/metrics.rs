@@ -76,6 +76,32 @@ pub fn mean_terrain_levels(episodes: &EpisodeStatistics) -> BTreeMap<String, f64
         .collect()
 }
 
+/// Share of the window's episodes per terrain kind (plus `all`) that ran on Table II's
+/// levels, i.e. at or above `entry_levels` (`sim.curriculum_entry_levels`): how much of the
+/// batch has left the entry levels for the paper's terrains.
+pub fn table_ii_shares(episodes: &EpisodeStatistics, entry_levels: usize) -> BTreeMap<String, f64> {
+    let mut counts: BTreeMap<String, (f64, f64)> = BTreeMap::new();
+    for (key, &count) in &episodes.terrain_levels {
+        let Some((kind, level)) = key.rsplit_once('/') else {
+            continue;
+        };
+        let Ok(level) = level.parse::<usize>() else {
+            continue;
+        };
+        let on_table_ii = if level >= entry_levels { 1.0 } else { 0.0 };
+        for name in [kind, "all"] {
+            let entry = counts.entry(name.to_owned()).or_default();
+            entry.0 += on_table_ii * f64::from(count);
+            entry.1 += f64::from(count);
+        }
+    }
+    counts
+        .into_iter()
+        .filter(|(_, (_, count))| *count > 0.0)
+        .map(|(kind, (on_table_ii, count))| (kind, on_table_ii / count))
+        .collect()
+}
+
 /// One line of `metrics.jsonl`.
 #[derive(Debug, Clone)]
 pub struct IterationRecord {
@@ -114,6 +140,9 @@ pub struct IterationInputs<'a> {
     /// policy version the update started from; the batch's chunks are at most
     /// `bus.max_policy_lag` versions older.
     pub regularization_scale: f64,
+    /// `sim.curriculum_entry_levels`: with entry levels the record also holds each kind's
+    /// [`table_ii_shares`].
+    pub curriculum_entry_levels: usize,
 }
 
 impl IterationRecord {
@@ -161,6 +190,11 @@ impl IterationRecord {
         }
         for (kind, mean_level) in mean_terrain_levels(episodes) {
             put(&format!("curriculum/{kind}_mean_level"), mean_level);
+        }
+        if inputs.curriculum_entry_levels > 0 {
+            for (kind, share) in table_ii_shares(episodes, inputs.curriculum_entry_levels) {
+                put(&format!("curriculum/{kind}_table_ii_share"), share);
+            }
         }
         for (term, sum) in &episodes.reward_term_rate_sums {
             put(&format!("episode/reward_{term}_per_s"), per_episode(*sum));
@@ -268,5 +302,11 @@ mod tests {
         assert_eq!(levels["stairs_up"], 0.0);
         assert_eq!(levels["all"], 10.0 / 8.0);
         assert_eq!(levels.len(), 3);
+        // With 3 entry levels only the flat tunnel's level-4 episode ran on Table II.
+        let shares = table_ii_shares(&episodes, 3);
+        assert_eq!(shares["flat_tunnel"], 0.25);
+        assert_eq!(shares["stairs_up"], 0.0);
+        assert_eq!(shares["all"], 1.0 / 8.0);
+        assert_eq!(table_ii_shares(&episodes, 0)["all"], 1.0);
     }
 }

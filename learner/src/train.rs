@@ -269,6 +269,7 @@ pub fn run(options: TrainOptions) -> anyhow::Result<()> {
             counters: &link.counters,
             batch_env_steps: samples,
             regularization_scale: f64::from(regularization_scale),
+            curriculum_entry_levels: config.sim.curriculum_entry_levels,
         });
         match &bar {
             Some(bar) => {
