@@ -53,20 +53,24 @@ pub fn batch_tracking_lin_vel<'a>(chunks: impl IntoIterator<Item = &'a Trajector
     }
 }
 
-/// Mean curriculum level per terrain kind over the window's episodes, from the
-/// `"<terrain>/<level>" → count` map the workers send (plus `all` over every kind).
-pub fn mean_terrain_levels(episodes: &EpisodeStatistics) -> BTreeMap<String, f64> {
+/// The episode-weighted mean of `value(level)` per terrain kind over the window's episodes,
+/// from the `"<terrain>/<level>" → count` map the workers send (plus `all` over every kind);
+/// malformed keys are skipped.
+fn per_kind_level_mean(
+    episodes: &EpisodeStatistics,
+    value: impl Fn(usize) -> f64,
+) -> BTreeMap<String, f64> {
     let mut sums: BTreeMap<String, (f64, f64)> = BTreeMap::new();
     for (key, &count) in &episodes.terrain_levels {
         let Some((kind, level)) = key.rsplit_once('/') else {
             continue;
         };
-        let Ok(level) = level.parse::<f64>() else {
+        let Ok(level) = level.parse::<usize>() else {
             continue;
         };
         for name in [kind, "all"] {
             let entry = sums.entry(name.to_owned()).or_default();
-            entry.0 += level * f64::from(count);
+            entry.0 += value(level) * f64::from(count);
             entry.1 += f64::from(count);
         }
     }
@@ -76,30 +80,16 @@ pub fn mean_terrain_levels(episodes: &EpisodeStatistics) -> BTreeMap<String, f64
         .collect()
 }
 
+/// Mean curriculum level per terrain kind over the window's episodes (plus `all`).
+pub fn mean_terrain_levels(episodes: &EpisodeStatistics) -> BTreeMap<String, f64> {
+    per_kind_level_mean(episodes, |level| level as f64)
+}
+
 /// Share of the window's episodes per terrain kind (plus `all`) that ran on Table II's
 /// levels, i.e. at or above `entry_levels` (`sim.curriculum_entry_levels`): how much of the
 /// batch has left the entry levels for the paper's terrains.
 pub fn table_ii_shares(episodes: &EpisodeStatistics, entry_levels: usize) -> BTreeMap<String, f64> {
-    let mut counts: BTreeMap<String, (f64, f64)> = BTreeMap::new();
-    for (key, &count) in &episodes.terrain_levels {
-        let Some((kind, level)) = key.rsplit_once('/') else {
-            continue;
-        };
-        let Ok(level) = level.parse::<usize>() else {
-            continue;
-        };
-        let on_table_ii = if level >= entry_levels { 1.0 } else { 0.0 };
-        for name in [kind, "all"] {
-            let entry = counts.entry(name.to_owned()).or_default();
-            entry.0 += on_table_ii * f64::from(count);
-            entry.1 += f64::from(count);
-        }
-    }
-    counts
-        .into_iter()
-        .filter(|(_, (_, count))| *count > 0.0)
-        .map(|(kind, (on_table_ii, count))| (kind, on_table_ii / count))
-        .collect()
+    per_kind_level_mean(episodes, |level| f64::from(u8::from(level >= entry_levels)))
 }
 
 /// One line of `metrics.jsonl`.
