@@ -306,7 +306,7 @@ mod tests {
 
     #[test]
     fn inference_bench_times_policy_steps_of_a_standing_policy() {
-        let layout = crate::weights::testing::small_layout();
+        let layout = NetworkConfig::small();
         let p = bench_inference(&layout, 5, 20).expect("bench runs");
         assert_eq!(p.samples, 20);
         assert!(p.p50_us > 0.0 && p.p50_us <= p.p99_us && p.p99_us <= p.max_us);

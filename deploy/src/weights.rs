@@ -560,19 +560,6 @@ pub(crate) mod testing {
     use rand::SeedableRng;
     use rand_chacha::ChaCha8Rng;
 
-    /// Small hidden widths, for fast tests.
-    pub fn small_layout() -> NetworkConfig {
-        NetworkConfig {
-            proprio_encoder_hidden: vec![32, 16],
-            proprio_decoder_hidden: vec![8],
-            ground_encoder_hidden: vec![8],
-            space_encoder_hidden: vec![8],
-            feature_encoder_hidden: vec![8],
-            actor_hidden: vec![32, 16],
-            critic_hidden: vec![8],
-        }
-    }
-
     /// The test signing key.
     pub fn signing_key() -> WeightsSigningKey {
         WeightsSigningKey::from_seed(&[7; 32])
@@ -581,8 +568,11 @@ pub(crate) mod testing {
     /// Random small policy networks; `action_scale` multiplies the actor's output layer
     /// (0 gives a policy whose action is always 0).
     pub fn policy_networks(seed: u64, action_scale: f32) -> PolicyNetworks {
-        let mut networks =
-            PplNetworks::<f32>::new(&small_layout(), 1.0, &mut ChaCha8Rng::seed_from_u64(seed));
+        let mut networks = PplNetworks::<f32>::new(
+            &NetworkConfig::small(),
+            1.0,
+            &mut ChaCha8Rng::seed_from_u64(seed),
+        );
         let layout = networks.layout().clone();
         let actor = layout.range(Network::Actor);
         let shape = layout.shape(Network::Actor).clone();
@@ -605,7 +595,11 @@ pub(crate) mod testing {
 
     /// A store trusting the test key.
     pub fn store() -> PolicyStore {
-        PolicyStore::new(vec![signing_key().verifying_key()], small_layout(), 4)
+        PolicyStore::new(
+            vec![signing_key().verifying_key()],
+            NetworkConfig::small(),
+            4,
+        )
     }
 
     /// A verified small policy.
@@ -712,7 +706,7 @@ mod tests {
             Err(WeightsRefused::UntrustedSignature { version: 2, .. })
         ));
         // Wrong shape: default (large) hidden widths, properly signed.
-        let mut wide = small_layout();
+        let mut wide = NetworkConfig::small();
         wide.actor_hidden = vec![64, 16];
         let other = PolicyStore::new(vec![signing_key().verifying_key()], wide, 4);
         let err = other.verify(&envelope(&networks, 1)).expect_err("layout");
@@ -737,7 +731,7 @@ mod tests {
             "{err}"
         );
         // No keys.
-        let keyless = PolicyStore::new(Vec::new(), small_layout(), 4);
+        let keyless = PolicyStore::new(Vec::new(), NetworkConfig::small(), 4);
         assert!(matches!(
             keyless.verify(&envelope(&networks, 1)),
             Err(WeightsRefused::NoTrustedKeys)
@@ -747,11 +741,11 @@ mod tests {
             ..DeployConfig::default()
         };
         assert!(matches!(
-            PolicyStore::from_config(&config, small_layout()),
+            PolicyStore::from_config(&config, NetworkConfig::small()),
             Err(WeightsRefused::InvalidKey { .. })
         ));
         assert!(matches!(
-            PolicyStore::from_config(&DeployConfig::default(), small_layout()),
+            PolicyStore::from_config(&DeployConfig::default(), NetworkConfig::small()),
             Err(WeightsRefused::NoTrustedKeys)
         ));
     }

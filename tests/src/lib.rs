@@ -7,19 +7,6 @@ use std::path::PathBuf;
 use std::process::{Child, Command, Stdio};
 use std::time::{Duration, Instant};
 
-/// Tiny networks for whole-process tests, whose speed is not what they test.
-pub fn small_network_layout() -> common::config::NetworkConfig {
-    common::config::NetworkConfig {
-        proprio_encoder_hidden: vec![32, 16],
-        proprio_decoder_hidden: vec![8],
-        ground_encoder_hidden: vec![8],
-        space_encoder_hidden: vec![8],
-        feature_encoder_hidden: vec![8],
-        actor_hidden: vec![32, 16],
-        critic_hidden: vec![8],
-    }
-}
-
 /// A free TCP port on loopback.
 pub fn free_port() -> u16 {
     common::bus::free_loopback_port().expect("a free loopback port")

@@ -8,7 +8,7 @@
 //! whole estimator + actor path every 20 ms.
 
 use actor_worker::sim_robot::{self, SimRobotCounters, SimRobotOptions};
-use common::config::BusConfig;
+use common::config::{BusConfig, NetworkConfig};
 use common::keys::RobotKeys;
 use common::layout::{NUM_JOINTS, NUM_LEGS};
 use common::nn::PolicyNetworks;
@@ -30,7 +30,7 @@ const HOT_SWAP_AT_S: f64 = 4.0;
 
 /// Random networks whose actor output layer is zero (action 0: stand at the default pose).
 fn standing_policy(seed: u64) -> PolicyNetworks {
-    deploy::bench::standing_policy_networks(&integration::small_network_layout(), seed)
+    deploy::bench::standing_policy_networks(&NetworkConfig::small(), seed)
 }
 
 /// The longest interval between consecutive times (s).
@@ -72,7 +72,7 @@ fn deploy_config(keys: &RobotKeys, endpoint: &str, key: &WeightsSigningKey) -> D
             vec!["tcp/127.0.0.1:0".to_owned()],
             vec![endpoint.to_owned()],
         ),
-        network: integration::small_network_layout(),
+        network: NetworkConfig::small(),
         ..DeployRunConfig::default()
     };
     config.robot.name = keys.robot().to_owned();

@@ -6,7 +6,7 @@
 //! Needs python3 with `mcap mcap-ros2-support websocket-client`; without them the test says it
 //! skipped, unless `PPL_REQUIRE_FOXGLOVE_READERS=1` (set by `.ci/run`, which installs them).
 
-use common::config::RunConfig;
+use common::config::{NetworkConfig, RunConfig};
 use common::live_view::LiveView;
 use deploy::record::DeployRecorder;
 use deploy::unitree::{LowCmd, LowState};
@@ -70,7 +70,7 @@ fn write_scene(path: &Path) {
     use actor_worker::eval::{EvalDirection, EvalTerrain};
     use actor_worker::scene::{record_scene, SceneOptions};
     let config = RunConfig {
-        network: integration::small_network_layout(),
+        network: NetworkConfig::small(),
         ..RunConfig::default()
     };
     let networks = deploy::bench::standing_policy_networks(&config.network, 3);

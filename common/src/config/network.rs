@@ -58,4 +58,18 @@ impl NetworkConfig {
             critic_hidden: vec![512, 256, 128],
         }
     }
+
+    /// Tiny widths for tests and smoke runs, where the networks' speed and not their skill
+    /// matters (whole-process tests, deploy's weight checks).
+    pub fn small() -> Self {
+        Self {
+            proprio_encoder_hidden: vec![32, 16],
+            proprio_decoder_hidden: vec![8],
+            ground_encoder_hidden: vec![8],
+            space_encoder_hidden: vec![8],
+            feature_encoder_hidden: vec![8],
+            actor_hidden: vec![32, 16],
+            critic_hidden: vec![8],
+        }
+    }
 }
