@@ -15,8 +15,8 @@ use common::keys::RunKeys;
 use common::layout::{
     COMMAND_DIM, HISTORY_DIM, NUM_JOINTS, PRIVILEGED_DIM, PROPRIO_DIM, SCAN_HALF_DIM,
 };
-use common::nn::{sample_gaussian_actions, PolicyNetworks, PolicyWorkspace};
-use common::wire::{EpisodeStatistics, TrajectoryChunk};
+use common::nn::{curriculum_in_weights, sample_gaussian_actions, PolicyNetworks, PolicyWorkspace};
+use common::wire::{CurriculumLevels, EpisodeStatistics, TrajectoryChunk};
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use std::sync::atomic::{AtomicBool, Ordering};
@@ -117,6 +117,31 @@ fn act_with(env: &mut BatchedEnv, reward: &RewardConfig, policy: ActingPolicy) -
     policy
 }
 
+/// Starts a fresh batch at the run's curriculum levels, which the learner's weights carry
+/// ([`curriculum_in_weights`]): a worker joining a resumed run, or one restarted after a
+/// crash, trains where the run is rather than at level 0. A curriculum that does not fit
+/// this run is logged and ignored (the batch keeps its initial levels).
+fn start_at_run_levels(env: &mut BatchedEnv, weights: &ReceivedWeights) {
+    let levels = match curriculum_in_weights(&weights.safetensors) {
+        Ok(Some(levels)) if !levels.is_empty() => levels,
+        Ok(_) => return,
+        Err(error) => {
+            tracing::warn!(%error, "the weights' curriculum is unreadable; starting at the initial levels");
+            return;
+        }
+    };
+    match env.start_at_levels(&levels) {
+        Ok(moved) => tracing::info!(
+            moved,
+            mean_level = levels.mean_level(None).unwrap_or(0.0),
+            "environments start at the run's curriculum levels"
+        ),
+        Err(error) => {
+            tracing::warn!(%error, "the run's curriculum does not fit; starting at the initial levels")
+        }
+    }
+}
+
 /// How long a worker waits for weights before asking again.
 const WEIGHTS_QUERY_INTERVAL: Duration = Duration::from_secs(2);
 
@@ -167,7 +192,10 @@ pub fn run(options: WorkerOptions) -> anyhow::Result<WorkerSummary> {
             .or_else(|| link.fetch_latest_weights(WEIGHTS_QUERY_INTERVAL));
         if let Some(weights) = received {
             match load_policy(&weights, &config) {
-                Ok(policy) => break policy,
+                Ok(policy) => {
+                    start_at_run_levels(&mut env, &weights);
+                    break policy;
+                }
                 Err(error) => tracing::error!(%error, "refused weights"),
             }
         }
@@ -225,7 +253,11 @@ pub fn run(options: WorkerOptions) -> anyhow::Result<WorkerSummary> {
             recorder.record_outcome(step, &result);
         }
         recorder.record_frame(steps, &env.output());
-        recorder.finish(policy.networks.log_std(), &env.take_episode_summary());
+        recorder.finish(
+            policy.networks.log_std(),
+            &env.take_episode_summary(),
+            env.curriculum_levels(),
+        );
         let bytes = link.publish_chunk(chunk_version, &recorder.chunk)?;
         summary.chunks += 1;
         summary.env_steps += (steps * num_envs) as u64;
@@ -299,6 +331,7 @@ impl ChunkRecorder {
                 dones: vec![0; transitions],
                 timeouts: vec![0; transitions],
                 episodes: EpisodeStatistics::default(),
+                curriculum: CurriculumLevels::default(),
             },
         }
     }
@@ -346,11 +379,12 @@ impl ChunkRecorder {
         }
     }
 
-    fn finish(&mut self, log_std: &[f32], episodes: &EpisodeSummary) {
+    fn finish(&mut self, log_std: &[f32], episodes: &EpisodeSummary, curriculum: CurriculumLevels) {
         for (std, &log_std) in self.chunk.action_std.iter_mut().zip(log_std) {
             *std = log_std.exp();
         }
         self.chunk.episodes = episode_statistics(episodes);
+        self.chunk.curriculum = curriculum;
     }
 }
 

@@ -22,6 +22,7 @@
 //! file (see [`crate::nn`]). Decoding untrusted bytes never panics: every defect is a
 //! [`WireError`].
 
+use crate::config::MAX_CURRICULUM_LEVELS;
 use crate::layout::{COMMAND_DIM, HISTORY_DIM, NUM_JOINTS, PRIVILEGED_DIM, PROPRIO_DIM};
 use serde::{Deserialize, Serialize};
 use std::collections::BTreeMap;
@@ -32,7 +33,7 @@ compile_error!("the wire format casts f32 slices as little-endian bytes");
 /// First four bytes of every message.
 pub const MAGIC: [u8; 4] = *b"PPLW";
 /// Version of the envelope and payload layouts; bumped on any change.
-pub const FORMAT_VERSION: u16 = 1;
+pub const FORMAT_VERSION: u16 = 2;
 /// Envelope length in bytes.
 pub const HEADER_LEN: usize = 44;
 /// Largest payload accepted (256 MiB): a bound on what a malformed length can make us hold.
@@ -166,6 +167,97 @@ impl EpisodeStatistics {
     }
 }
 
+/// The terrain curriculum's state over a set of environments: per terrain kind, how many
+/// environments train at each level (index = level). Workers send theirs with every chunk,
+/// the learner sums the latest of each worker, keeps the sum in its checkpoint and hands it
+/// to joining workers in the weights' metadata, so a resumed run or a restarted worker
+/// continues at the run's levels instead of level 0.
+#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(deny_unknown_fields)]
+pub struct CurriculumLevels {
+    /// Terrain kind name (`flat_tunnel`, …) → environments at level 0, 1, ….
+    pub env_counts: BTreeMap<String, Vec<u32>>,
+}
+
+impl CurriculumLevels {
+    /// Counts one environment of `kind` at `level`.
+    pub fn add(&mut self, kind: &str, level: usize) {
+        let counts = self.env_counts.entry(kind.to_owned()).or_default();
+        if counts.len() <= level {
+            counts.resize(level + 1, 0);
+        }
+        counts[level] = counts[level].saturating_add(1);
+    }
+
+    /// Adds `other`'s counts into `self`.
+    pub fn merge(&mut self, other: &CurriculumLevels) {
+        for (kind, counts) in &other.env_counts {
+            let ours = self.env_counts.entry(kind.clone()).or_default();
+            if ours.len() < counts.len() {
+                ours.resize(counts.len(), 0);
+            }
+            for (mine, &theirs) in ours.iter_mut().zip(counts) {
+                *mine = mine.saturating_add(theirs);
+            }
+        }
+    }
+
+    /// Environments counted, over every kind.
+    pub fn total(&self) -> u64 {
+        self.env_counts
+            .values()
+            .flatten()
+            .map(|&n| u64::from(n))
+            .sum()
+    }
+
+    /// Whether no environment is counted.
+    pub fn is_empty(&self) -> bool {
+        self.total() == 0
+    }
+
+    /// Mean level of `kind`'s environments, or of all when `kind` is `None`; `None` when
+    /// none is counted.
+    pub fn mean_level(&self, kind: Option<&str>) -> Option<f64> {
+        let (mut weighted, mut count) = (0.0, 0u64);
+        for (name, counts) in &self.env_counts {
+            if kind.is_some_and(|k| k != name) {
+                continue;
+            }
+            for (level, &n) in counts.iter().enumerate() {
+                weighted += level as f64 * f64::from(n);
+                count += u64::from(n);
+            }
+        }
+        (count > 0).then(|| weighted / count as f64)
+    }
+
+    /// A level of `kind` drawn in proportion to its counts; `None` when the kind has none.
+    pub fn sample_level(&self, kind: &str, rng: &mut impl rand::Rng) -> Option<usize> {
+        let counts = self.env_counts.get(kind)?;
+        let total: u64 = counts.iter().map(|&n| u64::from(n)).sum();
+        if total == 0 {
+            return None;
+        }
+        let mut pick = rng.random_range(0..total);
+        for (level, &n) in counts.iter().enumerate() {
+            if pick < u64::from(n) {
+                return Some(level);
+            }
+            pick -= u64::from(n);
+        }
+        None
+    }
+
+    /// The highest level with a count, over every kind.
+    pub fn max_level(&self) -> Option<usize> {
+        self.env_counts
+            .values()
+            .filter_map(|counts| counts.iter().rposition(|&n| n > 0))
+            .max()
+    }
+}
+
 /// T policy steps of N environments from one worker.
 ///
 /// Observation arrays hold T + 1 frames (frame t is what the policy saw before action t;
@@ -208,6 +300,9 @@ pub struct TrajectoryChunk {
     pub timeouts: Vec<u8>,
     /// Episodes that finished inside the chunk.
     pub episodes: EpisodeStatistics,
+    /// The worker's curriculum at the chunk's end: its environments' levels per terrain kind
+    /// (empty on flat ground).
+    pub curriculum: CurriculumLevels,
 }
 
 #[derive(Serialize, Deserialize)]
@@ -217,6 +312,7 @@ struct ChunkDescription {
     num_steps: u32,
     scan_dim: u32,
     episodes: EpisodeStatistics,
+    curriculum: CurriculumLevels,
 }
 
 impl TrajectoryChunk {
@@ -287,6 +383,20 @@ impl TrajectoryChunk {
             .any(|(&timeout, &done)| timeout > done)
         {
             return bad("a time-out without a done".to_owned());
+        }
+        if self.curriculum.total() > n as u64 {
+            return bad(format!(
+                "curriculum counts {} environments, the chunk has {n}",
+                self.curriculum.total()
+            ));
+        }
+        if let Some(level) = self.curriculum.max_level() {
+            if level >= MAX_CURRICULUM_LEVELS {
+                return bad(format!(
+                    "curriculum level {level} is past the largest possible ({})",
+                    MAX_CURRICULUM_LEVELS - 1
+                ));
+            }
         }
         Ok(())
     }
@@ -483,6 +593,7 @@ fn encode_chunk(chunk: &TrajectoryChunk, out: &mut Vec<u8>) {
         num_steps: chunk.num_steps,
         scan_dim: chunk.scan_dim,
         episodes: chunk.episodes.clone(),
+        curriculum: chunk.curriculum.clone(),
     });
     let floats: usize = chunk_float_fields(chunk)
         .iter()
@@ -523,6 +634,7 @@ fn decode_chunk(payload: &[u8]) -> Result<TrajectoryChunk, WireError> {
         num_steps: description.num_steps,
         scan_dim: description.scan_dim,
         episodes: description.episodes,
+        curriculum: description.curriculum,
         ..TrajectoryChunk::default()
     };
     let mut floats = Vec::with_capacity(11);
@@ -645,6 +757,9 @@ mod tests {
                 end_counts: BTreeMap::from([("time_out".to_owned(), 1), ("tilt".to_owned(), 1)]),
                 terrain_levels: BTreeMap::from([("flat/0".to_owned(), 2)]),
             },
+            curriculum: CurriculumLevels {
+                env_counts: BTreeMap::from([("flat_tunnel".to_owned(), vec![0, 0, num_envs])]),
+            },
         }
     }
 
@@ -666,7 +781,7 @@ mod tests {
         let payload = br#"{"command":"stop","reason":"done"}"#;
         let mut expected = Vec::new();
         expected.extend_from_slice(b"PPLW");
-        expected.extend_from_slice(&[1, 0, 4, 0]);
+        expected.extend_from_slice(&[2, 0, 4, 0]);
         expected.extend_from_slice(&[0xef, 0xcd, 0xab, 0x89, 0x67, 0x45, 0x23, 0x01]);
         expected.extend_from_slice(&[7, 0, 0, 0]);
         expected.extend_from_slice(&[42, 0, 0, 0, 0, 0, 0, 0]);
@@ -756,6 +871,53 @@ mod tests {
             Err(WireError::Malformed { reason, .. }) => assert!(reason.contains("rewards[1]")),
             other => panic!("NaN accepted: {other:?}"),
         }
+    }
+
+    #[test]
+    fn curriculum_levels_count_merge_and_sample() {
+        let mut levels = CurriculumLevels::default();
+        for level in [0, 2, 2, 2] {
+            levels.add("flat_tunnel", level);
+        }
+        levels.add("stairs_up", 1);
+        assert_eq!(levels.env_counts["flat_tunnel"], vec![1, 0, 3]);
+        assert_eq!(levels.total(), 5);
+        assert_eq!(levels.max_level(), Some(2));
+        assert_eq!(levels.mean_level(Some("flat_tunnel")), Some(1.5));
+        assert_eq!(levels.mean_level(None), Some(7.0 / 5.0));
+        assert_eq!(levels.mean_level(Some("slope_up")), None);
+        let mut sum = levels.clone();
+        sum.merge(&levels);
+        assert_eq!(sum.env_counts["flat_tunnel"], vec![2, 0, 6]);
+        // Draws follow the counts: level 2 three times as often as level 0, never level 1.
+        use rand::SeedableRng;
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(3);
+        let mut drawn = [0u32; 3];
+        for _ in 0..4000 {
+            let level = levels
+                .sample_level("flat_tunnel", &mut rng)
+                .expect("a level");
+            drawn[level] += 1;
+        }
+        assert_eq!(drawn[1], 0);
+        let ratio = f64::from(drawn[2]) / f64::from(drawn[0]);
+        assert!((2.6..3.4).contains(&ratio), "{drawn:?}");
+        assert_eq!(levels.sample_level("slope_up", &mut rng), None);
+    }
+
+    #[test]
+    fn a_curriculum_larger_than_the_chunk_or_past_the_last_level_is_refused() {
+        let mut chunk = small_chunk(2, 1, 0, 0.0);
+        chunk.curriculum.add("flat_tunnel", 0);
+        let error = chunk
+            .validate()
+            .expect_err("three envs counted in a chunk of two");
+        assert!(error.to_string().contains("curriculum counts 3"), "{error}");
+        let mut chunk = small_chunk(2, 1, 0, 0.0);
+        chunk.curriculum = CurriculumLevels::default();
+        chunk.curriculum.add("flat_tunnel", MAX_CURRICULUM_LEVELS);
+        let error = chunk.validate().expect_err("level 32");
+        assert!(error.to_string().contains("curriculum level 32"), "{error}");
     }
 
     #[test]

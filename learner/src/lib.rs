@@ -9,6 +9,7 @@ pub mod bench;
 pub mod buffer;
 pub mod checkpoint;
 pub mod cli;
+pub mod curriculum;
 pub mod diagnose;
 pub mod distribution;
 pub mod gae;

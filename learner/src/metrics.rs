@@ -16,7 +16,7 @@ use crate::ppo::UpdateStats;
 use common::layout::{
     COMMAND_DIM, COMMAND_SEGMENTS, PRIVILEGED_BASE_LIN_VEL, PRIVILEGED_DIM, PRIVILEGED_SEGMENTS,
 };
-use common::wire::{EpisodeStatistics, TrajectoryChunk};
+use common::wire::{CurriculumLevels, EpisodeStatistics, TrajectoryChunk};
 use std::collections::BTreeMap;
 use std::io::Write;
 use std::path::Path;
@@ -133,6 +133,11 @@ pub struct IterationInputs<'a> {
     /// `sim.curriculum_entry_levels`: with entry levels the record also holds each kind's
     /// [`table_ii_shares`].
     pub curriculum_entry_levels: usize,
+    /// The run's curriculum levels now ([`crate::curriculum::RunCurriculum::current`]):
+    /// `curriculum/env_mean_level` and `curriculum/<kind>_env_level`, the mean level over
+    /// the environments (where the training distribution is; the `_mean_level` keys are over
+    /// the window's finished episodes).
+    pub curriculum: &'a CurriculumLevels,
 }
 
 impl IterationRecord {
@@ -180,6 +185,14 @@ impl IterationRecord {
         }
         for (kind, mean_level) in mean_terrain_levels(episodes) {
             put(&format!("curriculum/{kind}_mean_level"), mean_level);
+        }
+        if let Some(mean) = inputs.curriculum.mean_level(None) {
+            put("curriculum/env_mean_level", mean);
+            for kind in inputs.curriculum.env_counts.keys() {
+                if let Some(mean) = inputs.curriculum.mean_level(Some(kind)) {
+                    put(&format!("curriculum/{kind}_env_level"), mean);
+                }
+            }
         }
         if inputs.curriculum_entry_levels > 0 {
             for (kind, share) in table_ii_shares(episodes, inputs.curriculum_entry_levels) {

@@ -1,18 +1,26 @@
 //! The run checkpoint: everything `--resume` needs to continue exactly where it stopped —
 //! the trainer's full state (weights, Adam moments, normaliser, learning rate, RNG), the
-//! iteration, the policy version, the counters and the run id — in one file written
-//! atomically (temporary file, fsync, rename), so a crash never leaves a half-written one.
+//! iteration, the policy version, the counters, the run id, and the training distribution
+//! ([`TrainingState`]: the curriculum's levels and the recent-episode window) — in one file
+//! written atomically (temporary file, fsync, rename), so a crash never leaves a half-written
+//! one. The regularization curriculum needs nothing stored: its scale is a function of the
+//! policy version.
 //!
 //! # File layout (little-endian)
 //! magic `PPLCKPT1` (8) · format version u32 · run id u64 · iteration u64 · policy version
 //! u64 · env steps u64 · wall time f64 (s) · trainer-state length u64 · trainer state ·
-//! CRC-32 of everything before it (u32).
+//! training-state length u64 · training state (JSON) · CRC-32 of everything before it (u32).
+//! Format version 1 (before the training state) is still read, with an empty training state.
 
+use common::wire::{CurriculumLevels, EpisodeStatistics};
+use serde::{Deserialize, Serialize};
 use std::io::Write;
 use std::path::{Path, PathBuf};
 
 const MAGIC: [u8; 8] = *b"PPLCKPT1";
-const FORMAT_VERSION: u32 = 1;
+const FORMAT_VERSION: u32 = 2;
+/// The format without the training state, still readable.
+const FORMAT_VERSION_WITHOUT_TRAINING_STATE: u32 = 1;
 /// Bytes before the trainer state: magic, version, five counters, the state length.
 const FIXED_LEN: usize = 8 + 4 + 8 * 5 + 8;
 
@@ -37,8 +45,24 @@ pub enum CheckpointError {
     },
 }
 
+/// What continues the training distribution across a resume, beside the trainer: where the
+/// terrain curriculum stood (workers joining the resumed run draw their levels from it) and
+/// the recent-episode window behind the `episode/…` and `curriculum/…` metrics (so they
+/// continue without a jump).
+#[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct TrainingState {
+    /// The run's curriculum levels (the sum over its workers).
+    #[serde(default)]
+    pub curriculum: CurriculumLevels,
+    /// The recent-episode window, oldest first.
+    #[serde(default)]
+    pub episode_window: Vec<EpisodeStatistics>,
+}
+
 /// The state of a run between two iterations: the trainer's checkpoint
-/// ([`crate::ppo::PplTrainer::checkpoint_bytes`], a safetensors file) plus the run's counters.
+/// ([`crate::ppo::PplTrainer::checkpoint_bytes`], a safetensors file) plus the run's counters
+/// and its [`TrainingState`].
 #[derive(Debug, Clone, PartialEq)]
 pub struct RunCheckpoint {
     /// The run's id (kept across resumes, so workers stay on the same run).
@@ -53,6 +77,8 @@ pub struct RunCheckpoint {
     pub wall_s: f64,
     /// The trainer's own serialised state (opaque here).
     pub trainer_state: Vec<u8>,
+    /// The training distribution to continue.
+    pub training_state: TrainingState,
 }
 
 impl RunCheckpoint {
@@ -63,7 +89,10 @@ impl RunCheckpoint {
 
     /// Serialises the checkpoint.
     pub fn to_bytes(&self) -> Vec<u8> {
-        let mut out = Vec::with_capacity(FIXED_LEN + self.trainer_state.len() + 4);
+        // Plain structs of numbers, strings and maps with string keys: cannot fail.
+        let training_state = serde_json::to_vec(&self.training_state).unwrap_or_default();
+        let mut out =
+            Vec::with_capacity(FIXED_LEN + self.trainer_state.len() + 8 + training_state.len() + 4);
         out.extend_from_slice(&MAGIC);
         out.extend_from_slice(&FORMAT_VERSION.to_le_bytes());
         out.extend_from_slice(&self.run_id.to_le_bytes());
@@ -73,6 +102,8 @@ impl RunCheckpoint {
         out.extend_from_slice(&self.wall_s.to_le_bytes());
         out.extend_from_slice(&(self.trainer_state.len() as u64).to_le_bytes());
         out.extend_from_slice(&self.trainer_state);
+        out.extend_from_slice(&(training_state.len() as u64).to_le_bytes());
+        out.extend_from_slice(&training_state);
         let crc = crc32fast::hash(&out);
         out.extend_from_slice(&crc.to_le_bytes());
         out
@@ -81,8 +112,8 @@ impl RunCheckpoint {
     /// Parses a checkpoint; `path` names it in errors.
     ///
     /// # Errors
-    /// [`CheckpointError::Corrupt`] for a truncated file, a bad checksum, bad magic or an
-    /// unknown format version.
+    /// [`CheckpointError::Corrupt`] for a truncated file, a bad checksum, bad magic, an
+    /// unknown format version or an unreadable training state.
     pub fn from_bytes(bytes: &[u8], path: &str) -> Result<Self, CheckpointError> {
         let corrupt = |reason: String| CheckpointError::Corrupt {
             path: path.to_owned(),
@@ -98,26 +129,38 @@ impl RunCheckpoint {
         let mut word = [0u8; 4];
         word.copy_from_slice(crc_bytes);
         let stored_crc = u32::from_le_bytes(word);
-        let u64_at = |offset: usize| {
+        let u64_at = |offset: usize| -> Option<u64> {
+            let field = body.get(offset..offset.checked_add(8)?)?;
             let mut buffer = [0u8; 8];
-            buffer.copy_from_slice(&body[offset..offset + 8]);
-            buffer
+            buffer.copy_from_slice(field);
+            Some(u64::from_le_bytes(buffer))
         };
         let mut version = [0u8; 4];
         version.copy_from_slice(&body[8..12]);
         let version = u32::from_le_bytes(version);
-        if version != FORMAT_VERSION {
+        if version != FORMAT_VERSION && version != FORMAT_VERSION_WITHOUT_TRAINING_STATE {
             return Err(corrupt(format!(
                 "format version {version}, expected {FORMAT_VERSION}"
             )));
         }
-        let state_len = u64::from_le_bytes(u64_at(52)) as usize;
-        if body.len() != FIXED_LEN + state_len {
-            return Err(corrupt(format!(
+        let announced = |needed: usize| {
+            corrupt(format!(
                 "truncated: {} bytes, the header announces {}",
                 bytes.len(),
-                FIXED_LEN.saturating_add(state_len).saturating_add(4)
-            )));
+                needed.saturating_add(4)
+            ))
+        };
+        let state_len = u64_at(52).unwrap_or(0) as usize;
+        let state_end = FIXED_LEN.saturating_add(state_len);
+        let training_state_range = if version == FORMAT_VERSION {
+            let training_len = u64_at(state_end).ok_or_else(|| announced(state_end + 8))?;
+            let start = state_end + 8;
+            start..start.saturating_add(training_len as usize)
+        } else {
+            state_end..state_end
+        };
+        if body.len() != training_state_range.end {
+            return Err(announced(training_state_range.end));
         }
         let crc = crc32fast::hash(body);
         if crc != stored_crc {
@@ -125,13 +168,21 @@ impl RunCheckpoint {
                 "checksum {crc:#010x} != stored {stored_crc:#010x}"
             )));
         }
+        let training_state = if training_state_range.is_empty() {
+            TrainingState::default()
+        } else {
+            serde_json::from_slice(&body[training_state_range])
+                .map_err(|e| corrupt(format!("training state: {e}")))?
+        };
+        let field = |offset| u64_at(offset).unwrap_or(0);
         Ok(Self {
-            run_id: u64::from_le_bytes(u64_at(12)),
-            iteration: u64::from_le_bytes(u64_at(20)),
-            policy_version: u64::from_le_bytes(u64_at(28)),
-            env_steps: u64::from_le_bytes(u64_at(36)),
-            wall_s: f64::from_le_bytes(u64_at(44)),
-            trainer_state: body[FIXED_LEN..].to_vec(),
+            run_id: field(12),
+            iteration: field(20),
+            policy_version: field(28),
+            env_steps: field(36),
+            wall_s: f64::from_bits(field(44)),
+            trainer_state: body[FIXED_LEN..state_end].to_vec(),
+            training_state,
         })
     }
 
@@ -178,6 +229,16 @@ mod tests {
             env_steps: 73_728,
             wall_s: 61.5,
             trainer_state: (0..=255u8).collect(),
+            training_state: TrainingState {
+                curriculum: CurriculumLevels {
+                    env_counts: [("flat_tunnel".to_owned(), vec![3, 1, 4])].into(),
+                },
+                episode_window: vec![EpisodeStatistics {
+                    episodes: 5,
+                    return_sum: 2.5,
+                    ..Default::default()
+                }],
+            },
         }
     }
 
@@ -206,5 +267,31 @@ mod tests {
                 "flip at {index}"
             );
         }
+    }
+
+    #[test]
+    fn a_version_1_checkpoint_reads_with_an_empty_training_state() {
+        // Version 1: the same fields without the training state.
+        let current = sample();
+        let mut bytes = Vec::new();
+        bytes.extend_from_slice(&MAGIC);
+        bytes.extend_from_slice(&1u32.to_le_bytes());
+        for value in [
+            current.run_id,
+            current.iteration,
+            current.policy_version,
+            current.env_steps,
+            current.wall_s.to_bits(),
+            current.trainer_state.len() as u64,
+        ] {
+            bytes.extend_from_slice(&value.to_le_bytes());
+        }
+        bytes.extend_from_slice(&current.trainer_state);
+        let crc = crc32fast::hash(&bytes);
+        bytes.extend_from_slice(&crc.to_le_bytes());
+        let read = RunCheckpoint::from_bytes(&bytes, "v1").expect("a version 1 checkpoint");
+        assert_eq!(read.trainer_state, current.trainer_state);
+        assert_eq!(read.iteration, current.iteration);
+        assert_eq!(read.training_state, TrainingState::default());
     }
 }

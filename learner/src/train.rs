@@ -3,10 +3,11 @@
 //! new weights. `--local` also starts the rollout workers on this machine.
 
 use crate::buffer::RolloutBatch;
+use crate::curriculum::RunCurriculum;
 use crate::link::{LearnerLink, ReceivedChunk};
 use crate::metrics::{batch_tracking_lin_vel, IterationInputs, IterationRecord, MetricsLog};
 use crate::ppo::{ComputeOptions, PplTrainer};
-use crate::run_checkpoint::RunCheckpoint;
+use crate::run_checkpoint::{RunCheckpoint, TrainingState};
 use crate::train_log::TrainLog;
 use actor_worker::cli::Progress as ProgressBar;
 use anyhow::{bail, Context};
@@ -17,7 +18,7 @@ use common::layout::{
     SCAN_MAX_RANGE_M,
 };
 use common::live_view::LiveView;
-use common::wire::{EpisodeStatistics, MetricsMessage, TrajectoryChunk};
+use common::wire::{CurriculumLevels, EpisodeStatistics, MetricsMessage, TrajectoryChunk};
 use std::collections::VecDeque;
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Stdio};
@@ -86,10 +87,18 @@ pub fn run(options: TrainOptions) -> anyhow::Result<()> {
         None => None,
     };
 
-    let (mut trainer, mut progress) = if resume {
+    let (mut trainer, mut progress, training_state) = if resume {
         let (checkpoint, trainer) = read_trainer(&run_dir, &config.ppo)?;
-        tracing::info!(iteration = checkpoint.iteration, "resuming");
-        (trainer, Progress::from_checkpoint(&checkpoint))
+        tracing::info!(
+            iteration = checkpoint.iteration,
+            curriculum_mean_level = checkpoint.training_state.curriculum.mean_level(None),
+            "resuming"
+        );
+        (
+            trainer,
+            Progress::from_checkpoint(&checkpoint),
+            checkpoint.training_state,
+        )
     } else {
         if checkpoint_path.exists() {
             bail!(
@@ -114,8 +123,14 @@ pub fn run(options: TrainOptions) -> anyhow::Result<()> {
             }
             None => PplTrainer::new(&config.network, &config.ppo, config.run.seed)?,
         };
-        (trainer, Progress::fresh(config.run.seed))
+        (
+            trainer,
+            Progress::fresh(config.run.seed),
+            TrainingState::default(),
+        )
     };
+    let mut curriculum = RunCurriculum::restored(training_state.curriculum);
+    let mut window: VecDeque<EpisodeStatistics> = training_state.episode_window.into();
 
     // config.toml is what the workers read: it keeps the `[bus]` listen endpoints of the
     // file (any free port by default), while the learner itself listens where its workers
@@ -136,7 +151,10 @@ pub fn run(options: TrainOptions) -> anyhow::Result<()> {
     let session = common::bus::open_session(&learner_bus, &[])?;
     let keys = RunKeys::new(&config.run.name);
     let mut link = LearnerLink::new(session, keys, progress.run_id)?;
-    link.publish_weights(progress.policy_version, trainer.policy_safetensors()?)?;
+    link.publish_weights(
+        progress.policy_version,
+        weights_message(&trainer, &curriculum.current(progress.iteration))?,
+    )?;
 
     let mut workers = match &local_endpoint {
         Some(endpoint) => LocalWorkers::spawn(&config, &config_path, &run_dir, endpoint)?,
@@ -155,7 +173,6 @@ pub fn run(options: TrainOptions) -> anyhow::Result<()> {
         live_view.clone(),
     )?);
     let mut metrics = MetricsLog::open(&metrics_path)?;
-    let mut window: VecDeque<EpisodeStatistics> = VecDeque::new();
     let started = Instant::now();
     let wall_offset_s = progress.wall_s;
     let batch_env_steps = config.ppo.batch_env_steps;
@@ -235,11 +252,22 @@ pub fn run(options: TrainOptions) -> anyhow::Result<()> {
             .collect();
         let batch = RolloutBatch::concat_envs(&parts)?;
         let stats = trainer.update(&batch)?;
+        for received in &chunks {
+            curriculum.observe(
+                received.worker_id,
+                progress.iteration,
+                &received.chunk.curriculum,
+            );
+        }
         let regularization_scale = config.reward.regularization_scale(progress.policy_version);
         progress.iteration += 1;
         progress.policy_version += 1;
         progress.env_steps += samples as u64;
-        link.publish_weights(progress.policy_version, trainer.policy_safetensors()?)?;
+        let run_levels = curriculum.current(progress.iteration);
+        link.publish_weights(
+            progress.policy_version,
+            weights_message(&trainer, &run_levels)?,
+        )?;
         let learn_s = learn_started.elapsed().as_secs_f64();
 
         // 4. Stats.
@@ -270,6 +298,7 @@ pub fn run(options: TrainOptions) -> anyhow::Result<()> {
             batch_env_steps: samples,
             regularization_scale: f64::from(regularization_scale),
             curriculum_entry_levels: config.sim.curriculum_entry_levels,
+            curriculum: &run_levels,
         });
         match &bar {
             Some(bar) => {
@@ -298,14 +327,16 @@ pub fn run(options: TrainOptions) -> anyhow::Result<()> {
         }
         progress.wall_s = wall_s;
         if progress.iteration % config.bus.checkpoint_every == 0 {
-            write_checkpoint(&trainer, &progress, &checkpoint_path)?;
+            let state = training_state_now(&mut curriculum, &window, progress.iteration);
+            write_checkpoint(&trainer, &progress, state, &checkpoint_path)?;
         }
     };
     if let Some(bar) = &bar {
         bar.finish();
     }
     progress.wall_s = wall_offset_s + started.elapsed().as_secs_f64();
-    write_checkpoint(&trainer, &progress, &checkpoint_path)?;
+    let state = training_state_now(&mut curriculum, &window, progress.iteration);
+    write_checkpoint(&trainer, &progress, state, &checkpoint_path)?;
     if let Some(log) = train_log {
         if let Err(error) = log.finish() {
             tracing::warn!(%error, "could not finish the MCAP training log");
@@ -362,7 +393,33 @@ pub fn read_trainer(
     Ok((checkpoint, trainer))
 }
 
-fn write_checkpoint(trainer: &PplTrainer, progress: &Progress, path: &Path) -> anyhow::Result<()> {
+/// The weights message: the acting networks, with the run's curriculum in their metadata
+/// for joining workers ([`actor_worker`] starts a fresh batch at those levels).
+fn weights_message(trainer: &PplTrainer, curriculum: &CurriculumLevels) -> anyhow::Result<Vec<u8>> {
+    let levels = (!curriculum.is_empty()).then_some(curriculum);
+    Ok(trainer
+        .to_policy_networks()
+        .to_safetensors_with_curriculum(levels)?)
+}
+
+/// The training distribution as the checkpoint keeps it.
+fn training_state_now(
+    curriculum: &mut RunCurriculum,
+    window: &VecDeque<EpisodeStatistics>,
+    iteration: u64,
+) -> TrainingState {
+    TrainingState {
+        curriculum: curriculum.current(iteration),
+        episode_window: window.iter().cloned().collect(),
+    }
+}
+
+fn write_checkpoint(
+    trainer: &PplTrainer,
+    progress: &Progress,
+    training_state: TrainingState,
+    path: &Path,
+) -> anyhow::Result<()> {
     let checkpoint = RunCheckpoint {
         run_id: progress.run_id,
         iteration: progress.iteration,
@@ -370,6 +427,7 @@ fn write_checkpoint(trainer: &PplTrainer, progress: &Progress, path: &Path) -> a
         env_steps: progress.env_steps,
         wall_s: progress.wall_s,
         trainer_state: trainer.checkpoint_bytes()?,
+        training_state,
     };
     checkpoint.write_atomically(path)?;
     Ok(())
@@ -710,6 +768,7 @@ mod tests {
             dones: vec![0; transitions],
             timeouts: vec![0; transitions],
             episodes: EpisodeStatistics::default(),
+            curriculum: Default::default(),
         }
     }
 

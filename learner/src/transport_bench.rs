@@ -63,6 +63,7 @@ pub fn full_size_chunk(num_envs: usize, num_steps: usize, with_scans: bool) -> T
         dones: vec![0; steps],
         timeouts: vec![0; steps],
         episodes: Default::default(),
+        curriculum: Default::default(),
     }
 }
 

@@ -163,6 +163,7 @@ fn small_chunk() -> TrajectoryChunk {
         dones: vec![0; t * n],
         timeouts: vec![0; t * n],
         episodes: EpisodeStatistics::default(),
+        curriculum: Default::default(),
     }
 }
 
@@ -333,4 +334,69 @@ fn local_mode_trains_with_one_command() {
     assert!(run.run_dir().join("worker-1.log").exists());
     assert!(run.run_dir().join("worker-2.log").exists());
     assert!(run.run_dir().join("config.toml").exists());
+}
+
+#[test]
+fn a_resumed_local_crawl_run_continues_at_its_curriculum_levels() {
+    let _serial = ONE_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner());
+    let run = TestRun::new("resume_curriculum", "local_workers = 2", LEARNER);
+    // The first leg draws every environment's level from 0..=7; the resumed leg's config
+    // says 0, which is where new workers would start if the checkpoint lost the curriculum.
+    let leg = |log: &str, resume: bool, iterations: &str, initial_max_level: &str| {
+        let level = format!("sim.curriculum_initial_max_level={initial_max_level}");
+        let mut args = vec!["train", "--local", "--max-iterations", iterations];
+        if resume {
+            args.push("--resume");
+        }
+        args.extend(["--set", "sim.terrain=\"crawl_mix\"", "--set", &level]);
+        let mut learner = run.spawn(log, &args);
+        assert!(
+            learner.wait_success(LONG),
+            "{log} failed:\n{}",
+            learner.log()
+        );
+    };
+    leg("learner", false, "3", "7");
+    let before = run.metrics();
+    let last_before = before.last().expect("metrics of the first leg").clone();
+    let level_before = last_before["curriculum/env_mean_level"]
+        .as_f64()
+        .expect("the env-level curriculum metric");
+    assert!(
+        level_before >= 1.5,
+        "levels drawn from 0..=7: {level_before}"
+    );
+
+    leg("learner-resumed", true, "5", "0");
+    let after = run.metrics();
+    let first_after = &after[before.len()];
+    assert_eq!(
+        first_after["iteration"].as_f64(),
+        Some(4.0),
+        "{first_after}"
+    );
+    // The workers of the resumed leg drew their levels from the checkpoint's distribution:
+    // the mean stays where it was, within sampling and a few demotions, far from 0.
+    let level_after = first_after["curriculum/env_mean_level"]
+        .as_f64()
+        .expect("the env-level curriculum metric");
+    assert!(
+        (level_after - level_before).abs() <= 1.5,
+        "mean level {level_before} before the stop, {level_after} after"
+    );
+    // The counters and the recent-episode window continue rather than restart.
+    for key in ["env_steps", "wall_s"] {
+        let (b, a) = (last_before[key].as_f64(), first_after[key].as_f64());
+        assert!(a > b, "{key}: {b:?} then {a:?}");
+    }
+    let window = |record: &serde_json::Value| record["episode/count_in_window"].as_f64();
+    if let (Some(b), Some(a)) = (window(&last_before), window(first_after)) {
+        assert!(a >= b.min(100.0), "episode window {b} before, {a} after");
+    }
+    let resumed_log =
+        std::fs::read_to_string(run.run_dir().join("worker-1.log")).unwrap_or_default();
+    assert!(
+        resumed_log.contains("environments start at the run's curriculum levels"),
+        "worker log:\n{resumed_log}"
+    );
 }

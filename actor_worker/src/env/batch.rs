@@ -38,6 +38,7 @@ use common::config::{PrivilegedView, RewardConfig, SimConfig, TerrainPreset};
 use common::layout::{
     ACTION_SCALE, COMMAND_DIM, HISTORY_DIM, NUM_JOINTS, POLICY_DT_S, PRIVILEGED_DIM, PROPRIO_DIM,
 };
+use common::wire::CurriculumLevels;
 use nalgebra::{Isometry3, Translation3, Unit, UnitQuaternion, Vector3};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -400,6 +401,49 @@ impl BatchedEnv {
     /// The terrain kind and curriculum level of every environment.
     pub fn terrain_levels(&self) -> impl ExactSizeIterator<Item = (TerrainKind, usize)> + '_ {
         self.slots.iter().map(|slot| (slot.kind, slot.level))
+    }
+
+    /// The curriculum over these environments: per terrain kind, environments at each level
+    /// (empty on flat ground). Pinned environments (evaluation) are not counted.
+    pub fn curriculum_levels(&self) -> CurriculumLevels {
+        let mut levels = CurriculumLevels::default();
+        if self.shared.crawl {
+            for slot in self.slots.iter().filter(|slot| slot.pinned.is_none()) {
+                levels.add(slot.kind.name(), slot.level);
+            }
+        }
+        levels
+    }
+
+    /// Moves every environment to a level drawn from `levels` for its terrain kind (kinds
+    /// absent there keep theirs) and starts a fresh episode on a course of that level: a
+    /// worker joining a run (a resumed one, or after a crash) starts where the run's
+    /// curriculum is, not at level 0. Meant for a batch that has not stepped yet: running
+    /// episodes are dropped uncounted. Returns the environments moved.
+    ///
+    /// # Errors
+    /// [`EnvError::CurriculumLevel`] when `levels` holds a level this run does not have;
+    /// nothing is changed then.
+    pub fn start_at_levels(&mut self, levels: &CurriculumLevels) -> Result<usize, EnvError> {
+        if !self.shared.crawl {
+            return Ok(0);
+        }
+        let num_levels = self.shared.sim.total_curriculum_levels();
+        if let Some(level) = levels.max_level().filter(|&level| level >= num_levels) {
+            return Err(EnvError::CurriculumLevel { level, num_levels });
+        }
+        let mut moved = 0;
+        for (env, slot) in self.slots.iter_mut().enumerate() {
+            if slot.pinned.is_some() {
+                continue;
+            }
+            if let Some(level) = levels.sample_level(slot.kind.name(), &mut slot.rng) {
+                slot.level = level;
+                reset_env(slot, &self.shared, &mut self.buffers, env);
+                moved += 1;
+            }
+        }
+        Ok(moved)
     }
 
     /// Puts environment `env` on `course` for good (evaluation): every episode from now on
@@ -1585,6 +1629,56 @@ mod tests {
         assert!(summary
             .terrain_level_counts()
             .any(|(name, _)| name == first));
+    }
+
+    #[test]
+    fn a_fresh_batch_starts_at_the_levels_it_is_handed() {
+        let mut env = crawl(20, SimConfig::default(), 6);
+        let kinds: Vec<TerrainKind> = env.terrain_levels().map(|(kind, _)| kind).collect();
+        assert!(env.terrain_levels().all(|(_, level)| level == 0));
+        let counted = env.curriculum_levels();
+        assert_eq!(counted.total(), 20);
+        assert_eq!(counted.mean_level(None), Some(0.0));
+        // Flat tunnels all at level 5; stairs up half at 2, half at 3; other kinds absent.
+        let mut levels = CurriculumLevels::default();
+        levels.add(TerrainKind::FlatTunnel.name(), 5);
+        levels.add(TerrainKind::StairsUp.name(), 2);
+        levels.add(TerrainKind::StairsUp.name(), 3);
+        let moved = env.start_at_levels(&levels).expect("levels of this run");
+        let expected_moved = kinds
+            .iter()
+            .filter(|k| matches!(k, TerrainKind::FlatTunnel | TerrainKind::StairsUp))
+            .count();
+        assert!(expected_moved >= 4, "{kinds:?}");
+        assert_eq!(moved, expected_moved);
+        for (env_index, (kind, level)) in env.terrain_levels().enumerate() {
+            match kind {
+                TerrainKind::FlatTunnel => assert_eq!(level, 5),
+                TerrainKind::StairsUp => assert!(level == 2 || level == 3),
+                _ => assert_eq!(level, 0),
+            }
+            // The course was rebuilt at the new level, and the episode starts on it.
+            assert_eq!(env.course(env_index).expect("env").level, level);
+        }
+        assert_eq!(
+            env.curriculum_levels()
+                .mean_level(Some(TerrainKind::FlatTunnel.name())),
+            Some(5.0)
+        );
+        // A level this run does not have changes nothing.
+        let before: Vec<usize> = env.terrain_levels().map(|(_, level)| level).collect();
+        let mut too_high = CurriculumLevels::default();
+        too_high.add(TerrainKind::FlatTunnel.name(), 10);
+        let error = env.start_at_levels(&too_high).expect_err("10 levels");
+        assert!(matches!(
+            error,
+            EnvError::CurriculumLevel {
+                level: 10,
+                num_levels: 10
+            }
+        ));
+        let after: Vec<usize> = env.terrain_levels().map(|(_, level)| level).collect();
+        assert_eq!(before, after);
     }
 
     #[test]

@@ -71,4 +71,12 @@ pub enum EnvError {
         /// N.
         num_envs: usize,
     },
+    /// A curriculum handed to the batch has a level past this run's levels.
+    #[error("curriculum level {level} does not exist: this run has {num_levels} levels")]
+    CurriculumLevel {
+        /// The level found.
+        level: usize,
+        /// Levels of this run (entry levels plus Table II's).
+        num_levels: usize,
+    },
 }

@@ -12,6 +12,8 @@
 //! - `network` = the hidden widths as JSON (a [`NetworkConfig`]);
 //! - `crc32` = CRC-32 (hex) over every tensor's name, shape and bytes, in name order;
 //! - `proprio_normalizer_count` when a normaliser is stored;
+//! - `training_curriculum` on the learner's weights messages: the run's curriculum levels
+//!   ([`CurriculumLevels`] as JSON), where joining workers start;
 //! - whatever the caller adds (the learner's checkpoints add optimiser state this way).
 //!
 //! Loading in PyTorch (the names match `nn.Sequential` stacks built from the metadata):
@@ -51,6 +53,7 @@ use super::networks::{Network, PolicyNetworks, PplLayout, PplNetworks};
 use super::normalizer::ProprioNormalizer;
 use crate::config::NetworkConfig;
 use crate::layout::{NUM_JOINTS, PROPRIO_DIM};
+use crate::wire::CurriculumLevels;
 use std::collections::BTreeMap;
 
 /// Value of the `format` metadata key.
@@ -63,6 +66,9 @@ pub const CONTENTS_PPL_NETWORKS: &str = "ppl_networks";
 pub const CONTENTS_POLICY: &str = "policy";
 /// Name of the actor's log σ tensor.
 pub const LOG_STD_TENSOR: &str = "log_std";
+/// Metadata key of the curriculum a weights message carries (JSON of a
+/// [`CurriculumLevels`]): the run's level distribution, which a joining worker starts from.
+pub const CURRICULUM_METADATA_KEY: &str = "training_curriculum";
 
 /// Why a weights file was refused.
 #[derive(Debug, thiserror::Error, PartialEq)]
@@ -467,13 +473,54 @@ impl PplNetworks<f32> {
     }
 }
 
+/// The curriculum a weights file carries in its [`CURRICULUM_METADATA_KEY`] metadata;
+/// `None` when it carries none.
+///
+/// # Errors
+/// [`WeightsError::Malformed`] for unreadable bytes; [`WeightsError::InvalidMetadata`] when
+/// the value is not a curriculum.
+pub fn curriculum_in_weights(bytes: &[u8]) -> Result<Option<CurriculumLevels>, WeightsError> {
+    let (_, header) = safetensors::SafeTensors::read_metadata(bytes)
+        .map_err(|e| WeightsError::Malformed(e.to_string()))?;
+    let Some(json) = header
+        .metadata()
+        .as_ref()
+        .and_then(|m| m.get(CURRICULUM_METADATA_KEY))
+    else {
+        return Ok(None);
+    };
+    serde_json::from_str(json)
+        .map(Some)
+        .map_err(|e| WeightsError::InvalidMetadata {
+            key: CURRICULUM_METADATA_KEY.to_owned(),
+            message: e.to_string(),
+        })
+}
+
 impl PolicyNetworks {
     /// Safetensors bytes of the acting networks (`contents` = `policy`): the weights message.
     ///
     /// # Errors
     /// Never for a consistent layout; see [`TensorFile::to_bytes`].
     pub fn to_safetensors(&self) -> Result<Vec<u8>, WeightsError> {
+        self.to_safetensors_with_curriculum(None)
+    }
+
+    /// As [`PolicyNetworks::to_safetensors`], with the run's curriculum in the
+    /// [`CURRICULUM_METADATA_KEY`] metadata when given (the learner's weights messages).
+    ///
+    /// # Errors
+    /// Never for a consistent layout; see [`TensorFile::to_bytes`].
+    pub fn to_safetensors_with_curriculum(
+        &self,
+        curriculum: Option<&CurriculumLevels>,
+    ) -> Result<Vec<u8>, WeightsError> {
         let mut file = TensorFile::default();
+        if let Some(curriculum) = curriculum {
+            let json = serde_json::to_string(curriculum)
+                .map_err(|e| WeightsError::Serialize(e.to_string()))?;
+            file.metadata.insert(CURRICULUM_METADATA_KEY.into(), json);
+        }
         file.put_mlp(
             Network::Estimator.name(),
             self.estimator.shape(),
