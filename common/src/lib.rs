@@ -17,5 +17,6 @@ pub mod mcap_file;
 pub mod nn;
 #[cfg(feature = "plot")]
 pub mod plot;
+pub mod symmetry;
 pub mod unitree;
 pub mod wire;

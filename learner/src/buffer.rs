@@ -9,6 +9,7 @@ use crate::gae::RolloutShape;
 use common::layout::{
     COMMAND_DIM, HISTORY_DIM, NUM_JOINTS, PRIVILEGED_DIM, PROPRIO_DIM, SCAN_HALF_DIM,
 };
+use common::symmetry::Mirror;
 
 /// A malformed batch.
 #[derive(Debug, thiserror::Error, PartialEq, Eq)]
@@ -221,6 +222,62 @@ impl RolloutBatch {
         Ok(())
     }
 
+    /// The mirror image of this batch: every trajectory reflected through the robot's
+    /// sagittal plane ([`Mirror`]), a valid trajectory of the same symmetric task with the
+    /// same rewards, dones and time-outs. The acting policy's μ is mirrored and its σ and
+    /// log-probabilities carried over (a mirrored action under the mirrored Gaussian has
+    /// the same density); the update recomputes π_old anyway
+    /// ([`crate::ppo::PplTrainer::reference_policy`]).
+    pub fn mirrored(&self, mirror: &Mirror) -> Self {
+        let joint_permutation = |stds: &[f32]| -> Vec<f32> {
+            let mut out = vec![0.0; stds.len()];
+            for (row_out, row_in) in out
+                .chunks_exact_mut(NUM_JOINTS)
+                .zip(stds.chunks_exact(NUM_JOINTS))
+            {
+                for (j, value) in row_out.iter_mut().enumerate() {
+                    *value = row_in[mirror.actions.entry(j).0];
+                }
+            }
+            out
+        };
+        Self {
+            num_envs: self.num_envs,
+            num_steps: self.num_steps,
+            history: mirror.history.mirrored_rows(&self.history),
+            proprio: mirror.proprio.mirrored_rows(&self.proprio),
+            command: mirror.command.mirrored_rows(&self.command),
+            privileged: mirror.privileged.mirrored_rows(&self.privileged),
+            ground_scan: mirror.scan.mirrored_rows(&self.ground_scan),
+            space_scan: mirror.scan.mirrored_rows(&self.space_scan),
+            actions: mirror.actions.mirrored_rows(&self.actions),
+            action_log_probs: self.action_log_probs.clone(),
+            action_means: mirror.actions.mirrored_rows(&self.action_means),
+            action_stds: joint_permutation(&self.action_stds),
+            rewards: self.rewards.clone(),
+            dones: self.dones.clone(),
+            timeouts: self.timeouts.clone(),
+            next_proprio: mirror.proprio.mirrored_rows(&self.next_proprio),
+            bootstrap: BootstrapObservation {
+                proprio: mirror.proprio.mirrored_rows(&self.bootstrap.proprio),
+                privileged: mirror.privileged.mirrored_rows(&self.bootstrap.privileged),
+                ground_scan: mirror.scan.mirrored_rows(&self.bootstrap.ground_scan),
+                space_scan: mirror.scan.mirrored_rows(&self.bootstrap.space_scan),
+                command: mirror.command.mirrored_rows(&self.bootstrap.command),
+            },
+        }
+    }
+
+    /// This batch followed by its mirror image, as twice the environments: the symmetry
+    /// augmentation of Mittal et al. (2024) (`ppo.symmetry_augmentation`).
+    ///
+    /// # Errors
+    /// A validation error of the batch.
+    pub fn with_mirror_image(&self, mirror: &Mirror) -> Result<Self, BatchError> {
+        self.validate()?;
+        Self::concat_envs(&[self.clone(), self.mirrored(mirror)])
+    }
+
     /// Concatenates rollouts of the same step count along the env axis (one per worker).
     ///
     /// # Errors
@@ -360,6 +417,26 @@ mod tests {
         let mut batch = RolloutBatch::zeros(2, 3);
         batch.ground_scan[7] = f32::NAN;
         assert_eq!(batch.validate(), Err(BatchError::NonFinite("ground_scan")));
+    }
+
+    #[test]
+    fn the_mirror_image_of_the_mirror_image_is_the_batch() {
+        let mirror = Mirror::go2();
+        let batch = crate::bench::synthetic_batch(3, 4, 9);
+        let image = batch.mirrored(&mirror);
+        assert_ne!(image, batch);
+        assert_eq!(image.validate(), Ok(()));
+        assert_eq!(image.rewards, batch.rewards);
+        assert_eq!(image.mirrored(&mirror), batch);
+        // Augmented: the batch's envs, then their images, step-major.
+        let augmented = batch.with_mirror_image(&mirror).expect("valid batch");
+        assert_eq!(augmented.num_envs, 6);
+        assert_eq!(augmented.len(), 2 * batch.len());
+        let row = |b: &RolloutBatch, step: usize, env: usize| {
+            b.proprio[(step * b.num_envs + env) * PROPRIO_DIM..][..PROPRIO_DIM].to_vec()
+        };
+        assert_eq!(row(&augmented, 2, 1), row(&batch, 2, 1));
+        assert_eq!(row(&augmented, 2, 4), row(&image, 2, 1));
     }
 
     #[test]

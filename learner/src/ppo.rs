@@ -10,6 +10,9 @@
 //!    update's start ([`PplTrainer::reference_policy`]), not the acting one;
 //! 4. statistics ([`UpdateStats`]) and the normaliser update.
 //!
+//! With `ppo.symmetry_augmentation` the batch is first extended by its mirror image
+//! ([`RolloutBatch::with_mirror_image`]); every step above then runs on both.
+//!
 //! Threading: each minibatch is cut into chunks that a private rayon pool of `threads`
 //! threads runs with single-threaded GEMMs, each thread into its own gradient buffer, summed
 //! at the end. Chunks outnumber threads, so a core slowed by a neighbour (the local worker)
@@ -29,6 +32,7 @@ use common::nn::{
     gaussian_log_prob, PolicyNetworks, PolicyWorkspace, PplNetworks, ProprioNormalizer,
     WeightsError,
 };
+use common::symmetry::Mirror;
 use rand::seq::SliceRandom;
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
@@ -302,6 +306,7 @@ pub struct PplTrainer {
     workers: Vec<Mutex<ChunkWorker>>,
     chunk_outputs: Vec<Mutex<ChunkOutput>>,
     gradient: Vec<f32>,
+    mirror: Mirror,
 }
 
 impl std::fmt::Debug for PplTrainer {
@@ -461,6 +466,7 @@ impl PplTrainer {
             workers,
             chunk_outputs,
             gradient: vec![0.0; count],
+            mirror: Mirror::go2(),
         })
     }
 
@@ -672,6 +678,13 @@ impl PplTrainer {
     pub fn update(&mut self, batch: &RolloutBatch) -> Result<UpdateStats, TrainerError> {
         let started = Instant::now();
         batch.validate()?;
+        let augmented;
+        let batch = if self.config.symmetry_augmentation {
+            augmented = batch.with_mirror_image(&self.mirror)?;
+            &augmented
+        } else {
+            batch
+        };
         let minibatches = self.config.minibatches;
         let minibatch_size = batch.len() / minibatches;
         if minibatch_size == 0 {
@@ -1159,6 +1172,29 @@ mod tests {
             PplTrainer::warm_started(&other, &config, 9, &source),
             Err(TrainerError::NetworkMismatch { .. })
         ));
+    }
+
+    #[test]
+    fn symmetry_augmentation_trains_on_the_batch_and_its_mirror_image() {
+        let plain_config = PpoConfig {
+            minibatches: 2,
+            epochs: 2,
+            ..PpoConfig::default()
+        };
+        let augmented_config = PpoConfig {
+            symmetry_augmentation: true,
+            ..plain_config.clone()
+        };
+        let batch = crate::bench::synthetic_batch(4, 6, 2);
+        let mut augmented =
+            PplTrainer::new(&small_networks(), &augmented_config, 5).expect("trainer");
+        let mut plain = PplTrainer::new(&small_networks(), &plain_config, 5).expect("trainer");
+        let stats = augmented.update(&batch).expect("augmented update");
+        assert_eq!(stats.samples, 2 * batch.len());
+        // The same as training on the batch with its mirror image added by hand.
+        let by_hand = batch.with_mirror_image(&Mirror::go2()).expect("valid");
+        plain.update(&by_hand).expect("plain update");
+        assert_eq!(augmented.networks(), plain.networks());
     }
 
     #[test]

@@ -21,6 +21,8 @@ mod observe;
 pub mod randomize;
 pub mod reward;
 pub mod scan;
+#[cfg(test)]
+mod symmetry_tests;
 
 pub use batch::{
     standing_base_height_m, BatchedEnv, StepOutput, ACTION_CLIP, HEADING_GAIN, RESET_DROP_HEIGHT_M,

@@ -63,6 +63,11 @@ pub struct PpoConfig {
     pub feature_encoder_training: FeatureEncoderTraining,
     /// Running mean/std normalisation of the network inputs. Default false.
     pub observation_normalizer: bool,
+    /// Left–right symmetry augmentation (Mittal et al. 2024, rsl_rl's
+    /// `use_data_augmentation`): every batch is extended by the mirror image of each
+    /// trajectory ([`crate::symmetry`]), so left and right traversals train as one skill and
+    /// each env step gives two samples; the update's cost doubles. Default false.
+    pub symmetry_augmentation: bool,
 }
 
 impl Default for PpoConfig {
@@ -88,6 +93,7 @@ impl Default for PpoConfig {
             estimator_loss_coef: 1.0,
             feature_encoder_training: FeatureEncoderTraining::Joint,
             observation_normalizer: false,
+            symmetry_augmentation: false,
         }
     }
 }
