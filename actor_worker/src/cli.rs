@@ -27,8 +27,8 @@ enum Command {
     /// A simulated Go2 on the Unitree low-level messages: publishes `LowState_` at 200 Hz and
     /// applies `LowCmd_` as the Go2 motor drivers do (the sim-in-the-loop target of deploy).
     SimRobot(SimRobotArgs),
-    /// The paper's success-rate protocol through flat and stairs tunnels (forward, backward,
-    /// lateral); prints the table and writes it as Markdown and JSON.
+    /// The paper's success-rate protocol through flat tunnels and stairs tunnels up and down
+    /// (forward, backward, left, right); prints the table and writes it as Markdown and JSON.
     Eval(EvalArgs),
     /// One episode through a tunnel recorded as a 3D scene (MCAP for Foxglove): terrain,
     /// robot shapes and contacts, base frame, true and estimated collision states.
@@ -116,22 +116,24 @@ pub struct EvalArgs {
     /// Commanded speed through the tunnel (m/s).
     #[arg(long, default_value_t = 0.5)]
     pub speed_m_s: f32,
-    /// Terrains: `flat_tunnel`, `stairs_tunnel` (comma-separated).
+    /// Terrains: `flat_tunnel`, `stairs_tunnel_up`, `stairs_tunnel_down` (comma-separated;
+    /// `stairs_tunnel` is the stairs tunnel walked up).
     #[arg(
         long,
         value_delimiter = ',',
-        default_value = "flat_tunnel,stairs_tunnel"
+        default_value = "flat_tunnel,stairs_tunnel_up,stairs_tunnel_down"
     )]
     pub terrains: Vec<String>,
     /// Relative heights (tunnel height / 0.20 m), comma-separated, for every terrain;
     /// default: flat 1.10,1.25,1.50,1.75,2.00 and stairs 1.25,1.50,1.75.
     #[arg(long, value_delimiter = ',')]
     pub heights: Vec<f32>,
-    /// Directions: `forward`, `backward`, `lateral` (comma-separated).
+    /// Directions: `forward`, `backward`, `left`, `right` (comma-separated; `lateral` is
+    /// both sideways directions).
     #[arg(
         long,
         value_delimiter = ',',
-        default_value = "forward,backward,lateral"
+        default_value = "forward,backward,left,right"
     )]
     pub directions: Vec<String>,
     /// Where to write `eval.md`, `eval.json` and the `success_<terrain>.png` plots; default:
@@ -253,15 +255,27 @@ fn load_policy_run(
 /// An evaluation terrain by name, or an error listing the names.
 fn parse_terrain(name: &str) -> anyhow::Result<crate::eval::EvalTerrain> {
     crate::eval::EvalTerrain::parse(name).ok_or_else(|| {
-        anyhow::anyhow!("unknown terrain `{name}` (expected flat_tunnel or stairs_tunnel)")
+        anyhow::anyhow!(
+            "unknown terrain `{name}` (expected flat_tunnel, stairs_tunnel_up or stairs_tunnel_down)"
+        )
     })
 }
 
 /// An evaluation direction by name, or an error listing the names.
-fn parse_direction(name: &str) -> anyhow::Result<crate::eval::EvalDirection> {
-    crate::eval::EvalDirection::parse(name).ok_or_else(|| {
-        anyhow::anyhow!("unknown direction `{name}` (expected forward, backward or lateral)")
+fn parse_directions(name: &str) -> anyhow::Result<Vec<crate::eval::EvalDirection>> {
+    crate::eval::EvalDirection::parse_many(name).ok_or_else(|| {
+        anyhow::anyhow!(
+            "unknown direction `{name}` (expected forward, backward, left, right or lateral)"
+        )
     })
+}
+
+/// One direction by name (`lateral` is left side first), for `record`.
+fn parse_direction(name: &str) -> anyhow::Result<crate::eval::EvalDirection> {
+    parse_directions(name)?
+        .first()
+        .copied()
+        .ok_or_else(|| anyhow::anyhow!("no direction in `{name}`"))
 }
 
 /// Arguments of `record`.
@@ -273,13 +287,13 @@ pub struct RecordArgs {
     /// The policy (safetensors of the acting networks: `learner export --out FILE`).
     #[arg(long)]
     pub policy: PathBuf,
-    /// Terrain: `flat_tunnel` or `stairs_tunnel`.
+    /// Terrain: `flat_tunnel`, `stairs_tunnel_up` or `stairs_tunnel_down`.
     #[arg(long, default_value = "flat_tunnel")]
     pub terrain: String,
     /// Relative height (tunnel height / 0.20 m).
     #[arg(long, default_value_t = 1.5)]
     pub height: f32,
-    /// Direction: `forward`, `backward` or `lateral`.
+    /// Direction: `forward`, `backward`, `left` or `right` (`lateral`: left).
     #[arg(long, default_value = "forward")]
     pub direction: String,
     /// Longest episode (s).
@@ -355,11 +369,14 @@ fn eval(args: EvalArgs) -> anyhow::Result<()> {
         };
         terrains.push((terrain, heights));
     }
-    let directions = args
-        .directions
-        .iter()
-        .map(|name| parse_direction(name))
-        .collect::<anyhow::Result<Vec<_>>>()?;
+    let mut directions = Vec::new();
+    for name in &args.directions {
+        for direction in parse_directions(name)? {
+            if !directions.contains(&direction) {
+                directions.push(direction);
+            }
+        }
+    }
     let options = EvalOptions {
         robots: args.robots,
         seeds: args.seeds,

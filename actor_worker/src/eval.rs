@@ -9,10 +9,11 @@
 //! (a termination or the `duration_s` time-out). This runs for `seeds` seeds; each cell of
 //! the table is the success rate's mean ± std over the seeds.
 //!
-//! Lateral robots alternate left-side-first and right-side-first. Heights are limited to
-//! what the generators build: flat tunnel 0.22–0.40 m (1.10–2.00), stairs tunnel
-//! 0.25–0.35 m (1.25–1.75), whose step height follows the same curriculum parameter (0.1 m
-//! steps at 1.25, as in the paper).
+//! Directions are forward, backward, left (left side first) and right (right side first),
+//! reported apart: a policy may learn one side and not the other. The stairs tunnel is
+//! walked up and down (the paper reports both). Heights are limited to what the generators
+//! build: flat tunnel 0.22–0.40 m (1.10–2.00), stairs tunnel 0.25–0.35 m (1.25–1.75), whose
+//! step height follows the same curriculum parameter (0.1 m steps at 1.25, as in the paper).
 
 use crate::env::{BatchedEnv, EnvError};
 use crate::sim::RobotDescription;
@@ -68,7 +69,9 @@ pub enum EvalTerrain {
     /// A low ceiling over flat ground.
     FlatTunnel,
     /// A ceiling over stairs up, parallel to the stair slope plane.
-    StairsTunnel,
+    StairsTunnelUp,
+    /// A ceiling over stairs down, parallel to the stair slope plane.
+    StairsTunnelDown,
 }
 
 impl EvalTerrain {
@@ -76,23 +79,32 @@ impl EvalTerrain {
     pub const fn name(self) -> &'static str {
         match self {
             EvalTerrain::FlatTunnel => "flat_tunnel",
-            EvalTerrain::StairsTunnel => "stairs_tunnel",
+            EvalTerrain::StairsTunnelUp => "stairs_tunnel_up",
+            EvalTerrain::StairsTunnelDown => "stairs_tunnel_down",
         }
     }
 
-    /// Parses a name.
+    /// Every terrain, in table order.
+    pub const ALL: [EvalTerrain; 3] = [
+        EvalTerrain::FlatTunnel,
+        EvalTerrain::StairsTunnelUp,
+        EvalTerrain::StairsTunnelDown,
+    ];
+
+    /// Parses a name; `stairs_tunnel` (the name before the down direction existed) is the
+    /// stairs tunnel walked up.
     pub fn parse(name: &str) -> Option<Self> {
         match name {
-            "flat_tunnel" => Some(EvalTerrain::FlatTunnel),
-            "stairs_tunnel" => Some(EvalTerrain::StairsTunnel),
-            _ => None,
+            "stairs_tunnel" => Some(EvalTerrain::StairsTunnelUp),
+            _ => Self::ALL.into_iter().find(|t| t.name() == name),
         }
     }
 
     fn kind(self) -> TerrainKind {
         match self {
             EvalTerrain::FlatTunnel => TerrainKind::FlatTunnel,
-            EvalTerrain::StairsTunnel => TerrainKind::StairsTunnelUp,
+            EvalTerrain::StairsTunnelUp => TerrainKind::StairsTunnelUp,
+            EvalTerrain::StairsTunnelDown => TerrainKind::StairsTunnelDown,
         }
     }
 
@@ -100,7 +112,9 @@ impl EvalTerrain {
     fn clearance_range_m(self) -> [f32; 2] {
         match self {
             EvalTerrain::FlatTunnel => FLAT_TUNNEL_CLEARANCE_RANGE_M,
-            EvalTerrain::StairsTunnel => STAIRS_TUNNEL_CLEARANCE_RANGE_M,
+            EvalTerrain::StairsTunnelUp | EvalTerrain::StairsTunnelDown => {
+                STAIRS_TUNNEL_CLEARANCE_RANGE_M
+            }
         }
     }
 
@@ -108,7 +122,9 @@ impl EvalTerrain {
     pub fn default_relative_heights(self) -> Vec<f32> {
         match self {
             EvalTerrain::FlatTunnel => vec![1.10, 1.25, 1.50, 1.75, 2.00],
-            EvalTerrain::StairsTunnel => vec![1.25, 1.50, 1.75],
+            EvalTerrain::StairsTunnelUp | EvalTerrain::StairsTunnelDown => {
+                vec![1.25, 1.50, 1.75]
+            }
         }
     }
 
@@ -138,16 +154,19 @@ pub enum EvalDirection {
     Forward,
     /// Tail first.
     Backward,
-    /// Sideways (left side first for even robots, right side first for odd ones).
-    Lateral,
+    /// Sideways, left side first (walking to the robot's left).
+    Left,
+    /// Sideways, right side first.
+    Right,
 }
 
 impl EvalDirection {
     /// Every direction, in table order.
-    pub const ALL: [EvalDirection; 3] = [
+    pub const ALL: [EvalDirection; 4] = [
         EvalDirection::Forward,
         EvalDirection::Backward,
-        EvalDirection::Lateral,
+        EvalDirection::Left,
+        EvalDirection::Right,
     ];
 
     /// Name in tables and on the command line.
@@ -155,7 +174,8 @@ impl EvalDirection {
         match self {
             EvalDirection::Forward => "forward",
             EvalDirection::Backward => "backward",
-            EvalDirection::Lateral => "lateral",
+            EvalDirection::Left => "left",
+            EvalDirection::Right => "right",
         }
     }
 
@@ -164,12 +184,21 @@ impl EvalDirection {
         Self::ALL.into_iter().find(|d| d.name() == name)
     }
 
-    fn traversal(self, robot: usize) -> Traversal {
+    /// Parses a name or `lateral` (both sideways directions).
+    pub fn parse_many(name: &str) -> Option<Vec<Self>> {
+        match name {
+            "lateral" => Some(vec![EvalDirection::Left, EvalDirection::Right]),
+            _ => Self::parse(name).map(|d| vec![d]),
+        }
+    }
+
+    /// The course traversal of this direction.
+    pub fn traversal(self) -> Traversal {
         match self {
             EvalDirection::Forward => Traversal::Forward,
             EvalDirection::Backward => Traversal::Backward,
-            EvalDirection::Lateral if robot.is_multiple_of(2) => Traversal::LeftSideFirst,
-            EvalDirection::Lateral => Traversal::RightSideFirst,
+            EvalDirection::Left => Traversal::LeftSideFirst,
+            EvalDirection::Right => Traversal::RightSideFirst,
         }
     }
 }
@@ -194,8 +223,8 @@ pub struct EvalOptions {
 }
 
 impl Default for EvalOptions {
-    /// The paper's protocol: 2000 robots, 10 seeds, 20 s, both tunnels at their default
-    /// heights, all three directions, 0.5 m/s.
+    /// The paper's protocol: 2000 robots, 10 seeds, 20 s, the flat tunnel and the stairs
+    /// tunnel up and down at their default heights, all four directions, 0.5 m/s.
     fn default() -> Self {
         Self {
             robots: 2000,
@@ -203,7 +232,7 @@ impl Default for EvalOptions {
             first_seed: 1,
             duration_s: 20.0,
             speed_m_s: 0.5,
-            terrains: [EvalTerrain::FlatTunnel, EvalTerrain::StairsTunnel]
+            terrains: EvalTerrain::ALL
                 .into_iter()
                 .map(|t| (t, t.default_relative_heights()))
                 .collect(),
@@ -289,12 +318,7 @@ pub(crate) fn pinned_tunnel_env(
             .tunnel
             .map_or(course.length_m, |tunnel| tunnel.end_m + EXIT_MARGIN_M);
         exits_m.push(exit_m);
-        env.pin_course(
-            index,
-            course,
-            cell.direction.traversal(index),
-            options.speed_m_s,
-        )?;
+        env.pin_course(index, course, cell.direction.traversal(), options.speed_m_s)?;
     }
     Ok((env, exits_m))
 }
@@ -333,14 +357,28 @@ fn run_cell(
     options: &EvalOptions,
     cell: CellRun,
 ) -> Result<f64, EvalError> {
+    let mut workspace = PolicyWorkspace::new(networks, options.robots);
+    run_cell_with(config, robot, options, cell, |env, actions| {
+        act_deterministically(networks, env, &mut workspace, actions).map(|_| ())
+    })
+}
+
+/// The success rate of one cell and seed when `act` chooses every step's actions (N × 12)
+/// and may touch the environments first (the tests' scripted robots).
+fn run_cell_with(
+    config: &RunConfig,
+    robot: &RobotDescription,
+    options: &EvalOptions,
+    cell: CellRun,
+    mut act: impl FnMut(&mut BatchedEnv, &mut [f32]) -> Result<(), EvalError>,
+) -> Result<f64, EvalError> {
     let n = options.robots;
     let (mut env, exits_m) = pinned_tunnel_env(config, robot, &cell, n, options)?;
     let steps = (options.duration_s / POLICY_DT_S).round() as usize;
-    let mut workspace = PolicyWorkspace::new(networks, n);
     let mut outcome: Vec<Option<bool>> = vec![None; n];
     let mut actions = vec![0.0f32; n * NUM_JOINTS];
     for _ in 0..steps {
-        act_deterministically(networks, &env, &mut workspace, &mut actions)?;
+        act(&mut env, &mut actions)?;
         let output = env.step(&actions)?;
         let dones = output.dones.to_vec();
         for (index, result) in outcome.iter_mut().enumerate() {
@@ -608,15 +646,23 @@ pub(crate) mod tests {
         assert!(flat.difficulty(2.0).expect("0.40 m").abs() < 1e-5);
         let error = flat.difficulty(1.0).expect_err("0.20 m is below the range");
         assert!(error.to_string().contains("1.10–2.00"), "{error}");
-        let stairs = EvalTerrain::StairsTunnel;
-        assert!((stairs.difficulty(1.25).expect("0.25 m") - 1.0).abs() < 1e-5);
-        assert!(stairs.difficulty(2.0).is_err());
+        for stairs in [EvalTerrain::StairsTunnelUp, EvalTerrain::StairsTunnelDown] {
+            assert!((stairs.difficulty(1.25).expect("0.25 m") - 1.0).abs() < 1e-5);
+            assert!(stairs.difficulty(2.0).is_err());
+            assert_eq!(EvalTerrain::parse(stairs.name()), Some(stairs));
+        }
         assert_eq!(
-            EvalDirection::parse("lateral"),
-            Some(EvalDirection::Lateral)
+            EvalDirection::parse_many("lateral"),
+            Some(vec![EvalDirection::Left, EvalDirection::Right])
         );
-        assert_eq!(EvalTerrain::parse("stairs_tunnel"), Some(stairs));
+        assert_eq!(EvalDirection::parse("lateral"), None);
+        assert_eq!(
+            EvalTerrain::parse("stairs_tunnel"),
+            Some(EvalTerrain::StairsTunnelUp)
+        );
         assert!(EvalTerrain::parse("moon").is_none());
+        assert_eq!(EvalOptions::default().terrains.len(), 3);
+        assert_eq!(EvalOptions::default().directions.len(), 4);
     }
 
     #[test]
@@ -630,7 +676,7 @@ pub(crate) mod tests {
             duration_s: 1.0,
             speed_m_s: 0.5,
             terrains: vec![(EvalTerrain::FlatTunnel, vec![1.5])],
-            directions: vec![EvalDirection::Forward, EvalDirection::Lateral],
+            directions: vec![EvalDirection::Forward, EvalDirection::Left],
         };
         let policy = small_policy();
         let mut calls = 0;
@@ -655,6 +701,58 @@ pub(crate) mod tests {
     }
 
     #[test]
+    fn robots_carried_past_the_exit_succeed_and_the_others_fail() {
+        // A scripted course-clearer: even robots are carried 3 cm along the course (+x in
+        // every traversal) each step, odd ones stand. 3 s carry an even robot 4.5 m, past
+        // any exit; an odd one never leaves the entrance.
+        let config = RunConfig::default();
+        let robot = RobotDescription::go2();
+        for (terrain, direction) in [
+            (EvalTerrain::FlatTunnel, EvalDirection::Forward),
+            (EvalTerrain::StairsTunnelUp, EvalDirection::Left),
+            (EvalTerrain::StairsTunnelDown, EvalDirection::Backward),
+        ] {
+            let options = EvalOptions {
+                robots: 4,
+                seeds: 1,
+                duration_s: 3.0,
+                terrains: vec![(terrain, vec![1.75])],
+                directions: vec![direction],
+                ..EvalOptions::default()
+            };
+            let cell = CellRun {
+                terrain,
+                difficulty: terrain
+                    .difficulty(1.75)
+                    .expect("a height the generator builds"),
+                direction,
+                seed: 3,
+            };
+            let carried = run_cell_with(&config, &robot, &options, cell, |env, actions| {
+                actions.fill(0.0);
+                for index in (0..env.num_envs()).step_by(2) {
+                    let Some(ground) = env.course(index).map(|c| c.ground.clone()) else {
+                        continue;
+                    };
+                    if let Some(world) = env.world_mut(index) {
+                        let state = *world.state();
+                        let [x, y, z] = state.base_position_m;
+                        let [qx, qy, qz, qw] = state.base_orientation_xyzw;
+                        let yaw =
+                            (2.0 * (qw * qz + qx * qy)).atan2(1.0 - 2.0 * (qy * qy + qz * qz));
+                        // Upright, 3 cm further, at the same height over the ground.
+                        let climb = ground.height_m(x + 0.03, y) - ground.height_m(x, y);
+                        world.reset([x + 0.03, y, z + climb], yaw, &state.joint_pos_rad);
+                    }
+                }
+                Ok(())
+            })
+            .expect("evaluates");
+            assert_eq!(carried, 0.5, "{terrain:?} {direction:?}");
+        }
+    }
+
+    #[test]
     fn the_plots_are_one_valid_png_per_terrain() {
         let cell = |terrain, relative_height: f32, direction, success_mean| EvalCell {
             terrain,
@@ -672,9 +770,21 @@ pub(crate) mod tests {
             speed_m_s: 0.5,
             cells: vec![
                 cell(EvalTerrain::FlatTunnel, 1.1, EvalDirection::Forward, 0.4),
-                cell(EvalTerrain::FlatTunnel, 1.1, EvalDirection::Lateral, 0.2),
+                cell(EvalTerrain::FlatTunnel, 1.1, EvalDirection::Left, 0.2),
+                cell(EvalTerrain::FlatTunnel, 1.1, EvalDirection::Right, 0.3),
                 cell(EvalTerrain::FlatTunnel, 2.0, EvalDirection::Forward, 0.9),
-                cell(EvalTerrain::StairsTunnel, 1.5, EvalDirection::Backward, 0.0),
+                cell(
+                    EvalTerrain::StairsTunnelUp,
+                    1.5,
+                    EvalDirection::Backward,
+                    0.0,
+                ),
+                cell(
+                    EvalTerrain::StairsTunnelDown,
+                    1.5,
+                    EvalDirection::Backward,
+                    0.1,
+                ),
             ],
         };
         let dir = tempfile::tempdir().expect("temp dir");
@@ -688,7 +798,11 @@ pub(crate) mod tests {
                 .collect();
             assert_eq!(
                 names,
-                ["success_flat_tunnel.png", "success_stairs_tunnel.png"]
+                [
+                    "success_flat_tunnel.png",
+                    "success_stairs_tunnel_up.png",
+                    "success_stairs_tunnel_down.png"
+                ]
             );
             for path in &written {
                 let bytes = std::fs::read(path).expect("read");

@@ -618,7 +618,7 @@ mod tests {
         let options = SceneOptions {
             terrain: EvalTerrain::FlatTunnel,
             relative_height: 1.5,
-            direction: EvalDirection::Lateral,
+            direction: EvalDirection::Right,
             duration_s: 0.1,
             speed_m_s: 0.5,
             seed: 1,

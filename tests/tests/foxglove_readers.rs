@@ -75,9 +75,9 @@ fn write_scene(path: &Path) {
     };
     let networks = deploy::bench::standing_policy_networks(&config.network, 3);
     let options = SceneOptions {
-        terrain: EvalTerrain::StairsTunnel,
+        terrain: EvalTerrain::StairsTunnelUp,
         relative_height: 1.5,
-        direction: EvalDirection::Lateral,
+        direction: EvalDirection::Left,
         duration_s: 0.4,
         speed_m_s: 0.5,
         seed: 2,
