@@ -436,8 +436,12 @@ fn check_scenario(scenario: Scenario) {
         gap_percentile_s(&command_times, 0.99),
         gap_percentile_s(&state_times, 0.99),
     );
+    // Commands follow the states they answer: their 99th-percentile interval stays within
+    // 2.5 ms and a quarter of the states' own. On a loaded two-core machine the simulated
+    // robot's stream itself jitters (its p99 was 17 ms on a slow processor) and the deploy
+    // process, scheduled behind it, adds a part of that jitter again.
     assert!(
-        command_p99_s < state_p99_s.max(0.005) + 0.0025,
+        command_p99_s < state_p99_s.max(0.005) * 1.25 + 0.0025,
         "99th percentile of command intervals {:.1} ms (states: {:.1} ms)",
         command_p99_s * 1e3,
         state_p99_s * 1e3
