@@ -6,7 +6,10 @@
 //!   includes the critic pass over the batch and GAE;
 //! - `update_s`: that update's wall time;
 //! - `inference_us_batch64`: estimator + actor forward for 64 envs on one thread, µs;
-//! - `gemm_gflops`: `[4096, 512] · [512, 256]` f32 split by rows across two threads.
+//! - `gemm_gflops`: `[4096, 512] · [512, 256]` f32 split by rows across two threads;
+//! - `crawl_learn_s`: one update of a crawl-preset batch (1024 × 24 transitions with both
+//!   scan halves): the learning half of a local-mode crawl iteration;
+//!   `crawl_learn_s_symmetry`: the same with `ppo.symmetry_augmentation` (twice the samples).
 //!
 //! The batch is synthetic (seeded, in the value ranges of real observations): timing does
 //! not depend on the values.
@@ -24,6 +27,9 @@ use std::time::Instant;
 pub const BENCH_ENVS: usize = 2048;
 /// Steps per env of the benchmark batch.
 pub const BENCH_STEPS: usize = 24;
+/// Environments of the crawl-iteration figure: 1024 × 24 = 24,576, the crawl preset's
+/// `ppo.batch_env_steps`.
+pub const CRAWL_ENVS: usize = 1024;
 
 /// A seeded synthetic rollout of `num_envs × num_steps` transitions.
 pub fn synthetic_batch(num_envs: usize, num_steps: usize, seed: u64) -> RolloutBatch {
@@ -88,7 +94,10 @@ pub fn run_bench() -> anyhow::Result<serde_json::Value> {
     let mut trainer = PplTrainer::with_compute(&network, &config, 1, compute)?;
     let batch = synthetic_batch(BENCH_ENVS, BENCH_STEPS, 2);
     // On stderr, so that the figures and the JSON line on stdout stay as they are.
-    let progress = actor_worker::cli::Progress::new("bench: warm-up, update, inference, GEMM", 4);
+    let progress = actor_worker::cli::Progress::new(
+        "bench: warm-up, update, inference, GEMM, crawl update, with symmetry",
+        6,
+    );
     // The first update sizes every workspace; the second is the measurement.
     let warm_up = trainer.update(&batch)?;
     progress.set(1);
@@ -124,6 +133,25 @@ pub fn run_bench() -> anyhow::Result<serde_json::Value> {
 
     let gemm_gflops = gemm_benchmark(compute.threads)?;
     progress.set(4);
+
+    // A local-mode crawl iteration's learning: one update of a crawl batch (24,576 env
+    // steps with both scan halves, paper sizes), workspaces already sized; then the same
+    // with symmetry augmentation (twice the samples), after its own warm-up.
+    let crawl_batch = synthetic_batch(CRAWL_ENVS, BENCH_STEPS, 3);
+    let started = Instant::now();
+    trainer.update(&crawl_batch)?;
+    let crawl_learn_s = started.elapsed().as_secs_f64();
+    progress.set(5);
+    let symmetric_config = PpoConfig {
+        symmetry_augmentation: true,
+        ..config.clone()
+    };
+    let mut symmetric = PplTrainer::with_compute(&network, &symmetric_config, 1, compute)?;
+    symmetric.update(&crawl_batch)?;
+    let started = Instant::now();
+    symmetric.update(&crawl_batch)?;
+    let crawl_learn_s_symmetry = started.elapsed().as_secs_f64();
+    progress.set(6);
     progress.finish();
     Ok(serde_json::json!({
         "ppo_update_samples_per_s": samples_per_s,
@@ -138,6 +166,9 @@ pub fn run_bench() -> anyhow::Result<serde_json::Value> {
         "chunks_per_thread": compute.chunks_per_thread,
         "inference_us_batch64": inference_us,
         "gemm_gflops": gemm_gflops,
+        "crawl_learn_s": crawl_learn_s,
+        "crawl_learn_s_symmetry": crawl_learn_s_symmetry,
+        "crawl_batch_env_steps": crawl_batch.len(),
         "final_total_loss": stats.total_loss,
         "inference_checksum": checksum,
     }))
