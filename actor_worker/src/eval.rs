@@ -737,12 +737,13 @@ pub(crate) mod tests {
                     if let Some(world) = env.world_mut(index) {
                         let state = *world.state();
                         let [x, y, z] = state.base_position_m;
-                        let [qx, qy, qz, qw] = state.base_orientation_xyzw;
-                        let yaw =
-                            (2.0 * (qw * qz + qx * qy)).atan2(1.0 - 2.0 * (qy * qy + qz * qz));
                         // Upright, 3 cm further, at the same height over the ground.
                         let climb = ground.height_m(x + 0.03, y) - ground.height_m(x, y);
-                        world.reset([x + 0.03, y, z + climb], yaw, &state.joint_pos_rad);
+                        world.reset(
+                            [x + 0.03, y, z + climb],
+                            state.yaw_rad(),
+                            &state.joint_pos_rad,
+                        );
                     }
                 }
                 Ok(())

@@ -272,9 +272,8 @@ impl RolloutBatch {
     /// augmentation of Mittal et al. (2024) (`ppo.symmetry_augmentation`).
     ///
     /// # Errors
-    /// A validation error of the batch.
+    /// A validation error of the batch (checked by the concatenation).
     pub fn with_mirror_image(&self, mirror: &Mirror) -> Result<Self, BatchError> {
-        self.validate()?;
         Self::concat_envs(&[self.clone(), self.mirrored(mirror)])
     }
 

@@ -660,12 +660,6 @@ fn reset_env(slot: &mut EnvSlot, shared: &Shared, buffers: &mut StepBuffers, env
     *row.timeout = false;
 }
 
-/// The base's yaw (rad) from its world-from-base quaternion.
-fn yaw_of(state: &RobotState) -> f32 {
-    let [x, y, z, w] = state.base_orientation_xyzw;
-    (2.0 * (w * z + x * y)).atan2(1.0 - 2.0 * (y * y + z * z))
-}
-
 /// The dims of the scan buffers per environment.
 fn shared_view_dims(shared: &Shared) -> (usize, usize) {
     shared.view.map_or((0, 0), view_dims)
@@ -855,7 +849,7 @@ fn write_first_observation(
     slot.previous_proprio = *out.proprio;
     slot.history.fill(out.proprio);
     out.history.copy_from_slice(slot.history.as_slice());
-    let yaw_rad = yaw_of(state);
+    let yaw_rad = state.yaw_rad();
     hold_heading(slot, shared, yaw_rad);
     slot.command.write_observation(out.command);
     let state = slot.world.state();
@@ -981,7 +975,7 @@ where
                 .copy_from_slice(slot.history.as_slice());
             *row.observation.proprio = *row.next_proprio;
             write_privileged(state, &motion, base_height_m, row.observation.privileged);
-            let yaw_rad = yaw_of(state);
+            let yaw_rad = state.yaw_rad();
             hold_heading(slot, shared, yaw_rad);
             write_scans(
                 slot,
@@ -1006,7 +1000,7 @@ where
                 .steps
                 .is_multiple_of(shared.command_resample_steps)
             {
-                let yaw_rad = yaw_of(slot.world.state());
+                let yaw_rad = slot.world.state().yaw_rad();
                 sample_command(slot, shared);
                 hold_heading(slot, shared, yaw_rad);
             }
@@ -1505,7 +1499,7 @@ mod tests {
         assert!(out.ground_scan[flat_tunnel * 720 + 719] < 0.4);
         for (env_index, command) in env.commands().enumerate() {
             let state = env.world(env_index).expect("env").state();
-            let yaw = yaw_of(state);
+            let yaw = state.yaw_rad();
             let [vx, vy] = command.lin_vel_xy_m_s;
             let world_x = yaw.cos() * vx - yaw.sin() * vy;
             let world_y = yaw.sin() * vx + yaw.cos() * vy;
@@ -1523,7 +1517,7 @@ mod tests {
     fn heading_error_rad(env: &BatchedEnv, env_index: usize) -> f32 {
         let slot = &env.slots[env_index];
         let traversal = slot.traversal.expect("a crawl course has a traversal");
-        wrapped_rad(yaw_of(slot.world.state()) - traversal.yaw_rad())
+        wrapped_rad(slot.world.state().yaw_rad() - traversal.yaw_rad())
     }
 
     #[test]

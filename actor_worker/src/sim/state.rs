@@ -41,3 +41,11 @@ pub struct RobotState {
     /// Point of the external push in the base frame (m).
     pub external_force_point_base_m: [f32; 3],
 }
+
+impl RobotState {
+    /// The base's yaw (rad) from its world-from-base quaternion.
+    pub fn yaw_rad(&self) -> f32 {
+        let [x, y, z, w] = self.base_orientation_xyzw;
+        (2.0 * (w * z + x * y)).atan2(1.0 - 2.0 * (y * y + z * z))
+    }
+}
