@@ -18,5 +18,6 @@ pub mod nn;
 #[cfg(feature = "plot")]
 pub mod plot;
 pub mod symmetry;
+pub mod tracking;
 pub mod unitree;
 pub mod wire;

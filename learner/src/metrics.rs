@@ -21,8 +21,8 @@ use std::collections::BTreeMap;
 use std::io::Write;
 use std::path::Path;
 
-/// Mean over every step of the chunks of exp(−4‖v_xy − v_cmd‖²), the state after each action
-/// against the command it was taken under (frames 1..=T against frames 0..T).
+/// Mean over every step of the chunks of [`common::tracking::tracking_metric`], the state
+/// after each action against the command it was taken under (frames 1..=T against 0..T).
 pub fn batch_tracking_lin_vel<'a>(chunks: impl IntoIterator<Item = &'a TrajectoryChunk>) -> f64 {
     let velocity_scale = PRIVILEGED_SEGMENTS[0].scale;
     let command_scale = COMMAND_SEGMENTS[0].scale;
@@ -39,9 +39,10 @@ pub fn batch_tracking_lin_vel<'a>(chunks: impl IntoIterator<Item = &'a Trajector
                 }
                 let velocity = &chunk.privileged[after * PRIVILEGED_DIM..][PRIVILEGED_BASE_LIN_VEL];
                 let command = &chunk.command[(step * n + env) * COMMAND_DIM..][..2];
-                let dx = velocity[0] / velocity_scale - command[0] / command_scale;
-                let dy = velocity[1] / velocity_scale - command[1] / command_scale;
-                sum += f64::from((-4.0 * (dx * dx + dy * dy)).exp());
+                sum += f64::from(common::tracking::tracking_metric(
+                    [velocity[0] / velocity_scale, velocity[1] / velocity_scale],
+                    [command[0] / command_scale, command[1] / command_scale],
+                ));
                 count += 1;
             }
         }

@@ -27,9 +27,7 @@ use super::curriculum::{level_change, next_level, LevelChange};
 use super::episode::{CourseOutcome, EpisodeEnd, EpisodeSummary, FinishedEpisode};
 use super::observe::{write_privileged, write_proprioception, BaseFrameMotion, ProprioHistory};
 use super::randomize::{delay_observation, PushSchedule, RobotRandomization};
-use super::reward::{
-    RewardInputs, RewardTracker, TermValues, NUM_REWARD_TERMS, TRACKING_METRIC_SHARPNESS,
-};
+use super::reward::{RewardInputs, RewardTracker, TermValues, NUM_REWARD_TERMS};
 use super::scan::{view_dims, write_view, ScanPattern};
 use super::EnvError;
 use crate::sim::{Go2World, RobotDescription, RobotState};
@@ -666,18 +664,21 @@ fn shared_view_dims(shared: &Shared) -> (usize, usize) {
 }
 
 /// A command for a crawl course: with probability `zero_command_fraction` none, else a speed
-/// along the traversal axis (|v_x| range forward/backward, |v_y| range sideways, at least
-/// `command_min_lin_vel_m_s`) pointing through the course; ω_z comes from the heading control.
+/// along the traversal axis pointing through the course: from `course_speed_m_s` where set,
+/// else from the |v_x| range forward/backward and the |v_y| range sideways, at least
+/// `command_min_lin_vel_m_s`. ω_z comes from the heading control.
 fn course_command(traversal: Traversal, sim: &SimConfig, rng: &mut ChaCha8Rng) -> (Command, f32) {
     if rng.random::<f32>() < sim.zero_command_fraction {
         return (Command::default(), 0.0);
     }
-    let range = match traversal {
-        Traversal::Forward | Traversal::Backward => sim.command_lin_vel_x_m_s,
-        Traversal::LeftSideFirst | Traversal::RightSideFirst => sim.command_lin_vel_y_m_s,
-    };
-    let fastest = range[0].abs().max(range[1].abs());
-    let slowest = sim.command_min_lin_vel_m_s.min(fastest);
+    let [slowest, fastest] = sim.course_speed_m_s.unwrap_or_else(|| {
+        let range = match traversal {
+            Traversal::Forward | Traversal::Backward => sim.command_lin_vel_x_m_s,
+            Traversal::LeftSideFirst | Traversal::RightSideFirst => sim.command_lin_vel_y_m_s,
+        };
+        let fastest = range[0].abs().max(range[1].abs());
+        [sim.command_min_lin_vel_m_s.min(fastest), fastest]
+    });
     let speed = if fastest > slowest {
         rng.random_range(slowest..=fastest)
     } else {
@@ -945,10 +946,10 @@ where
         for (sum, value) in episode.term_sums.iter_mut().zip(weighted) {
             *sum += value;
         }
-        let error_x = motion.lin_vel_m_s[0] - slot.command.lin_vel_xy_m_s[0];
-        let error_y = motion.lin_vel_m_s[1] - slot.command.lin_vel_xy_m_s[1];
-        episode.tracking_metric_sum +=
-            (-TRACKING_METRIC_SHARPNESS * (error_x * error_x + error_y * error_y)).exp();
+        episode.tracking_metric_sum += common::tracking::tracking_metric(
+            [motion.lin_vel_m_s[0], motion.lin_vel_m_s[1]],
+            slot.command.lin_vel_xy_m_s,
+        );
 
         // o_{t+1}: its last action is a_t (the tracker has just shifted it in). With an
         // observation delay the policy sees it interpolated towards o_t.
@@ -1510,6 +1511,46 @@ mod tests {
                     "env {env_index}"
                 );
             }
+        }
+    }
+
+    #[test]
+    fn course_speeds_come_from_their_own_range_in_every_traversal() {
+        let mut rng = ChaCha8Rng::seed_from_u64(5);
+        let draw_speeds = |sim: &SimConfig, traversal: Traversal, rng: &mut ChaCha8Rng| {
+            (0..400)
+                .map(|_| {
+                    let (command, speed) = course_command(traversal, sim, rng);
+                    let [dx, dy] = traversal.command_direction_base();
+                    assert!((command.lin_vel_xy_m_s[0] - speed * dx).abs() < 1e-6);
+                    assert!((command.lin_vel_xy_m_s[1] - speed * dy).abs() < 1e-6);
+                    speed
+                })
+                .collect::<Vec<f32>>()
+        };
+        let table_ranges = SimConfig {
+            zero_command_fraction: 0.0,
+            ..SimConfig::default()
+        };
+        let own_range = SimConfig {
+            course_speed_m_s: Some([0.5, 1.0]),
+            ..table_ranges.clone()
+        };
+        for traversal in Traversal::ALL {
+            let sideways = matches!(
+                traversal,
+                Traversal::LeftSideFirst | Traversal::RightSideFirst
+            );
+            let fastest = if sideways { 0.5 } else { 1.0 };
+            let speeds = draw_speeds(&table_ranges, traversal, &mut rng);
+            assert!(speeds.iter().all(|v| (0.1..=fastest).contains(v)));
+            assert!(speeds.iter().any(|v| *v < 0.3), "{traversal:?} slow ones");
+            let speeds = draw_speeds(&own_range, traversal, &mut rng);
+            assert!(
+                speeds.iter().all(|v| (0.5..=1.0).contains(v)),
+                "{traversal:?}"
+            );
+            assert!(speeds.iter().any(|v| *v > 0.9), "{traversal:?} fast ones");
         }
     }
 

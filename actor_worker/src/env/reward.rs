@@ -144,10 +144,6 @@ impl RewardTerm {
 /// told to stand should not be paid for stepping.
 pub const FEET_AIR_TIME_MIN_COMMAND_M_S: f32 = 0.1;
 
-/// Sharpness of the fixed tracking *metric* exp(−4‖v_xy − v_cmd‖²) (issue 5 §8). Kept apart
-/// from the reward's σ so that changing the reward does not change the metric.
-pub const TRACKING_METRIC_SHARPNESS: f32 = 4.0;
-
 fn squared_norm(values: &[f32]) -> f32 {
     values.iter().map(|v| v * v).sum()
 }

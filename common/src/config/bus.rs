@@ -40,6 +40,10 @@ pub struct BusConfig {
     pub max_policy_lag: u64,
     /// Write a checkpoint every this many iterations. Default 50.
     pub checkpoint_every: u64,
+    /// Checkpoints kept: `checkpoint.bin` and the generations before it, `checkpoint.1.bin`
+    /// (the previous) … `checkpoint.{n−1}.bin`, so that a damaged latest one (a full disk,
+    /// a bad update) leaves an older one to resume from. Default 3.
+    pub checkpoint_generations: usize,
 }
 
 impl Default for BusConfig {
@@ -54,6 +58,7 @@ impl Default for BusConfig {
             envs_per_worker: 256,
             max_policy_lag: 1,
             checkpoint_every: 50,
+            checkpoint_generations: 3,
         }
     }
 }
@@ -108,6 +113,12 @@ impl BusConfig {
             return Err(ConfigError::OutOfRange {
                 key: "bus.checkpoint_every".to_owned(),
                 reason: "must be at least 1".to_owned(),
+            });
+        }
+        if !(1..=100).contains(&self.checkpoint_generations) {
+            return Err(ConfigError::OutOfRange {
+                key: "bus.checkpoint_generations".to_owned(),
+                reason: "must lie in 1..=100".to_owned(),
             });
         }
         Ok(())

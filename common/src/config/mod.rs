@@ -159,23 +159,38 @@ impl RunConfig {
             origin: String::new(),
             message: e.to_string(),
         })?;
+        let (parents, leaf) = match key.rsplit_once('.') {
+            Some((parents, leaf)) => (Some(parents), leaf),
+            None => (None, key),
+        };
         let mut node = &mut tree;
-        for part in key.split('.') {
+        for part in parents.into_iter().flat_map(|parents| parents.split('.')) {
             node = node
                 .as_table_mut()
                 .and_then(|table| table.get_mut(part))
                 .ok_or_else(|| ConfigError::UnknownKey(key.to_owned()))?;
         }
-        if node.is_table() {
+        let table = node
+            .as_table_mut()
+            .ok_or_else(|| ConfigError::UnknownKey(key.to_owned()))?;
+        // An optional key that is unset is absent from the tree: insert it, and let the typed
+        // parse below decide whether such a key exists.
+        let inserted = !table.contains_key(leaf);
+        let slot = table.entry(leaf).or_insert(toml::Value::Boolean(false));
+        if slot.is_table() {
             return Err(ConfigError::UnknownKey(key.to_owned()));
         }
-        *node = value;
-        let updated: Self = tree
-            .try_into()
-            .map_err(|e: toml::de::Error| ConfigError::Invalid {
-                origin: format!(" in override `{assignment}`"),
-                message: e.to_string(),
-            })?;
+        *slot = value;
+        let updated: Self = tree.try_into().map_err(|e: toml::de::Error| {
+            if inserted && e.message().starts_with("unknown field") {
+                ConfigError::UnknownKey(key.to_owned())
+            } else {
+                ConfigError::Invalid {
+                    origin: format!(" in override `{assignment}`"),
+                    message: e.to_string(),
+                }
+            }
+        })?;
         updated.validate()?;
         *self = updated;
         Ok(())
@@ -202,6 +217,7 @@ impl RunConfig {
             return bad("run.name", "must be non-empty and use only A-Z a-z 0-9 - _");
         }
         self.sim.validate()?;
+        self.network.validate()?;
         self.reward.validate()?;
         self.ppo.validate()?;
         self.bus.validate()?;
@@ -246,6 +262,8 @@ mod tests {
         assert_eq!(without_curriculum, RewardConfig::paper());
         assert_eq!(crawl.sim.terrain, TerrainPreset::CrawlMix);
         assert!(crawl.sim.domain_randomization);
+        // Commands that do not pay a standing robot (issue 16's probes).
+        assert_eq!(crawl.sim.course_speed_m_s, Some([0.5, 1.0]));
     }
 
     #[test]
@@ -310,6 +328,83 @@ mod tests {
             .apply_override("sim.curriculum_entry_levels=23")
             .is_err());
         assert_eq!(config.sim.curriculum_entry_levels, 3, "refused: unchanged");
+    }
+
+    #[test]
+    fn an_unset_optional_key_can_be_set_and_a_bad_range_is_refused() {
+        let mut config = RunConfig::default();
+        assert_eq!(config.sim.course_speed_m_s, None);
+        config
+            .apply_override("sim.course_speed_m_s=[0.5, 1.0]")
+            .expect("optional key");
+        assert_eq!(config.sim.course_speed_m_s, Some([0.5, 1.0]));
+        let text = config.to_toml_string().expect("serialises");
+        let reparsed = RunConfig::from_toml_str(&text, "").expect("round trip");
+        assert_eq!(reparsed, config);
+        for bad in ["[1.0, 0.5]", "[0.0, 1.0]", "[0.5, nan]"] {
+            assert!(matches!(
+                config.apply_override(&format!("sim.course_speed_m_s={bad}")),
+                Err(ConfigError::OutOfRange { key, .. }) if key == "sim.course_speed_m_s"
+            ));
+        }
+        assert_eq!(
+            config.sim.course_speed_m_s,
+            Some([0.5, 1.0]),
+            "refused: unchanged"
+        );
+        // A misspelt key is still unknown, whether or not it would be optional.
+        assert!(matches!(
+            config.apply_override("sim.course_sped_m_s=[0.5, 1.0]"),
+            Err(ConfigError::UnknownKey(key)) if key == "sim.course_sped_m_s"
+        ));
+        assert!(matches!(
+            config.apply_override("simm.course_speed_m_s=[0.5, 1.0]"),
+            Err(ConfigError::UnknownKey(_))
+        ));
+    }
+
+    #[test]
+    fn learning_rate_bounds_and_loss_coefficients_are_checked_naming_the_key() {
+        let mut config = RunConfig::default();
+        for (assignment, key) in [
+            ("ppo.min_learning_rate=0.1", "ppo.min_learning_rate"),
+            ("ppo.min_learning_rate=0.0", "ppo.min_learning_rate"),
+            ("ppo.max_grad_norm=-1.0", "ppo.max_grad_norm"),
+            ("ppo.clip=nan", "ppo.clip"),
+            ("ppo.entropy_coef=-0.01", "ppo.entropy_coef"),
+            ("ppo.desired_kl=inf", "ppo.desired_kl"),
+        ] {
+            let error = config.apply_override(assignment).expect_err(assignment);
+            assert!(
+                matches!(&error, ConfigError::OutOfRange { key: k, .. } if k == key),
+                "{assignment}: {error}"
+            );
+        }
+        assert_eq!(config, RunConfig::default(), "refused: unchanged");
+        config
+            .apply_override("ppo.desired_kl=0.0")
+            .expect("0 turns the schedule off");
+    }
+
+    #[test]
+    fn network_widths_are_bounded_naming_the_key() {
+        let mut config = RunConfig::default();
+        for assignment in [
+            "network.actor_hidden=[0]",
+            "network.actor_hidden=[100000]",
+            "network.actor_hidden=[8,8,8,8,8,8,8,8,8]",
+        ] {
+            assert!(
+                matches!(
+                    config.apply_override(assignment),
+                    Err(ConfigError::OutOfRange { key, .. }) if key == "network.actor_hidden"
+                ),
+                "{assignment}"
+            );
+        }
+        config
+            .apply_override("network.critic_hidden=[8192]")
+            .expect("the widest allowed");
     }
 
     #[test]

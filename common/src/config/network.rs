@@ -7,7 +7,13 @@
 //! paper's networks (6.1 MFLOP per sample) costs about twice the simulation of the sample, so
 //! the learner would starve the worker; the flat preset's cost about a fifth of that.
 
+use super::ConfigError;
 use serde::{Deserialize, Serialize};
+
+/// Widest hidden layer a configuration (or a weights file's metadata) may ask for.
+pub const MAX_HIDDEN_WIDTH: usize = 8192;
+/// Most hidden layers per network.
+pub const MAX_HIDDEN_LAYERS: usize = 8;
 
 /// Hidden-layer widths of every network; all use ELU. Defaults are the flat-walking preset;
 /// the paper's sizes are [`NetworkConfig::paper`].
@@ -57,6 +63,41 @@ impl NetworkConfig {
             actor_hidden: vec![512, 256, 128],
             critic_hidden: vec![512, 256, 128],
         }
+    }
+
+    /// The hidden lists by their config keys.
+    pub fn hidden_by_key(&self) -> [(&'static str, &[usize]); 7] {
+        [
+            ("proprio_encoder_hidden", &self.proprio_encoder_hidden),
+            ("proprio_decoder_hidden", &self.proprio_decoder_hidden),
+            ("ground_encoder_hidden", &self.ground_encoder_hidden),
+            ("space_encoder_hidden", &self.space_encoder_hidden),
+            ("feature_encoder_hidden", &self.feature_encoder_hidden),
+            ("actor_hidden", &self.actor_hidden),
+            ("critic_hidden", &self.critic_hidden),
+        ]
+    }
+
+    /// Checks every hidden list: at most [`MAX_HIDDEN_LAYERS`] layers of 1 to
+    /// [`MAX_HIDDEN_WIDTH`] units, so that no configuration or weights file can ask for an
+    /// allocation the machine cannot make.
+    ///
+    /// # Errors
+    /// [`ConfigError::OutOfRange`] naming the key (`network.<key>`).
+    pub fn validate(&self) -> Result<(), ConfigError> {
+        for (key, hidden) in self.hidden_by_key() {
+            if hidden.len() > MAX_HIDDEN_LAYERS
+                || hidden.iter().any(|&w| w == 0 || w > MAX_HIDDEN_WIDTH)
+            {
+                return Err(ConfigError::OutOfRange {
+                    key: format!("network.{key}"),
+                    reason: format!(
+                        "at most {MAX_HIDDEN_LAYERS} hidden layers of 1 to {MAX_HIDDEN_WIDTH} units"
+                    ),
+                });
+            }
+        }
+        Ok(())
     }
 
     /// Tiny widths for tests and smoke runs, where the networks' speed and not their skill

@@ -132,6 +132,30 @@ impl PpoConfig {
                 "learning rate and initial std must be positive",
             );
         }
+        let bounds_ordered = self.min_learning_rate > 0.0
+            && self.min_learning_rate <= self.max_learning_rate
+            && self.max_learning_rate.is_finite();
+        if !bounds_ordered {
+            return bad(
+                "min_learning_rate",
+                "the adaptive schedule's bounds need 0 < min_learning_rate <= max_learning_rate",
+            );
+        }
+        for (key, value) in [("clip", self.clip), ("max_grad_norm", self.max_grad_norm)] {
+            if !(value.is_finite() && value > 0.0) {
+                return bad(key, "must be finite and positive");
+            }
+        }
+        for (key, value) in [
+            ("entropy_coef", self.entropy_coef),
+            ("value_coef", self.value_coef),
+            ("desired_kl", self.desired_kl),
+            ("estimator_loss_coef", self.estimator_loss_coef),
+        ] {
+            if !(value.is_finite() && value >= 0.0) {
+                return bad(key, "must be finite and non-negative");
+            }
+        }
         Ok(())
     }
 }

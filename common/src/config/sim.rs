@@ -78,6 +78,15 @@ pub struct SimConfig {
     /// commands so that "walk very slowly" is not a separate, ill-posed task) (m/s).
     /// Default 0.1.
     pub command_min_lin_vel_m_s: f32,
+    /// Range of the commanded speed along a crawl course, the same for every traversal (m/s).
+    /// Under exp(−4‖v − v_cmd‖²) a robot standing still earns exp(−4 v_cmd²): 0.37–0.96 of
+    /// the term for the lateral range |v_y| ≤ 0.5 and 0.38 on average for |v_x| ≤ 1, which
+    /// with no collision or regularization penalty to pay makes standing the crawl runs'
+    /// optimum sideways and backward. A range such as [0.5, 1.0] pays a standing robot
+    /// 0.02–0.37 (0.14 on average) in every traversal. Absent (the default): |v_x| range
+    /// forward and backward, |v_y| range sideways, at least `command_min_lin_vel_m_s`.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub course_speed_m_s: Option<[f32; 2]>,
     /// On crawl courses the robot spawns turned from its traversal's heading by a uniform
     /// angle in ±this (rad), and the heading control (ω_z = 0.5 × yaw error) turns it back.
     /// With 0 the heading error is 0 from the start, so a robot standing still earns the
@@ -146,6 +155,7 @@ impl Default for SimConfig {
             command_ang_vel_z_rad_s: [-1.0, 1.0],
             zero_command_fraction: 0.1,
             command_min_lin_vel_m_s: 0.1,
+            course_speed_m_s: None,
             course_spawn_yaw_offset_rad: 0.0,
             terminate_on_trunk_contact: true,
             reset_joint_pos_noise_rad: 0.1,
@@ -205,6 +215,15 @@ impl SimConfig {
         }
         if self.command_min_lin_vel_m_s.is_nan() || self.command_min_lin_vel_m_s < 0.0 {
             return bad("command_min_lin_vel_m_s", "must be non-negative");
+        }
+        if let Some([slowest, fastest]) = self.course_speed_m_s {
+            if !(slowest.is_finite() && fastest.is_finite() && 0.0 < slowest && slowest <= fastest)
+            {
+                return bad(
+                    "course_speed_m_s",
+                    "must be [slowest, fastest] with 0 < slowest <= fastest",
+                );
+            }
         }
         if !(0.0..=std::f32::consts::PI).contains(&self.course_spawn_yaw_offset_rad) {
             return bad("course_spawn_yaw_offset_rad", "must lie in [0, π]");

@@ -293,18 +293,11 @@ impl TensorFile {
     /// # Errors
     /// [`WeightsError::MissingTensor`] or [`WeightsError::WrongShape`].
     pub fn take(&mut self, name: &str, shape: &[usize]) -> Result<Vec<f32>, WeightsError> {
-        let tensor = self
-            .tensors
+        self.check(name, shape)?;
+        self.tensors
             .remove(name)
-            .ok_or_else(|| WeightsError::MissingTensor(name.to_owned()))?;
-        if tensor.shape != shape {
-            return Err(WeightsError::WrongShape {
-                name: name.to_owned(),
-                expected: shape.to_vec(),
-                found: tensor.shape,
-            });
-        }
-        Ok(tensor.data)
+            .map(|tensor| tensor.data)
+            .ok_or_else(|| WeightsError::MissingTensor(name.to_owned()))
     }
 
     /// The network layout stored in the `network` metadata.
@@ -316,10 +309,47 @@ impl TensorFile {
             .metadata
             .get("network")
             .ok_or(WeightsError::MissingMetadata("network"))?;
-        serde_json::from_str(text).map_err(|e| WeightsError::InvalidMetadata {
-            key: "network".into(),
-            message: e.to_string(),
-        })
+        let config: NetworkConfig =
+            serde_json::from_str(text).map_err(|e| WeightsError::InvalidMetadata {
+                key: "network".into(),
+                message: e.to_string(),
+            })?;
+        config
+            .validate()
+            .map_err(|e| WeightsError::InvalidMetadata {
+                key: "network".into(),
+                message: e.to_string(),
+            })?;
+        Ok(config)
+    }
+
+    /// Checks that the tensor `name` is present with `shape`, without taking it.
+    fn check(&self, name: &str, shape: &[usize]) -> Result<(), WeightsError> {
+        let tensor = self
+            .tensors
+            .get(name)
+            .ok_or_else(|| WeightsError::MissingTensor(name.to_owned()))?;
+        if tensor.shape != shape {
+            return Err(WeightsError::WrongShape {
+                name: name.to_owned(),
+                expected: shape.to_vec(),
+                found: tensor.shape.clone(),
+            });
+        }
+        Ok(())
+    }
+
+    /// Checks that every layer of the MLP `prefix` of `shape` is in the file, so that the
+    /// parameters are allocated only for a layout the file really holds (the layout comes
+    /// from the file's own metadata).
+    fn check_mlp(&self, prefix: &str, shape: &MlpShape) -> Result<(), WeightsError> {
+        for layer in 0..shape.num_layers() {
+            let (input, output) = shape.layer_dims(layer);
+            let index = MlpShape::sequential_index(layer);
+            self.check(&format!("{prefix}.{index}.weight"), &[output, input])?;
+            self.check(&format!("{prefix}.{index}.bias"), &[output])?;
+        }
+        Ok(())
     }
 
     fn put_mlp(&mut self, prefix: &str, shape: &MlpShape, parameters: &[f32]) {
@@ -446,6 +476,9 @@ impl PplNetworks<f32> {
     ) -> Result<(Self, Option<ProprioNormalizer>), WeightsError> {
         let config = file.network_config()?;
         let layout = PplLayout::new(&config);
+        for network in Network::ALL {
+            file.check_mlp(network.name(), layout.shape(network))?;
+        }
         let mut parameters = vec![0.0_f32; layout.parameter_count()];
         for network in Network::ALL {
             file.take_mlp(
@@ -549,6 +582,7 @@ impl PolicyNetworks {
         let config = file.network_config()?;
         let mut mlp = |network: Network| -> Result<_, WeightsError> {
             let shape = network.shape(&config);
+            file.check_mlp(network.name(), &shape)?;
             let mut parameters = vec![0.0; shape.parameter_count()];
             file.take_mlp(network.name(), &shape, &mut parameters)?;
             super::mlp::Mlp::from_parameters(shape, parameters)
@@ -638,6 +672,35 @@ mod tests {
             PplNetworks::from_safetensors(&policy_bytes),
             Err(WeightsError::MissingTensor(name)) if name.starts_with("estimator") || name.starts_with("decoder")
         ));
+    }
+
+    #[test]
+    fn a_layout_the_file_cannot_fill_is_refused_before_allocating() {
+        let policy = networks().to_policy_networks(None);
+        let bytes = policy.to_safetensors().expect("bytes");
+        let huge = |widths: &str| {
+            let mut file = TensorFile::from_bytes(&bytes).expect("parse");
+            let mut config = small_config();
+            config.actor_hidden = serde_json::from_str(widths).expect("widths");
+            file.metadata.insert(
+                "network".into(),
+                serde_json::to_string(&config).expect("json"),
+            );
+            PolicyNetworks::from_safetensors(&file.to_bytes().expect("bytes"))
+        };
+        // Widths past the bound: refused by the metadata check.
+        let error = huge("[1000000000, 1000000000]").expect_err("absurd widths");
+        assert!(
+            matches!(&error, WeightsError::InvalidMetadata { key, message } if key == "network" && message.contains("network.actor_hidden")),
+            "{error}"
+        );
+        // Allowed widths whose parameters the file does not hold: refused by the first
+        // layer's shape before the 8192² × 8 allocation.
+        let error = huge("[8192, 8192, 8192, 8192, 8192, 8192, 8192, 8192]").expect_err("big");
+        assert!(
+            matches!(&error, WeightsError::WrongShape { name, .. } if name == "actor.0.weight"),
+            "{error}"
+        );
     }
 
     #[test]
