@@ -15,7 +15,7 @@ use zenoh::{Session, Wait};
 /// Weights received from the learner.
 #[derive(Debug, Clone)]
 pub struct ReceivedWeights {
-    /// The learner's run id (a worker adopts the run of the first weights it gets).
+    /// The learner's run id (a worker binds to the run of the first weights it gets).
     pub run_id: u64,
     /// Version of these weights.
     pub policy_version: u64,
@@ -88,9 +88,15 @@ impl WorkerLink {
             Ok((header, Message::Weights(weights))) => {
                 if let Some(run_id) = self.run_id {
                     if let Err(error) = header.expect_run(run_id) {
-                        // A learner restarted fresh under the same run name is a new run:
-                        // adopt it, the old data is worthless to it anyway.
-                        tracing::warn!(%error, "weights of a new run id: following the new run");
+                        // A worker serves the run of the first weights it got: a forged or
+                        // stray weights message must not redirect it (a resumed learner
+                        // keeps its run id; a fresh run gets fresh workers).
+                        self.refused += 1;
+                        tracing::warn!(
+                            %error,
+                            "refused weights of another run (restart the worker to join a new run)"
+                        );
+                        return None;
                     }
                 }
                 self.run_id = Some(header.run_id);

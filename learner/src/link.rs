@@ -35,6 +35,9 @@ pub struct ReceiveCounters {
     pub lost: u64,
     /// Messages of a kind that does not belong on the trajectory key.
     pub unexpected_kind: u64,
+    /// Chunks of another length than the run's `ppo.steps_per_env` (a worker started with
+    /// another configuration): they cannot join a batch, so they are refused here.
+    pub wrong_length: u64,
 }
 
 /// A chunk that passed every check.
@@ -63,6 +66,7 @@ pub struct LearnerLink {
     last_sequence: BTreeMap<u32, u64>,
     keys: RunKeys,
     sequence: u64,
+    steps_per_env: Option<u32>,
     /// Refusals and losses so far.
     pub counters: ReceiveCounters,
 }
@@ -130,8 +134,17 @@ impl LearnerLink {
             last_sequence: BTreeMap::new(),
             keys,
             sequence: 0,
+            steps_per_env: None,
             counters: ReceiveCounters::default(),
         })
+    }
+
+    /// Refuses (and counts) chunks whose length is not `steps_per_env` from now on; without
+    /// it any length is accepted.
+    #[must_use]
+    pub fn expecting_steps_per_env(mut self, steps_per_env: usize) -> Self {
+        self.steps_per_env = u32::try_from(steps_per_env).ok();
+        self
     }
 
     fn header(&mut self, policy_version: u64) -> Header {
@@ -253,10 +266,22 @@ impl LearnerLink {
                 return Err(Refusal::UnexpectedKind(other.kind_name()));
             }
         };
+        if let Some(expected) = self.steps_per_env {
+            if chunk.num_steps != expected {
+                self.counters.wrong_length += 1;
+                return Err(Refusal::WrongLength {
+                    expected,
+                    got: chunk.num_steps,
+                });
+            }
+        }
         let last = self.last_sequence.insert(header.sender_id, header.sequence);
         if let Some(last) = last {
-            if header.sequence > last + 1 {
-                self.counters.lost += header.sequence - last - 1;
+            if header.sequence > last.saturating_add(1) {
+                self.counters.lost = self
+                    .counters
+                    .lost
+                    .saturating_add(header.sequence - last - 1);
             }
         }
         if let Err(refusal) = check_version(header.policy_version, acceptable_versions) {
@@ -308,6 +333,14 @@ pub enum Refusal {
     /// Not a trajectory.
     #[error("a {0} message on a trajectory key")]
     UnexpectedKind(&'static str),
+    /// A chunk of another length than the run's.
+    #[error("a chunk of {got} steps per env where this run's ppo.steps_per_env is {expected}")]
+    WrongLength {
+        /// The run's `ppo.steps_per_env`.
+        expected: u32,
+        /// The chunk's.
+        got: u32,
+    },
     /// Outside the accepted versions: beyond the policy-lag bound, or newer than the
     /// learner's own version.
     #[error("policy version {policy_version} is outside the accepted {oldest_acceptable}..={newest_acceptable}")]

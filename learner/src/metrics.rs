@@ -216,6 +216,7 @@ impl IterationRecord {
         put("bus/accepted_chunks", counters.accepted as f64);
         put("bus/malformed", counters.malformed as f64);
         put("bus/foreign_run", counters.foreign_run as f64);
+        put("bus/wrong_length", counters.wrong_length as f64);
         put("bus/stale", counters.stale as f64);
         put("bus/lost", counters.lost as f64);
         Self { values }

@@ -75,6 +75,18 @@ pub enum TrainerError {
         /// What is wrong.
         message: String,
     },
+    /// The update left the parameters non-finite although every step's gradient was
+    /// finite (an overflow inside Adam); it was undone.
+    #[error(
+        "the update made the parameters non-finite ({steps} steps taken, {skipped} skipped \
+         for a non-finite gradient); it was undone"
+    )]
+    NonFiniteUpdate {
+        /// Steps skipped for a non-finite gradient.
+        skipped: usize,
+        /// Steps taken.
+        steps: usize,
+    },
     /// The thread pool could not be built.
     #[error("cannot start the trainer's thread pool: {0}")]
     ThreadPool(String),
@@ -122,8 +134,11 @@ pub struct UpdateStats {
     pub reconstruction_mse: f64,
     /// Mean total loss.
     pub total_loss: f64,
-    /// Mean gradient norm before clipping.
+    /// Mean gradient norm before clipping (over the steps taken).
     pub grad_norm: f64,
+    /// Minibatch steps skipped because their gradient was not finite (NaN or ±∞): Adam did
+    /// not step on them, so the networks and the optimiser state stay finite.
+    pub skipped_steps: usize,
     /// Mean ‖z_l‖ (collapse watch, SPEC §4).
     pub latent_norm: f64,
     /// Mean ‖ẑ‖ / ‖z_l‖ (paper: 0.998).
@@ -152,6 +167,10 @@ impl UpdateStats {
             ("losses/explained_variance", self.explained_variance),
             ("losses/total_loss", self.total_loss),
             ("losses/grad_norm", self.grad_norm),
+            (
+                "alarms/non_finite_gradient_steps",
+                self.skipped_steps as f64,
+            ),
             ("estimator/collision_bce", self.collision_bce),
             ("estimator/velocity_mse", self.velocity_mse),
             ("estimator/latent_mse", self.latent_mse),
@@ -475,6 +494,11 @@ impl PplTrainer {
         &self.config
     }
 
+    /// Whether every parameter is finite: the condition for publishing or checkpointing.
+    pub fn parameters_are_finite(&self) -> bool {
+        self.networks.parameters().iter().all(|p| p.is_finite())
+    }
+
     /// All networks (flat parameters inside).
     pub fn networks(&self) -> &PplNetworks<f32> {
         &self.networks
@@ -671,13 +695,21 @@ impl PplTrainer {
         (advantages, returns)
     }
 
-    /// One learning iteration on `batch` (steps 1–4 of the module docs).
+    /// One learning iteration on `batch` (steps 1–4 of the module docs). A minibatch whose
+    /// gradient is not finite is skipped and counted ([`UpdateStats::skipped_steps`]); should
+    /// the parameters still leave the finite numbers, the update is undone.
     ///
     /// # Errors
-    /// [`TrainerError::Batch`] for a malformed batch (nothing is changed then).
+    /// [`TrainerError::Batch`] for a malformed batch, [`TrainerError::NonFiniteUpdate`] for an
+    /// update undone (nothing is changed then, in both cases).
     pub fn update(&mut self, batch: &RolloutBatch) -> Result<UpdateStats, TrainerError> {
         let started = Instant::now();
         batch.validate()?;
+        let before = (
+            self.networks.parameters().to_vec(),
+            self.adam_state.clone(),
+            self.learning_rate,
+        );
         let augmented;
         let batch = if self.config.symmetry_augmentation {
             augmented = batch.with_mirror_image(&self.mirror)?;
@@ -712,17 +744,21 @@ impl PplTrainer {
         let chunk_size = minibatch_size.div_ceil(chunks);
 
         let mut sums = LossTerms::default();
-        let (mut kl_sum, mut grad_norm_sum, mut steps) = (0.0, 0.0, 0usize);
+        let (mut kl_sum, mut grad_norm_sum, mut steps, mut skipped) = (0.0, 0.0, 0usize, 0usize);
         let mut order: Vec<usize> = (0..batch.len()).collect();
         for _epoch in 0..self.config.epochs {
             order.shuffle(&mut self.rng);
             for minibatch in order.chunks_exact(minibatch_size).take(minibatches) {
                 let terms =
                     self.minibatch_gradient(batch, &derived, minibatch, chunk_size, &settings);
-                // Adaptive KL schedule on this minibatch's KL, before the step (rsl_rl).
-                let kl = terms.kl_sum / minibatch_size as f64;
-                self.learning_rate = adapt_learning_rate(self.learning_rate, kl, &self.config);
                 let grad_norm = clip_gradient_norm(&mut self.gradient, self.config.max_grad_norm);
+                let kl = terms.kl_sum / minibatch_size as f64;
+                if !(grad_norm.is_finite() && kl.is_finite()) {
+                    skipped += 1;
+                    continue;
+                }
+                // Adaptive KL schedule on this minibatch's KL, before the step (rsl_rl).
+                self.learning_rate = adapt_learning_rate(self.learning_rate, kl, &self.config);
                 self.adam.step(
                     self.learning_rate,
                     self.networks.parameters_mut(),
@@ -736,11 +772,18 @@ impl PplTrainer {
             }
         }
 
+        if !self.parameters_are_finite() {
+            let (parameters, adam_state, learning_rate) = before;
+            self.networks.parameters_mut().copy_from_slice(&parameters);
+            self.adam_state = adam_state;
+            self.learning_rate = learning_rate;
+            return Err(TrainerError::NonFiniteUpdate { skipped, steps });
+        }
         if let Some(normalizer) = &mut self.normalizer {
             normalizer.update(&batch.proprio);
         }
         self.iteration += 1;
-        let per_step = 1.0 / steps as f64;
+        let per_step = 1.0 / steps.max(1) as f64;
         let log_std = self.networks.log_std();
         Ok(UpdateStats {
             iteration: self.iteration,
@@ -758,6 +801,7 @@ impl PplTrainer {
             reconstruction_mse: sums.reconstruction_mse * per_step,
             total_loss: sums.total * per_step,
             grad_norm: grad_norm_sum * per_step,
+            skipped_steps: skipped,
             latent_norm: sums.latent_norm_sum / sums.samples.max(1.0),
             latent_norm_ratio: sums.latent_norm_ratio_sum / sums.samples.max(1.0),
             latent_cosine: sums.latent_cosine_sum / sums.samples.max(1.0),
@@ -1215,6 +1259,39 @@ mod tests {
         ));
         assert_eq!(trainer.networks(), &before);
         assert_eq!(trainer.iteration(), 0);
+    }
+
+    #[test]
+    fn a_batch_whose_gradient_overflows_is_skipped_and_counted_and_the_next_one_trains() {
+        let config = PpoConfig {
+            minibatches: 2,
+            epochs: 2,
+            ..PpoConfig::default()
+        };
+        let mut trainer = PplTrainer::new(&small_networks(), &config, 4).expect("trainer");
+        let before = trainer.networks().clone();
+        let learning_rate = trainer.learning_rate();
+        // Finite rewards, so the batch is valid, whose returns overflow to ∞: the advantages
+        // (∞ − ∞) and every gradient are NaN.
+        let mut batch = crate::bench::synthetic_batch(4, 6, 2);
+        batch.rewards.iter_mut().for_each(|r| *r = f32::MAX);
+        let stats = trainer.update(&batch).expect("skipped, not an error");
+        assert_eq!(stats.skipped_steps, 4);
+        assert_eq!(trainer.networks(), &before, "no step on a NaN gradient");
+        assert_eq!(trainer.learning_rate(), learning_rate);
+        assert!(stats
+            .metrics()
+            .contains(&("alarms/non_finite_gradient_steps", 4.0)));
+        let stats = trainer
+            .update(&crate::bench::synthetic_batch(4, 6, 2))
+            .expect("a sound batch trains");
+        assert_eq!(stats.skipped_steps, 0);
+        assert_ne!(trainer.networks(), &before);
+        assert!(trainer
+            .networks()
+            .parameters()
+            .iter()
+            .all(|p| p.is_finite()));
     }
 
     #[test]

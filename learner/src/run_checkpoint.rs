@@ -186,21 +186,64 @@ impl RunCheckpoint {
         })
     }
 
-    /// Writes the checkpoint to `path` atomically.
+    /// Writes the checkpoint to `path` atomically, replacing what was there (one generation).
     ///
     /// # Errors
     /// [`CheckpointError::Io`].
     pub fn write_atomically(&self, path: &Path) -> Result<(), CheckpointError> {
-        let io = |source| CheckpointError::Io {
-            path: path.display().to_string(),
-            source,
+        self.write_keeping_generations(path, 1)
+    }
+
+    /// Where generation `generation` of `latest`'s checkpoints lies: `latest` itself for 0,
+    /// `checkpoint.{generation}.bin` beside it for the older ones.
+    pub fn generation_path(latest: &Path, generation: usize) -> PathBuf {
+        if generation == 0 {
+            return latest.to_path_buf();
+        }
+        let stem = latest
+            .file_stem()
+            .map_or_else(|| "checkpoint".into(), |s| s.to_string_lossy());
+        latest.with_file_name(format!("{stem}.{generation}.bin"))
+    }
+
+    /// Writes the checkpoint to `path` atomically and keeps `generations` checkpoints in all:
+    /// the one `path` held becomes generation 1, generation k becomes k + 1, and the oldest
+    /// beyond `generations` is dropped. The new file is complete on disk before any older one
+    /// moves, and `path` always holds a whole checkpoint.
+    ///
+    /// # Errors
+    /// [`CheckpointError::Io`].
+    pub fn write_keeping_generations(
+        &self,
+        path: &Path,
+        generations: usize,
+    ) -> Result<(), CheckpointError> {
+        let io = |path: &Path| {
+            let path = path.display().to_string();
+            move |source| CheckpointError::Io { path, source }
         };
         let temporary = path.with_extension("bin.tmp");
-        let mut file = std::fs::File::create(&temporary).map_err(io)?;
-        file.write_all(&self.to_bytes()).map_err(io)?;
-        file.sync_all().map_err(io)?;
+        let mut file = std::fs::File::create(&temporary).map_err(io(&temporary))?;
+        file.write_all(&self.to_bytes()).map_err(io(&temporary))?;
+        file.sync_all().map_err(io(&temporary))?;
         drop(file);
-        std::fs::rename(&temporary, path).map_err(io)?;
+        if generations > 1 && path.exists() {
+            for generation in (1..generations - 1).rev() {
+                let older = Self::generation_path(path, generation);
+                if older.exists() {
+                    let target = Self::generation_path(path, generation + 1);
+                    std::fs::rename(&older, &target).map_err(io(&older))?;
+                }
+            }
+            // A second name for the current file (a copy where links are not supported),
+            // so that `path` is never missing.
+            let previous = Self::generation_path(path, 1);
+            let _ = std::fs::remove_file(&previous);
+            if std::fs::hard_link(path, &previous).is_err() {
+                std::fs::copy(path, &previous).map_err(io(&previous))?;
+            }
+        }
+        std::fs::rename(&temporary, path).map_err(io(path))?;
         Ok(())
     }
 
@@ -249,6 +292,43 @@ mod tests {
         let path = RunCheckpoint::latest_path(&dir);
         sample().write_atomically(&path).expect("write");
         assert_eq!(RunCheckpoint::read(&path).expect("read"), sample());
+        std::fs::remove_dir_all(&dir).ok();
+    }
+
+    #[test]
+    fn older_generations_are_kept_and_the_oldest_dropped() {
+        let dir = std::env::temp_dir().join(format!("ppl-ckpt-gen-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).expect("temp dir");
+        let path = RunCheckpoint::latest_path(&dir);
+        let at = |iteration| RunCheckpoint {
+            iteration,
+            ..sample()
+        };
+        for iteration in 1..=5 {
+            at(iteration)
+                .write_keeping_generations(&path, 3)
+                .expect("write");
+        }
+        let iteration_of = |generation| {
+            RunCheckpoint::read(&RunCheckpoint::generation_path(&path, generation))
+                .map(|c| c.iteration)
+                .ok()
+        };
+        assert_eq!(
+            (0..4).map(iteration_of).collect::<Vec<_>>(),
+            vec![Some(5), Some(4), Some(3), None]
+        );
+        assert_eq!(
+            RunCheckpoint::generation_path(&path, 2),
+            dir.join("checkpoint.2.bin")
+        );
+        // One generation: the file is replaced and nothing else appears.
+        let single = dir.join("single");
+        std::fs::create_dir_all(&single).expect("dir");
+        let single_path = RunCheckpoint::latest_path(&single);
+        at(1).write_atomically(&single_path).expect("write");
+        at(2).write_atomically(&single_path).expect("write");
+        assert_eq!(std::fs::read_dir(&single).expect("list").count(), 1);
         std::fs::remove_dir_all(&dir).ok();
     }
 

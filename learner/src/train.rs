@@ -88,7 +88,8 @@ pub fn run(options: TrainOptions) -> anyhow::Result<()> {
     };
 
     let (mut trainer, mut progress, training_state) = if resume {
-        let (checkpoint, trainer) = read_trainer(&run_dir, &config.ppo)?;
+        let (checkpoint, trainer) = read_trainer(&run_dir, &config.ppo)
+            .map_err(|error| with_older_generations(error, &run_dir))?;
         tracing::info!(
             iteration = checkpoint.iteration,
             curriculum_mean_level = checkpoint.training_state.curriculum.mean_level(None),
@@ -150,7 +151,8 @@ pub fn run(options: TrainOptions) -> anyhow::Result<()> {
     };
     let session = common::bus::open_session(&learner_bus, &[])?;
     let keys = RunKeys::new(&config.run.name);
-    let mut link = LearnerLink::new(session, keys, progress.run_id)?;
+    let mut link = LearnerLink::new(session, keys, progress.run_id)?
+        .expecting_steps_per_env(config.ppo.steps_per_env);
     link.publish_weights(
         progress.policy_version,
         weights_message(&trainer, &curriculum.current(progress.iteration))?,
@@ -251,7 +253,15 @@ pub fn run(options: TrainOptions) -> anyhow::Result<()> {
             .map(|c| rollout_from_chunk(&c.chunk))
             .collect();
         let batch = RolloutBatch::concat_envs(&parts)?;
-        let stats = trainer.update(&batch)?;
+        let stats = match trainer.update(&batch) {
+            Ok(stats) => stats,
+            Err(error @ crate::ppo::TrainerError::NonFiniteUpdate { .. }) => {
+                // Undone by the trainer: nothing to publish, the batch is dropped.
+                tracing::warn!(%error, iteration = progress.iteration + 1, "update undone");
+                continue;
+            }
+            Err(error) => return Err(error.into()),
+        };
         for received in &chunks {
             curriculum.observe(
                 received.worker_id,
@@ -328,7 +338,7 @@ pub fn run(options: TrainOptions) -> anyhow::Result<()> {
         progress.wall_s = wall_s;
         if progress.iteration % config.bus.checkpoint_every == 0 {
             let state = training_state_now(&mut curriculum, &window, progress.iteration);
-            write_checkpoint(&trainer, &progress, state, &checkpoint_path)?;
+            write_checkpoint(&trainer, &progress, state, &checkpoint_path, &config.bus)?;
         }
     };
     if let Some(bar) = &bar {
@@ -336,7 +346,7 @@ pub fn run(options: TrainOptions) -> anyhow::Result<()> {
     }
     progress.wall_s = wall_offset_s + started.elapsed().as_secs_f64();
     let state = training_state_now(&mut curriculum, &window, progress.iteration);
-    write_checkpoint(&trainer, &progress, state, &checkpoint_path)?;
+    write_checkpoint(&trainer, &progress, state, &checkpoint_path, &config.bus)?;
     if let Some(log) = train_log {
         if let Err(error) = log.finish() {
             tracing::warn!(%error, "could not finish the MCAP training log");
@@ -393,9 +403,32 @@ pub fn read_trainer(
     Ok((checkpoint, trainer))
 }
 
+/// `error` (reading a run's latest checkpoint), naming the older generations beside it that
+/// a user may resume from instead.
+fn with_older_generations(error: anyhow::Error, run_dir: &Path) -> anyhow::Error {
+    let latest = RunCheckpoint::latest_path(run_dir);
+    let older: Vec<String> = (1..=100)
+        .map(|generation| RunCheckpoint::generation_path(&latest, generation))
+        .take_while(|path| path.exists())
+        .map(|path| path.display().to_string())
+        .collect();
+    if older.is_empty() {
+        return error;
+    }
+    error.context(format!(
+        "cannot resume from {}; older checkpoints: {} (copy one over it to resume from there)",
+        latest.display(),
+        older.join(", ")
+    ))
+}
+
 /// The weights message: the acting networks, with the run's curriculum in their metadata
 /// for joining workers ([`actor_worker`] starts a fresh batch at those levels).
 fn weights_message(trainer: &PplTrainer, curriculum: &CurriculumLevels) -> anyhow::Result<Vec<u8>> {
+    anyhow::ensure!(
+        trainer.parameters_are_finite(),
+        "refusing to publish non-finite weights"
+    );
     let levels = (!curriculum.is_empty()).then_some(curriculum);
     Ok(trainer
         .to_policy_networks()
@@ -419,7 +452,13 @@ fn write_checkpoint(
     progress: &Progress,
     training_state: TrainingState,
     path: &Path,
+    bus: &common::config::BusConfig,
 ) -> anyhow::Result<()> {
+    anyhow::ensure!(
+        trainer.parameters_are_finite(),
+        "the trainer's parameters are not finite: {} is left as it was",
+        path.display()
+    );
     let checkpoint = RunCheckpoint {
         run_id: progress.run_id,
         iteration: progress.iteration,
@@ -429,7 +468,7 @@ fn write_checkpoint(
         trainer_state: trainer.checkpoint_bytes()?,
         training_state,
     };
-    checkpoint.write_atomically(path)?;
+    checkpoint.write_keeping_generations(path, bus.checkpoint_generations)?;
     Ok(())
 }
 
@@ -706,6 +745,24 @@ mod tests {
     use common::config::{NetworkConfig, PpoConfig};
     use common::nn::{gaussian_log_prob, PolicyWorkspace};
     use rand::{Rng, SeedableRng};
+
+    #[test]
+    fn a_damaged_latest_checkpoint_names_the_older_ones_to_resume_from() {
+        let dir = std::env::temp_dir().join(format!("ppl-train-gen-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).expect("dir");
+        let latest = RunCheckpoint::latest_path(&dir);
+        std::fs::write(&latest, b"PPLRUN truncated").expect("write");
+        let error = read_trainer(&dir, &PpoConfig::default()).expect_err("damaged");
+        // Without older generations the error is the reader's own.
+        let alone = with_older_generations(error, &dir).to_string();
+        assert!(!alone.contains("older checkpoints"), "{alone}");
+        std::fs::write(RunCheckpoint::generation_path(&latest, 1), b"x").expect("write");
+        let error = read_trainer(&dir, &PpoConfig::default()).expect_err("damaged");
+        let message = format!("{:#}", with_older_generations(error, &dir));
+        assert!(message.contains("checkpoint.1.bin"), "{message}");
+        assert!(message.contains("unusable"), "the cause stays: {message}");
+        std::fs::remove_dir_all(&dir).ok();
+    }
 
     /// A chunk as a worker would record it: frames of random observations, actions sampled
     /// from the acting policy, log-probs and means as the worker computes them.

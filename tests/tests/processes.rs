@@ -211,6 +211,21 @@ fn malformed_and_foreign_messages_are_refused_and_counted() {
     };
     let bytes = wire::encode(&foreign, &Message::Trajectory(Box::new(small_chunk())));
     publisher.put(bytes).wait().expect("put foreign");
+    // This run's id, from its checkpoint: a chunk of this run but one step long where the
+    // run's chunks are 24 cannot join a batch; it is refused at the door, not in the update.
+    let checkpoint = run.run_dir().join("checkpoint.bin");
+    assert!(wait_until(LONG, || checkpoint.exists()), "no checkpoint");
+    let run_id = learner::run_checkpoint::RunCheckpoint::read(&checkpoint)
+        .expect("checkpoint after iteration 1")
+        .run_id;
+    let short = Header {
+        run_id,
+        sender_id: 98,
+        policy_version: 0,
+        sequence: 1,
+    };
+    let bytes = wire::encode(&short, &Message::Trajectory(Box::new(small_chunk())));
+    publisher.put(bytes).wait().expect("put short");
 
     let counted = |key: &str| {
         run.metrics()
@@ -220,17 +235,41 @@ fn malformed_and_foreign_messages_are_refused_and_counted() {
     };
     assert!(
         wait_until(LONG, || counted("bus/malformed")
-            && counted("bus/foreign_run")),
+            && counted("bus/foreign_run")
+            && counted("bus/wrong_length")),
         "refusals not counted: {:?}\n{}",
         run.metrics().last(),
         learner.log()
     );
+    // Forged weights of another run on this run's weights key: the worker stays bound to
+    // its learner's run, refuses them, and training goes on.
+    let forged = Header {
+        run_id: 0xdead_beef,
+        sender_id: 0,
+        policy_version: 1_000_000,
+        sequence: 1,
+    };
+    let bytes = wire::encode(
+        &forged,
+        &Message::Weights(wire::WeightsMessage {
+            safetensors: b"not even safetensors".to_vec(),
+        }),
+    );
+    session
+        .put(keys.weights(), bytes)
+        .wait()
+        .expect("put forged weights");
     let refused_at = run.last_iteration();
     assert!(
         wait_until(LONG, || run.last_iteration() >= refused_at + 2),
         "training stopped"
     );
     assert!(learner.log().contains("refused a trajectory message"));
+    let worker_log = std::fs::read_to_string(run.dir.join("worker-1.log")).unwrap_or_default();
+    assert!(
+        worker_log.contains("refused weights of another run"),
+        "worker log:\n{worker_log}"
+    );
 }
 
 #[test]
@@ -399,4 +438,50 @@ fn a_resumed_local_crawl_run_continues_at_its_curriculum_levels() {
         resumed_log.contains("environments start at the run's curriculum levels"),
         "worker log:\n{resumed_log}"
     );
+}
+
+/// SLURM, systemd and Kubernetes stop a job with SIGTERM before they kill it. The learner
+/// treats it as Ctrl-C: it writes its final checkpoint, tells its workers to stop, and they
+/// exit cleanly rather than being killed.
+#[test]
+fn sigterm_stops_a_local_run_with_its_final_checkpoint_and_clean_workers() {
+    let _serial = ONE_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner());
+    // The periodic checkpoint never comes in this run: only the stop can write one.
+    let run = TestRun::new("sigterm", "local_workers = 2", LEARNER);
+    let mut learner = run.spawn(
+        "learner",
+        &["train", "--local", "--set", "bus.checkpoint_every=1000"],
+    );
+    assert!(
+        wait_until(LONG, || run.last_iteration() >= 2),
+        "no iterations:\n{}",
+        learner.log()
+    );
+    let sent = std::process::Command::new("kill")
+        .args(["-TERM", &learner.child.id().to_string()])
+        .status()
+        .expect("run kill");
+    assert!(sent.success());
+    assert!(
+        learner.wait_success(LONG),
+        "the learner did not exit cleanly on SIGTERM:\n{}",
+        learner.log()
+    );
+    let log = learner.log();
+    assert!(log.contains("stopped (interrupted)"), "{log}");
+    assert!(
+        !log.contains("did not stop"),
+        "a worker had to be killed:\n{log}"
+    );
+    let checkpoint =
+        learner::run_checkpoint::RunCheckpoint::read(&run.run_dir().join("checkpoint.bin"))
+            .expect("the final checkpoint");
+    assert_eq!(checkpoint.iteration, run.last_iteration());
+    for worker_log in ["worker-1.log", "worker-2.log"] {
+        let text = std::fs::read_to_string(run.run_dir().join(worker_log)).unwrap_or_default();
+        assert!(
+            text.contains("worker stopped") && text.contains("interrupted"),
+            "{worker_log}:\n{text}"
+        );
+    }
 }
