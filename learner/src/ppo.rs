@@ -75,18 +75,6 @@ pub enum TrainerError {
         /// What is wrong.
         message: String,
     },
-    /// The update left the parameters non-finite although every step's gradient was
-    /// finite (an overflow inside Adam); it was undone.
-    #[error(
-        "the update made the parameters non-finite ({steps} steps taken, {skipped} skipped \
-         for a non-finite gradient); it was undone"
-    )]
-    NonFiniteUpdate {
-        /// Steps skipped for a non-finite gradient.
-        skipped: usize,
-        /// Steps taken.
-        steps: usize,
-    },
     /// The thread pool could not be built.
     #[error("cannot start the trainer's thread pool: {0}")]
     ThreadPool(String),
@@ -696,20 +684,14 @@ impl PplTrainer {
     }
 
     /// One learning iteration on `batch` (steps 1–4 of the module docs). A minibatch whose
-    /// gradient is not finite is skipped and counted ([`UpdateStats::skipped_steps`]); should
-    /// the parameters still leave the finite numbers, the update is undone.
+    /// gradient or KL is not finite is skipped and counted ([`UpdateStats::skipped_steps`]):
+    /// Adam only ever steps on a finite, clipped gradient, so the parameters stay finite.
     ///
     /// # Errors
-    /// [`TrainerError::Batch`] for a malformed batch, [`TrainerError::NonFiniteUpdate`] for an
-    /// update undone (nothing is changed then, in both cases).
+    /// [`TrainerError::Batch`] for a malformed batch (nothing is changed then).
     pub fn update(&mut self, batch: &RolloutBatch) -> Result<UpdateStats, TrainerError> {
         let started = Instant::now();
         batch.validate()?;
-        let before = (
-            self.networks.parameters().to_vec(),
-            self.adam_state.clone(),
-            self.learning_rate,
-        );
         let augmented;
         let batch = if self.config.symmetry_augmentation {
             augmented = batch.with_mirror_image(&self.mirror)?;
@@ -772,13 +754,6 @@ impl PplTrainer {
             }
         }
 
-        if !self.parameters_are_finite() {
-            let (parameters, adam_state, learning_rate) = before;
-            self.networks.parameters_mut().copy_from_slice(&parameters);
-            self.adam_state = adam_state;
-            self.learning_rate = learning_rate;
-            return Err(TrainerError::NonFiniteUpdate { skipped, steps });
-        }
         if let Some(normalizer) = &mut self.normalizer {
             normalizer.update(&batch.proprio);
         }

@@ -253,15 +253,7 @@ pub fn run(options: TrainOptions) -> anyhow::Result<()> {
             .map(|c| rollout_from_chunk(&c.chunk))
             .collect();
         let batch = RolloutBatch::concat_envs(&parts)?;
-        let stats = match trainer.update(&batch) {
-            Ok(stats) => stats,
-            Err(error @ crate::ppo::TrainerError::NonFiniteUpdate { .. }) => {
-                // Undone by the trainer: nothing to publish, the batch is dropped.
-                tracing::warn!(%error, iteration = progress.iteration + 1, "update undone");
-                continue;
-            }
-            Err(error) => return Err(error.into()),
-        };
+        let stats = trainer.update(&batch)?;
         for received in &chunks {
             curriculum.observe(
                 received.worker_id,
@@ -407,7 +399,7 @@ pub fn read_trainer(
 /// a user may resume from instead.
 fn with_older_generations(error: anyhow::Error, run_dir: &Path) -> anyhow::Error {
     let latest = RunCheckpoint::latest_path(run_dir);
-    let older: Vec<String> = (1..=100)
+    let older: Vec<String> = (1..common::config::MAX_CHECKPOINT_GENERATIONS)
         .map(|generation| RunCheckpoint::generation_path(&latest, generation))
         .take_while(|path| path.exists())
         .map(|path| path.display().to_string())

@@ -46,6 +46,10 @@ pub struct BusConfig {
     pub checkpoint_generations: usize,
 }
 
+/// Most checkpoints a run may keep (`bus.checkpoint_generations`): also how far `--resume`
+/// looks for older ones.
+pub const MAX_CHECKPOINT_GENERATIONS: usize = 100;
+
 impl Default for BusConfig {
     fn default() -> Self {
         Self {
@@ -115,10 +119,10 @@ impl BusConfig {
                 reason: "must be at least 1".to_owned(),
             });
         }
-        if !(1..=100).contains(&self.checkpoint_generations) {
+        if !(1..=MAX_CHECKPOINT_GENERATIONS).contains(&self.checkpoint_generations) {
             return Err(ConfigError::OutOfRange {
                 key: "bus.checkpoint_generations".to_owned(),
-                reason: "must lie in 1..=100".to_owned(),
+                reason: format!("must lie in 1..={MAX_CHECKPOINT_GENERATIONS}"),
             });
         }
         Ok(())

@@ -12,7 +12,7 @@ mod ppo;
 mod reward;
 mod sim;
 
-pub use bus::{BusConfig, BusMode};
+pub use bus::{BusConfig, BusMode, MAX_CHECKPOINT_GENERATIONS};
 pub use network::NetworkConfig;
 pub use ppo::{FeatureEncoderTraining, PpoConfig};
 pub use reward::RewardConfig;

@@ -66,7 +66,7 @@ impl NetworkConfig {
     }
 
     /// The hidden lists by their config keys.
-    pub fn hidden_by_key(&self) -> [(&'static str, &[usize]); 7] {
+    fn hidden_by_key(&self) -> [(&'static str, &[usize]); 7] {
         [
             ("proprio_encoder_hidden", &self.proprio_encoder_hidden),
             ("proprio_decoder_hidden", &self.proprio_decoder_hidden),
