@@ -1081,6 +1081,45 @@ mod tests {
     }
 
     #[test]
+    fn mass_matrix_over_ancestor_columns_equals_the_dense_assembly() {
+        // vendor/rapier3d assembles the multibody mass matrix over each link's ancestor
+        // columns only (PATCHES.md). Here the real Go2 falls, kicks and is pushed through
+        // random joint targets, and at every checked step the patched assembly is compared
+        // with upstream's dense one on the same state.
+        let (mut world, robot) = world_with(ActuatorModel::ExplicitTorque, &flat());
+        let pose = robot.default_joint_pos_rad();
+        world.reset([0.0, 0.0, robot.standing_height_m(&pose) + 0.2], 0.4, &pose);
+        let mut rng = ChaCha8Rng::seed_from_u64(11);
+        let mut worst: f32 = 0.0;
+        let mut largest_entry: f32 = 0.0;
+        for step in 0..120 {
+            let targets: [f32; NUM_JOINTS] =
+                std::array::from_fn(|j| pose[j] + rng.random_range(-0.6..0.6));
+            if step == 40 {
+                world.set_external_force([60.0, -40.0, 20.0], [0.1, 0.05, 0.0]);
+            }
+            world.step(&targets);
+            if step % 6 == 0 {
+                let physics = &mut world.physics;
+                let multibody = physics
+                    .multibody_joints
+                    .get_multibody_mut(world.multibody)
+                    .expect("the robot's multibody");
+                let error = multibody.ancestor_column_assembly_error(PHYSICS_DT_S, &physics.bodies);
+                worst = worst.max(error);
+                let lu = multibody.inv_augmented_mass();
+                largest_entry = largest_entry.max(lu.u().amax());
+            }
+        }
+        println!("largest difference {worst:e} (largest U entry {largest_entry:.3})");
+        assert!(largest_entry > 0.0, "the mass matrix was assembled");
+        assert!(
+            worst <= 1e-5 * largest_entry.max(1.0),
+            "ancestor-column assembly differs from the dense one by {worst}"
+        );
+    }
+
+    #[test]
     fn drop_from_30_cm_lands_without_penetration_and_recovers() {
         let (mut world, robot) = world_with(ActuatorModel::ExplicitTorque, &flat());
         let pose = robot.default_joint_pos_rad();
