@@ -149,21 +149,59 @@ pub struct EpisodeStatistics {
 
 impl EpisodeStatistics {
     /// Adds `other` into `self`.
+    /// Counts saturate rather than overflow: a window of hostile chunks can skew the
+    /// statistics, never panic or wrap them.
     pub fn merge(&mut self, other: &EpisodeStatistics) {
-        self.episodes += other.episodes;
-        self.timeouts += other.timeouts;
-        self.length_steps_sum += other.length_steps_sum;
+        self.episodes = self.episodes.saturating_add(other.episodes);
+        self.timeouts = self.timeouts.saturating_add(other.timeouts);
+        self.length_steps_sum = self.length_steps_sum.saturating_add(other.length_steps_sum);
         self.return_sum += other.return_sum;
         self.tracking_lin_vel_sum += other.tracking_lin_vel_sum;
         for (name, value) in &other.reward_term_rate_sums {
             *self.reward_term_rate_sums.entry(name.clone()).or_default() += value;
         }
         for (name, count) in &other.end_counts {
-            *self.end_counts.entry(name.clone()).or_default() += count;
+            let ours = self.end_counts.entry(name.clone()).or_default();
+            *ours = ours.saturating_add(*count);
         }
         for (name, count) in &other.terrain_levels {
-            *self.terrain_levels.entry(name.clone()).or_default() += count;
+            let ours = self.terrain_levels.entry(name.clone()).or_default();
+            *ours = ours.saturating_add(*count);
         }
+    }
+
+    /// Checks what a chunk of `steps` env steps can hold: at most one finished episode per
+    /// step, time-outs among them, finite sums.
+    ///
+    /// # Errors
+    /// The first inconsistency, as a sentence.
+    fn check_against(&self, steps: usize) -> Result<(), String> {
+        if self.episodes as usize > steps {
+            return Err(format!(
+                "{} episodes finished in a chunk of {steps} env steps",
+                self.episodes
+            ));
+        }
+        if self.timeouts > self.episodes {
+            return Err(format!(
+                "{} time-outs among {} episodes",
+                self.timeouts, self.episodes
+            ));
+        }
+        let sums = [
+            ("return_sum", self.return_sum),
+            ("tracking_lin_vel_sum", self.tracking_lin_vel_sum),
+        ];
+        let terms = self
+            .reward_term_rate_sums
+            .iter()
+            .map(|(name, &value)| (name.as_str(), value));
+        for (name, value) in sums.into_iter().chain(terms) {
+            if !value.is_finite() {
+                return Err(format!("episode statistic {name} is not finite ({value})"));
+            }
+        }
+        Ok(())
     }
 }
 
@@ -335,23 +373,42 @@ impl TrajectoryChunk {
         if self.scan_dim != 0 && self.scan_dim as usize != crate::layout::SCAN_HALF_DIM {
             return bad(format!("scan_dim {} is neither 0 nor 720", self.scan_dim));
         }
-        let frames = (t + 1) * n;
-        let steps = t * n;
+        // Header fields are untrusted: every size is computed with checked arithmetic, so a
+        // shape whose product overflows is refused instead of wrapping to a length that fits.
+        let Some(frames) = (t + 1).checked_mul(n) else {
+            return bad(format!("shape {t} steps × {n} envs overflows"));
+        };
+        let steps = t * n; // ≤ frames
         let scan = self.scan_dim as usize;
-        let floats: [(&str, &[f32], usize); 11] = [
-            ("history", &self.history, frames * HISTORY_DIM),
-            ("command", &self.command, frames * COMMAND_DIM),
-            ("privileged", &self.privileged, frames * PRIVILEGED_DIM),
-            ("ground_scan", &self.ground_scan, frames * scan),
-            ("space_scan", &self.space_scan, frames * scan),
-            ("next_proprio", &self.next_proprio, steps * PROPRIO_DIM),
-            ("actions", &self.actions, steps * NUM_JOINTS),
-            ("action_mean", &self.action_mean, steps * NUM_JOINTS),
-            ("action_std", &self.action_std, NUM_JOINTS),
-            ("log_prob", &self.log_prob, steps),
-            ("rewards", &self.rewards, steps),
+        let floats: [(&str, &[f32], Option<usize>); 11] = [
+            ("history", &self.history, frames.checked_mul(HISTORY_DIM)),
+            ("command", &self.command, frames.checked_mul(COMMAND_DIM)),
+            (
+                "privileged",
+                &self.privileged,
+                frames.checked_mul(PRIVILEGED_DIM),
+            ),
+            ("ground_scan", &self.ground_scan, frames.checked_mul(scan)),
+            ("space_scan", &self.space_scan, frames.checked_mul(scan)),
+            (
+                "next_proprio",
+                &self.next_proprio,
+                steps.checked_mul(PROPRIO_DIM),
+            ),
+            ("actions", &self.actions, steps.checked_mul(NUM_JOINTS)),
+            (
+                "action_mean",
+                &self.action_mean,
+                steps.checked_mul(NUM_JOINTS),
+            ),
+            ("action_std", &self.action_std, Some(NUM_JOINTS)),
+            ("log_prob", &self.log_prob, Some(steps)),
+            ("rewards", &self.rewards, Some(steps)),
         ];
         for (name, values, expected) in floats {
+            let Some(expected) = expected else {
+                return bad(format!("{name}: shape {t} steps × {n} envs overflows"));
+            };
             if values.len() != expected {
                 return bad(format!(
                     "{name} has {} values, shape needs {expected}",
@@ -384,6 +441,9 @@ impl TrajectoryChunk {
         {
             return bad("a time-out without a done".to_owned());
         }
+        if let Err(reason) = self.episodes.check_against(steps) {
+            return bad(reason);
+        }
         if self.curriculum.total() > n as u64 {
             return bad(format!(
                 "curriculum counts {} environments, the chunk has {n}",
@@ -397,6 +457,17 @@ impl TrajectoryChunk {
                     MAX_CURRICULUM_LEVELS - 1
                 ));
             }
+        }
+        if let Some((kind, counts)) = self
+            .curriculum
+            .env_counts
+            .iter()
+            .find(|(_, counts)| counts.len() > MAX_CURRICULUM_LEVELS)
+        {
+            return bad(format!(
+                "curriculum of {kind} lists {} levels, at most {MAX_CURRICULUM_LEVELS} exist",
+                counts.len()
+            ));
         }
         Ok(())
     }
@@ -748,7 +819,7 @@ mod tests {
             dones,
             timeouts,
             episodes: EpisodeStatistics {
-                episodes: 2,
+                episodes: (steps as u32).min(2),
                 timeouts: 1,
                 length_steps_sum: 1500,
                 return_sum: 3.0,
@@ -930,6 +1001,90 @@ mod tests {
         assert!(chunk.validate().is_err(), "time-out without done");
     }
 
+    /// A chunk description whose shape fields are hostile, behind a valid envelope.
+    fn resealed_with_description(description: &str) -> Vec<u8> {
+        let chunk = small_chunk(2, 2, 0, 0.0);
+        let mut out = vec![0u8; HEADER_LEN];
+        encode_chunk(&chunk, &mut out);
+        // Replace the description (u32 length + JSON) at the payload's start.
+        let old_len =
+            u32::from_le_bytes(out[HEADER_LEN..HEADER_LEN + 4].try_into().expect("4 bytes"))
+                as usize;
+        let mut body = vec![0u8; HEADER_LEN];
+        put_u8s(&mut body, description.as_bytes());
+        body.extend_from_slice(&out[HEADER_LEN + 4 + old_len..]);
+        seal(&header(), 1, body)
+    }
+
+    #[test]
+    fn shapes_whose_sizes_overflow_are_refused_not_wrapped() {
+        let statistics = r#""episodes":{"episodes":0,"timeouts":0,"length_steps_sum":0,"return_sum":0.0,"tracking_lin_vel_sum":0.0,"reward_term_rate_sums":{},"end_counts":{},"terrain_levels":{}},"curriculum":{"env_counts":{}}"#;
+        for (num_envs, num_steps) in [
+            (u32::MAX, u32::MAX),
+            (u32::MAX, 1),
+            (1, u32::MAX),
+            (1 << 31, 1 << 31),
+        ] {
+            let description = format!(
+                r#"{{"num_envs":{num_envs},"num_steps":{num_steps},"scan_dim":0,{statistics}}}"#
+            );
+            let error = decode(&resealed_with_description(&description))
+                .expect_err("a hostile shape is refused");
+            let WireError::Malformed {
+                kind: "trajectory",
+                reason,
+            } = &error
+            else {
+                panic!("{error}");
+            };
+            assert!(
+                reason.contains("overflows") || reason.contains("shape needs"),
+                "refused for the shape, not the JSON: {reason}"
+            );
+        }
+        // The same description with the chunk's true shape decodes: the JSON above is valid.
+        let description = format!(r#"{{"num_envs":2,"num_steps":2,"scan_dim":0,{statistics}}}"#);
+        assert!(decode(&resealed_with_description(&description)).is_ok());
+    }
+
+    #[test]
+    fn hostile_episode_statistics_are_refused_and_merges_saturate() {
+        let mut chunk = small_chunk(2, 2, 0, 0.0);
+        chunk.episodes.episodes = 5; // 4 env steps
+        assert!(chunk.validate().is_err());
+        let mut chunk = small_chunk(2, 2, 0, 0.0);
+        chunk.episodes.timeouts = 3;
+        assert!(chunk.validate().is_err());
+        let mut chunk = small_chunk(2, 2, 0, 0.0);
+        chunk.episodes.return_sum = f64::NAN;
+        assert!(chunk.validate().is_err());
+        let mut chunk = small_chunk(2, 2, 0, 0.0);
+        chunk
+            .episodes
+            .reward_term_rate_sums
+            .insert("collision_body".to_owned(), f64::INFINITY);
+        assert!(chunk.validate().is_err());
+        let mut chunk = small_chunk(2, 2, 0, 0.0);
+        chunk
+            .curriculum
+            .env_counts
+            .insert("flat_tunnel".to_owned(), vec![0; MAX_CURRICULUM_LEVELS + 1]);
+        assert!(chunk.validate().is_err());
+
+        let huge = EpisodeStatistics {
+            episodes: u32::MAX,
+            timeouts: u32::MAX,
+            length_steps_sum: u64::MAX,
+            end_counts: BTreeMap::from([("tilt".to_owned(), u32::MAX)]),
+            ..EpisodeStatistics::default()
+        };
+        let mut window = huge.clone();
+        window.merge(&huge);
+        assert_eq!(window.episodes, u32::MAX);
+        assert_eq!(window.length_steps_sum, u64::MAX);
+        assert_eq!(window.end_counts["tilt"], u32::MAX);
+    }
+
     proptest! {
         #[test]
         fn metrics_round_trip(iteration in any::<u64>(), value in -1e12f64..1e12, sequence in any::<u64>()) {
@@ -951,6 +1106,32 @@ mod tests {
         #[test]
         fn random_bytes_never_panic(bytes in proptest::collection::vec(any::<u8>(), 0..200)) {
             let _ = decode(&bytes);
+        }
+
+        /// Hostile bodies behind valid envelopes (checksum and length recomputed), so the
+        /// payload decoders themselves are reached, for every message kind.
+        #[test]
+        fn hostile_payloads_in_valid_envelopes_never_panic(
+            kind in 1u8..=5,
+            payload in proptest::collection::vec(any::<u8>(), 0..400),
+        ) {
+            let mut bytes = vec![0u8; HEADER_LEN];
+            bytes.extend_from_slice(&payload);
+            let _ = decode(&seal(&header(), kind, bytes));
+        }
+
+        /// A valid trajectory with one payload byte changed and the envelope resealed: every
+        /// length, count and JSON field of the body is reachable.
+        #[test]
+        fn resealed_corrupted_chunks_never_panic(position in 0usize..8000, value in any::<u8>()) {
+            let bytes = encode(&header(), &Message::Trajectory(Box::new(small_chunk(2, 2, 0, 0.0))));
+            let mut body = bytes[..HEADER_LEN].to_vec();
+            body.iter_mut().for_each(|b| *b = 0);
+            let mut payload = bytes[HEADER_LEN..].to_vec();
+            let index = position % payload.len();
+            payload[index] = value;
+            body.extend_from_slice(&payload);
+            let _ = decode(&seal(&header(), 1, body));
         }
 
         #[test]

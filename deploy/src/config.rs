@@ -68,6 +68,41 @@ const REAR_THIGH_RAD: [f32; 2] = [-0.5236, 4.5379];
 /// Go2 calf range (MJCF class `knee`).
 const CALF_RAD: [f32; 2] = [-2.7227, -0.83776];
 
+/// The Go2's joint ranges in the project's joint order (the MJCF's): the widest
+/// `joint_pos_limits_rad` may be; a config may narrow them, never widen them.
+const GO2_JOINT_RANGES_RAD: [[f32; 2]; NUM_JOINTS] = [
+    HIP_RAD,
+    FRONT_THIGH_RAD,
+    CALF_RAD,
+    HIP_RAD,
+    FRONT_THIGH_RAD,
+    CALF_RAD,
+    HIP_RAD,
+    REAR_THIGH_RAD,
+    CALF_RAD,
+    HIP_RAD,
+    REAR_THIGH_RAD,
+    CALF_RAD,
+];
+
+/// The Go2 motors' torque limits (N·m, the MJCF's actuator ranges): hip and thigh 23.7,
+/// calf 45.43. `torque_limits_n_m` may lower them, never raise them.
+const GO2_TORQUE_LIMITS_N_M: [f32; NUM_JOINTS] = [
+    23.7, 23.7, 45.43, 23.7, 23.7, 45.43, 23.7, 23.7, 45.43, 23.7, 23.7, 45.43,
+];
+
+/// Largest accepted `watchdog_timeout_s` (s): beyond half a second without state the robot
+/// would run 25 policy ticks blind before damping; the default is 0.05.
+pub const MAX_WATCHDOG_TIMEOUT_S: f64 = 0.5;
+
+/// Largest accepted `kp_n_m_per_rad` (N·m/rad): five times the trained 20, and above
+/// Unitree's own stand-up examples (≤ 60); a larger gain is a typo, not a setting.
+pub const MAX_KP_N_M_PER_RAD: f32 = 100.0;
+
+/// Largest accepted `kd_n_m_s_per_rad` and `damping_kd_n_m_s_per_rad` (N·m·s/rad): twice
+/// Unitree's examples' largest (5); more makes the PD loop itself shake the legs.
+pub const MAX_KD_N_M_S_PER_RAD: f32 = 10.0;
+
 impl Default for DeployConfig {
     fn default() -> Self {
         Self {
@@ -77,23 +112,8 @@ impl Default for DeployConfig {
                 -0.1, 0.8, -1.5, 0.1, 0.8, -1.5, -0.1, 1.0, -1.5, 0.1, 1.0, -1.5,
             ],
             action_clip: 100.0,
-            joint_pos_limits_rad: [
-                HIP_RAD,
-                FRONT_THIGH_RAD,
-                CALF_RAD,
-                HIP_RAD,
-                FRONT_THIGH_RAD,
-                CALF_RAD,
-                HIP_RAD,
-                REAR_THIGH_RAD,
-                CALF_RAD,
-                HIP_RAD,
-                REAR_THIGH_RAD,
-                CALF_RAD,
-            ],
-            torque_limits_n_m: [
-                23.7, 23.7, 45.43, 23.7, 23.7, 45.43, 23.7, 23.7, 45.43, 23.7, 23.7, 45.43,
-            ],
+            joint_pos_limits_rad: GO2_JOINT_RANGES_RAD,
+            torque_limits_n_m: GO2_TORQUE_LIMITS_N_M,
             watchdog_timeout_s: 0.05,
             damping_kd_n_m_s_per_rad: 1.0,
             soft_start_duration_s: 2.0,
@@ -167,6 +187,36 @@ impl DeployConfig {
                 ));
             }
         }
+        // Upper bounds: what the Go2 can take, so a typo cannot reach the motors.
+        if self.kp_n_m_per_rad > MAX_KP_N_M_PER_RAD {
+            return Err(problem(
+                "kp_n_m_per_rad",
+                format!(
+                    "must be at most {MAX_KP_N_M_PER_RAD}, is {}",
+                    self.kp_n_m_per_rad
+                ),
+            ));
+        }
+        for (field, value) in [
+            ("kd_n_m_s_per_rad", self.kd_n_m_s_per_rad),
+            ("damping_kd_n_m_s_per_rad", self.damping_kd_n_m_s_per_rad),
+        ] {
+            if value > MAX_KD_N_M_S_PER_RAD {
+                return Err(problem(
+                    field,
+                    format!("must be at most {MAX_KD_N_M_S_PER_RAD}, is {value}"),
+                ));
+            }
+        }
+        if self.watchdog_timeout_s > MAX_WATCHDOG_TIMEOUT_S {
+            return Err(problem(
+                "watchdog_timeout_s",
+                format!(
+                    "must be at most {MAX_WATCHDOG_TIMEOUT_S}, is {}",
+                    self.watchdog_timeout_s
+                ),
+            ));
+        }
         let fraction = self.soft_start_initial_kp_fraction;
         if !(0.0..=1.0).contains(&fraction) {
             return Err(problem(
@@ -192,6 +242,16 @@ impl DeployConfig {
                     format!("must be finite with lower < upper, is [{lower}, {upper}]"),
                 ));
             }
+            let [hardware_lower, hardware_upper] = GO2_JOINT_RANGES_RAD[joint];
+            if lower < hardware_lower || upper > hardware_upper {
+                return Err(problem(
+                    format!("joint_pos_limits_rad[{joint}] ({name})"),
+                    format!(
+                        "[{lower}, {upper}] reaches outside the Go2's range \
+                         [{hardware_lower}, {hardware_upper}]"
+                    ),
+                ));
+            }
             let default = self.default_joint_pos_rad[joint];
             if !(lower..=upper).contains(&default) {
                 return Err(problem(
@@ -200,10 +260,11 @@ impl DeployConfig {
                 ));
             }
             let torque = self.torque_limits_n_m[joint];
-            if !(torque.is_finite() && torque > 0.0) {
+            let motor_limit = GO2_TORQUE_LIMITS_N_M[joint];
+            if !(torque.is_finite() && torque > 0.0 && torque <= motor_limit) {
                 return Err(problem(
                     format!("torque_limits_n_m[{joint}] ({name})"),
-                    format!("must be finite and positive, is {torque}"),
+                    format!("must be in (0, {motor_limit}] (the motor's limit), is {torque}"),
                 ));
             }
         }
@@ -266,6 +327,64 @@ mod tests {
             ..DeployConfig::default()
         };
         assert_eq!(config.validate().expect_err("kp").field, "kp_n_m_per_rad");
+    }
+
+    #[test]
+    fn values_beyond_what_the_go2_takes_are_refused() {
+        let refused = |config: DeployConfig| config.validate().expect_err("out of range");
+        let error = refused(DeployConfig {
+            kp_n_m_per_rad: 200.0,
+            ..DeployConfig::default()
+        });
+        assert_eq!(error.field, "kp_n_m_per_rad");
+        assert!(error.problem.contains("at most 100"), "{error}");
+        for (field, config) in [
+            (
+                "kd_n_m_s_per_rad",
+                DeployConfig {
+                    kd_n_m_s_per_rad: 50.0,
+                    ..DeployConfig::default()
+                },
+            ),
+            (
+                "damping_kd_n_m_s_per_rad",
+                DeployConfig {
+                    damping_kd_n_m_s_per_rad: 11.0,
+                    ..DeployConfig::default()
+                },
+            ),
+            (
+                "watchdog_timeout_s",
+                DeployConfig {
+                    watchdog_timeout_s: 5.0,
+                    ..DeployConfig::default()
+                },
+            ),
+        ] {
+            assert_eq!(refused(config).field, field);
+        }
+        let mut config = DeployConfig::default();
+        config.torque_limits_n_m[5] = 60.0;
+        let error = refused(config);
+        assert!(error.field.contains("FL_calf"), "{error}");
+        assert!(error.problem.contains("45.43"), "{error}");
+        // Narrower ranges and lower torques are fine; wider ranges are not.
+        let mut config = DeployConfig::default();
+        config.torque_limits_n_m[0] = 10.0;
+        config.joint_pos_limits_rad[0] = [-0.5, 0.5];
+        assert_eq!(config.validate(), Ok(()));
+        config.joint_pos_limits_rad[0] = [-2.0, 0.5];
+        let error = refused(config);
+        assert!(error.field.contains("FR_hip"), "{error}");
+        assert!(error.problem.contains("outside the Go2's range"), "{error}");
+        // The bounds themselves are accepted.
+        let config = DeployConfig {
+            kp_n_m_per_rad: MAX_KP_N_M_PER_RAD,
+            kd_n_m_s_per_rad: MAX_KD_N_M_S_PER_RAD,
+            watchdog_timeout_s: MAX_WATCHDOG_TIMEOUT_S,
+            ..DeployConfig::default()
+        };
+        assert_eq!(config.validate(), Ok(()));
     }
 
     /// The default joint ranges and torque limits are those of the Go2 MJCF.
