@@ -267,6 +267,29 @@ mod tests {
     }
 
     #[test]
+    fn two_core_crawl_preset_is_the_crawl_preset_at_the_flat_walkers_widths() {
+        let paper = RunConfig::from_toml_str(
+            include_str!("../../../config/crawl.toml"),
+            "config/crawl.toml",
+        )
+        .expect("crawl preset");
+        let two_core = RunConfig::from_toml_str(
+            include_str!("../../../config/crawl-two-core.toml"),
+            "config/crawl-two-core.toml",
+        )
+        .expect("two-core crawl preset");
+        // The widths of config/default.toml, which models/flat-walker has.
+        assert_eq!(two_core.network, RunConfig::default().network);
+        assert_eq!(two_core.run.name, "crawl-two-core");
+        let same_otherwise = RunConfig {
+            network: paper.network.clone(),
+            run: paper.run.clone(),
+            ..two_core
+        };
+        assert_eq!(same_otherwise, paper);
+    }
+
+    #[test]
     fn unknown_key_is_an_error_naming_the_key() {
         let err = RunConfig::from_toml_str("[ppo]\nlearning_rat = 1e-3\n", "")
             .expect_err("misspelt key must be refused");
