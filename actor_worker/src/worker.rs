@@ -71,6 +71,24 @@ fn parent_process_id() -> Option<u32> {
 /// The stop reason when the starting process has gone.
 const PARENT_GONE: &str = "the process that started this worker has exited";
 
+/// Why the worker must stop now, if it must: the learner's stop message, Ctrl-C or SIGTERM
+/// (`interrupted`), or the starting process gone. Cheap enough to ask between two env steps,
+/// so a stop is obeyed within one step rather than one chunk (seconds with 256 crawl envs,
+/// longer than the grace `train --local` gives its workers).
+fn stop_reason(
+    link: &mut WorkerLink,
+    interrupted: &AtomicBool,
+    parent: &ParentWatch,
+) -> Option<String> {
+    if let Some(reason) = link.stop_requested() {
+        return Some(reason);
+    }
+    if interrupted.load(Ordering::SeqCst) {
+        return Some("interrupted".to_owned());
+    }
+    parent.parent_gone().then(|| PARENT_GONE.to_owned())
+}
+
 /// What a worker did, reported when it stops.
 #[derive(Debug, Clone, Default, PartialEq)]
 pub struct WorkerSummary {
@@ -175,16 +193,8 @@ pub fn run(options: WorkerOptions) -> anyhow::Result<WorkerSummary> {
 
     let mut summary = WorkerSummary::default();
     let policy = loop {
-        if stop.load(Ordering::SeqCst) {
-            summary.stop_reason = "interrupted before any weights arrived".to_owned();
-            return Ok(summary);
-        }
-        if parent.parent_gone() {
-            summary.stop_reason = PARENT_GONE.to_owned();
-            return Ok(summary);
-        }
-        if let Some(reason) = link.stop_requested() {
-            summary.stop_reason = reason;
+        if let Some(reason) = stop_reason(&mut link, &stop, &parent) {
+            summary.stop_reason = format!("{reason} (before any weights arrived)");
             return Ok(summary);
         }
         let received = link
@@ -215,9 +225,22 @@ pub fn run(options: WorkerOptions) -> anyhow::Result<WorkerSummary> {
     let mut actions = vec![0.0f32; num_envs * NUM_JOINTS];
     let mut log_probs = vec![0.0f32; num_envs];
     let mut last_weights_at = Instant::now();
-    loop {
+    'chunks: loop {
         let mut chunk_version = policy.version;
         for step in 0..steps {
+            // A stop mid-chunk drops the partial chunk: the learner that asked wants no more
+            // data, and an interrupted or orphaned worker has no one to send it to.
+            if let Some(reason) = stop_reason(&mut link, &stop, &parent) {
+                if step > 0 {
+                    tracing::info!(
+                        step,
+                        steps,
+                        "stopped mid-chunk; its partial chunk is dropped"
+                    );
+                }
+                summary.stop_reason = reason;
+                break 'chunks;
+            }
             // Hot-swap between two steps: the new networks are fully built before the swap.
             if let Some(weights) = link.newest_published_weights() {
                 last_weights_at = Instant::now();
@@ -268,18 +291,6 @@ pub fn run(options: WorkerOptions) -> anyhow::Result<WorkerSummary> {
             "chunk published"
         );
 
-        if let Some(reason) = link.stop_requested() {
-            summary.stop_reason = reason;
-            break;
-        }
-        if stop.load(Ordering::SeqCst) {
-            summary.stop_reason = "interrupted".to_owned();
-            break;
-        }
-        if parent.parent_gone() {
-            summary.stop_reason = PARENT_GONE.to_owned();
-            break;
-        }
         if max_chunks.is_some_and(|max| summary.chunks >= max) {
             summary.stop_reason = "chunk limit reached".to_owned();
             break;

@@ -58,9 +58,13 @@ enum Command {
     Diagnose(crate::diagnose::DiagnoseArgs),
     /// Run a Zenoh router (what `zenohd` does) for a cluster.
     Router {
-        /// Endpoint to listen on.
+        /// Endpoint to listen on (plain TCP, multicast scouting off).
         #[arg(long, default_value = "tcp/0.0.0.0:7447")]
         listen: String,
+        /// A Zenoh JSON5 router configuration instead (TLS, access control: see
+        /// `ops/router-tls.json5`); `--listen` is then ignored.
+        #[arg(long, conflicts_with = "listen")]
+        zenoh_config: Option<std::path::PathBuf>,
     },
 }
 
@@ -167,6 +171,15 @@ fn run(cli: Cli) -> anyhow::Result<()> {
             train::export_policy(&config, &out)
         }
         Command::Diagnose(args) => crate::diagnose::run(args),
-        Command::Router { listen } => crate::router::run(&listen).context("router"),
+        Command::Router {
+            listen,
+            zenoh_config,
+        } => {
+            let config = match zenoh_config {
+                Some(path) => crate::router::RouterConfig::File(path),
+                None => crate::router::RouterConfig::Listen(listen),
+            };
+            crate::router::run(&config).context("router")
+        }
     }
 }

@@ -178,3 +178,22 @@ pub fn wait_until(timeout: Duration, mut condition: impl FnMut() -> bool) -> boo
     }
     condition()
 }
+
+/// Whether `python3 -c "import …"` succeeds for `modules` (comma-separated, as in an import
+/// statement). When it does not, the calling test should skip, and says why on stderr; unless
+/// the environment variable `require_env` is `1` (`.ci/run` sets it where it installs the
+/// modules), in which case this panics: CI never skips silently.
+pub fn python_modules_available(modules: &str, require_env: &str, install_hint: &str) -> bool {
+    let probe = Command::new("python3")
+        .args(["-c", &format!("import {modules}")])
+        .output();
+    let available = probe.is_ok_and(|out| out.status.success());
+    if !available {
+        assert!(
+            std::env::var(require_env).as_deref() != Ok("1"),
+            "{require_env}=1 but python3 cannot import {modules}"
+        );
+        eprintln!("skipped: python3 cannot import {modules} ({install_hint} to run this check)");
+    }
+    available
+}

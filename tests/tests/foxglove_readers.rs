@@ -21,21 +21,11 @@ const SCRIPT: &str = concat!(env!("CARGO_MANIFEST_DIR"), "/../ops/check_recordin
 
 /// Whether Foxglove's Python libraries are here; panics when they are required but missing.
 fn readers_available() -> bool {
-    let probe = Command::new("python3")
-        .args(["-c", "import mcap, mcap_ros2, websocket"])
-        .output();
-    let available = probe.is_ok_and(|out| out.status.success());
-    if !available {
-        assert!(
-            std::env::var("PPL_REQUIRE_FOXGLOVE_READERS").as_deref() != Ok("1"),
-            "PPL_REQUIRE_FOXGLOVE_READERS=1 but python3 lacks mcap, mcap-ros2-support or websocket-client"
-        );
-        eprintln!(
-            "skipped: python3 with `mcap mcap-ros2-support websocket-client` not found \
-             (pip install them to run this check)"
-        );
-    }
-    available
+    integration::python_modules_available(
+        "mcap, mcap_ros2, websocket",
+        "PPL_REQUIRE_FOXGLOVE_READERS",
+        "pip install mcap mcap-ros2-support websocket-client",
+    )
 }
 
 /// The script's report, or a panic with its error output.

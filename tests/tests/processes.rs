@@ -485,3 +485,383 @@ fn sigterm_stops_a_local_run_with_its_final_checkpoint_and_clean_workers() {
         );
     }
 }
+
+/// A worker checks for a stop between two env steps, not only between chunks: with chunks
+/// that take longer to simulate than the grace `train --local` gives its workers at the end
+/// (5 s), every worker still stops cleanly, dropping its partial chunk.
+#[test]
+fn workers_stop_mid_chunk_when_a_chunk_outlasts_the_grace() {
+    let _serial = ONE_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner());
+    let run = TestRun::new("stop_mid_chunk", "local_workers = 2", LEARNER);
+    // 8 envs × 6,000 steps: one chunk is well over the 5 s grace here (checked below); the
+    // one iteration takes one chunk, and the stop comes while both workers are inside their
+    // next one.
+    let mut learner = run.spawn(
+        "learner",
+        &[
+            "train",
+            "--local",
+            "--max-iterations",
+            "1",
+            "--set",
+            "ppo.steps_per_env=6000",
+            "--set",
+            "ppo.batch_env_steps=48000",
+        ],
+    );
+    assert!(
+        learner.wait_success(LONG),
+        "the learner failed:\n{}",
+        learner.log()
+    );
+    let collect_s = run.metrics()[0]["collect_s"].as_f64().expect("collect_s");
+    assert!(
+        collect_s > 5.0,
+        "a chunk took {collect_s} s, within the grace: the test needs longer chunks"
+    );
+    let log = learner.log();
+    assert!(
+        !log.contains("did not stop"),
+        "a worker had to be killed:\n{log}"
+    );
+    let worker_logs: Vec<String> = ["worker-1.log", "worker-2.log"]
+        .iter()
+        .map(|name| std::fs::read_to_string(run.run_dir().join(name)).unwrap_or_default())
+        .collect();
+    for text in &worker_logs {
+        assert!(text.contains("worker stopped"), "{text}");
+    }
+    assert!(
+        worker_logs
+            .iter()
+            .any(|text| text.contains("stopped mid-chunk")),
+        "no worker was inside a chunk at the stop:\n{worker_logs:?}"
+    );
+}
+
+/// `ops/<file>` with its certificate paths under `certs` and its endpoint replaced.
+fn ops_tls_config(
+    file: &str,
+    certs: &std::path::Path,
+    endpoint_from: &str,
+    endpoint: &str,
+) -> String {
+    let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("../ops")
+        .join(file);
+    let text = std::fs::read_to_string(&path).expect("ops TLS config");
+    assert!(text.contains(endpoint_from), "{file} names {endpoint_from}");
+    text.replace(endpoint_from, endpoint)
+        .replace("\"certs/", &format!("\"{}/", certs.display()))
+}
+
+/// Runs `ops/make-certs.sh` into `dir`; `false` when openssl is missing.
+fn make_certs(dir: &std::path::Path, clients: &[&str]) -> bool {
+    let script = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../ops/make-certs.sh");
+    let status = std::process::Command::new("bash")
+        .arg(script)
+        .arg(dir)
+        .arg("localhost,127.0.0.1")
+        .args(clients)
+        .stdout(std::process::Stdio::null())
+        .status()
+        .expect("bash runs ops/make-certs.sh");
+    status.success()
+}
+
+/// The shipped `ops/router-tls.json5`: mutual TLS and an access-control list by role
+/// (certificate common name). A learner and a worker train through it; a worker whose
+/// certificate comes from another CA cannot connect; and a peer holding a real *worker*
+/// certificate can neither publish weights nor stop the run.
+#[test]
+fn cluster_over_mutual_tls_and_the_acl_refuses_foreign_certificates_and_forged_weights() {
+    if std::process::Command::new("openssl")
+        .arg("version")
+        .output()
+        .is_err()
+    {
+        assert!(
+            std::env::var("PPL_REQUIRE_OPENSSL").as_deref() != Ok("1"),
+            "PPL_REQUIRE_OPENSSL=1 but openssl is not installed"
+        );
+        eprintln!("skipped: openssl is not installed (ops/make-certs.sh needs it)");
+        return;
+    }
+    let _serial = ONE_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner());
+    let router_port = free_port();
+    let tls_endpoint = format!("tls/127.0.0.1:{router_port}");
+    let run = TestRun::new("cluster_tls", "", LEARNER);
+    let certs = run.dir.join("certs");
+    let intruder_certs = run.dir.join("intruder-certs");
+    assert!(
+        make_certs(&certs, &["learner", "worker"]),
+        "ops/make-certs.sh failed"
+    );
+    // Another authority's certificate, with a role the cluster knows.
+    assert!(
+        make_certs(&intruder_certs, &["worker"]),
+        "ops/make-certs.sh failed"
+    );
+
+    // The shipped configs, pointed at this test's certificates and port.
+    let router_file = run.dir.join("router-tls.json5");
+    let router_text = ops_tls_config(
+        "router-tls.json5",
+        &certs,
+        "tls/0.0.0.0:7448",
+        &tls_endpoint,
+    );
+    std::fs::write(&router_file, router_text).expect("router config");
+    let client_file = |name: &str, dir: &std::path::Path, tag: &str| {
+        let text = ops_tls_config(
+            "client-tls.json5",
+            dir,
+            "tls/router.example:7448",
+            &tls_endpoint,
+        )
+        .replace("client-key.pem", &format!("{name}-key.pem"))
+        .replace("client.pem", &format!("{name}.pem"));
+        let file = run.dir.join(format!("client-{name}-{tag}.json5"));
+        std::fs::write(&file, text).expect("client config");
+        file
+    };
+    let set_file = |file: &std::path::Path| format!("bus.zenoh_config_file=\"{}\"", file.display());
+    let learner_file = client_file("learner", &certs, "cluster");
+    let worker_file = client_file("worker", &certs, "cluster");
+    let intruder_file = client_file("worker", &intruder_certs, "intruder");
+
+    let router_config = router_file.display().to_string();
+    let mut router = integration::spawn_learner_binary(
+        &run,
+        "router",
+        &["router", "--zenoh-config", &router_config],
+    );
+    std::thread::sleep(Duration::from_millis(1000));
+    let mut learner = run.spawn(
+        "learner",
+        &[
+            "train",
+            "--max-iterations",
+            "12",
+            "--set",
+            &set_file(&learner_file),
+        ],
+    );
+    // The intruder's TLS handshake fails: its session cannot open and the worker exits with
+    // an error, having sent nothing.
+    let mut intruder = run.spawn(
+        "intruder",
+        &[
+            "worker",
+            "--worker-id",
+            "9",
+            "--set",
+            &set_file(&intruder_file),
+        ],
+    );
+    let intruder_status = {
+        let deadline = std::time::Instant::now() + Duration::from_secs(60);
+        loop {
+            if let Ok(Some(status)) = intruder.child.try_wait() {
+                break Some(status);
+            }
+            if std::time::Instant::now() > deadline {
+                break None;
+            }
+            std::thread::sleep(Duration::from_millis(100));
+        }
+    };
+    assert!(
+        intruder_status.is_some_and(|status| !status.success()),
+        "a worker with another authority's certificate ran ({intruder_status:?}):\n{}\nrouter:\n{}",
+        intruder.log(),
+        router.log()
+    );
+    assert_eq!(
+        run.last_iteration(),
+        0,
+        "nothing trained before a real worker joined"
+    );
+
+    // A second holder of the worker certificate watches the weights key (allowed), and
+    // a third tries to publish weights and a stop (not allowed for a worker).
+    let worker_session = || {
+        let config = zenoh::Config::from_file(&worker_file).expect("worker client config");
+        zenoh::open(config)
+            .wait()
+            .expect("a worker certificate may connect")
+    };
+    let keys = common::keys::RunKeys::new(&run.name);
+    let watcher = worker_session();
+    let seen = watcher
+        .declare_subscriber(keys.weights())
+        .wait()
+        .expect("a worker may subscribe to weights");
+    let worker = run.spawn(
+        "worker",
+        &[
+            "worker",
+            "--worker-id",
+            "1",
+            "--set",
+            &set_file(&worker_file),
+        ],
+    );
+    let checkpoint = run.run_dir().join("checkpoint.bin");
+    assert!(
+        wait_until(LONG, || checkpoint.exists()),
+        "no checkpoint over TLS:\n{}\nrouter:\n{}\nworker:\n{}",
+        learner.log(),
+        router.log(),
+        worker.log()
+    );
+    let run_id = learner::run_checkpoint::RunCheckpoint::read(&checkpoint)
+        .expect("checkpoint after iteration 1")
+        .run_id;
+    let forger = worker_session();
+    for sequence in 1..=5 {
+        let header = Header {
+            run_id,
+            sender_id: 0,
+            policy_version: 1_000_000,
+            sequence,
+        };
+        let weights = wire::encode(
+            &header,
+            &Message::Weights(wire::WeightsMessage {
+                safetensors: b"forged weights".to_vec(),
+            }),
+        );
+        let stop = wire::encode(
+            &header,
+            &Message::Control(wire::ControlMessage::Stop {
+                reason: "forged stop".to_owned(),
+            }),
+        );
+        // The put itself succeeds locally; the router drops it.
+        forger.put(keys.weights(), weights).wait().expect("put");
+        forger.put(keys.control(), stop).wait().expect("put");
+        std::thread::sleep(Duration::from_millis(200));
+    }
+    assert!(
+        run.last_iteration() < 12,
+        "the forgeries came while the run was training"
+    );
+    assert!(
+        learner.wait_success(LONG),
+        "learner over TLS failed:\n{}\nrouter:\n{}\nworker:\n{}",
+        learner.log(),
+        router.log(),
+        worker.log()
+    );
+    assert_eq!(
+        run.last_iteration(),
+        12,
+        "the forged stop did not end the run"
+    );
+    let mut real = 0;
+    while let Ok(Some(sample)) = seen.try_recv() {
+        let (header, _) =
+            wire::decode(&sample.payload().to_bytes()).expect("only real weights arrive");
+        assert_ne!(
+            header.policy_version, 1_000_000,
+            "forged weights got through"
+        );
+        real += 1;
+    }
+    assert!(real >= 1, "the watcher saw none of the learner's weights");
+    let worker_log = worker.log();
+    assert!(
+        !worker_log.contains("forged stop") && !worker_log.contains("refused weights"),
+        "a forged message reached the worker:\n{worker_log}"
+    );
+    let metrics = run.metrics();
+    assert!(
+        metrics
+            .iter()
+            .all(|m| m["charts/live_workers"].as_f64() == Some(1.0)),
+        "only the certified worker took part"
+    );
+    router.kill();
+}
+
+/// docs/wire.md is enough to write a client: `ops/ppl_watch.py`, written from it alone with
+/// Python's eclipse-zenoh, prints a running local training's metrics and fetches its latest
+/// weights, which load as this project's policy.
+#[test]
+fn a_python_client_written_from_the_wire_document_watches_a_local_run() {
+    if !integration::python_modules_available(
+        "zenoh",
+        "PPL_REQUIRE_PYTHON_ZENOH",
+        "pip install eclipse-zenoh==1.10.2",
+    ) {
+        return;
+    }
+    let _serial = ONE_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner());
+    let port = free_port();
+    let run = TestRun::new("python_watch", "local_workers = 1", LEARNER);
+    let listen = listen_on(port);
+    let mut learner = run.spawn(
+        "learner",
+        &[
+            "train",
+            "--local",
+            "--max-iterations",
+            "100000",
+            "--set",
+            &listen,
+        ],
+    );
+    let script = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../ops/ppl_watch.py");
+    let weights_out = run.dir.join("watched.safetensors");
+    let output = std::process::Command::new("python3")
+        .arg(&script)
+        .args(["--run", &run.name, "--connect", &endpoint(port)])
+        .args(["--iterations", "3", "--timeout-s", "200", "--weights-out"])
+        .arg(&weights_out)
+        .output()
+        .expect("python3 runs ops/ppl_watch.py");
+    learner.kill();
+    let stdout = String::from_utf8_lossy(&output.stdout);
+    assert!(
+        output.status.success(),
+        "ppl_watch.py failed:\n{stdout}\n{}\nlearner:\n{}",
+        String::from_utf8_lossy(&output.stderr),
+        learner.log()
+    );
+    let lines: Vec<serde_json::Value> = stdout
+        .lines()
+        .map(|line| serde_json::from_str(line).expect("one JSON object per line"))
+        .collect();
+    assert_eq!(
+        lines.len(),
+        4,
+        "three metrics lines and the weights: {stdout}"
+    );
+    let iterations: Vec<f64> = lines[..3]
+        .iter()
+        .map(|line| line["iteration"].as_f64().expect("iteration"))
+        .collect();
+    assert!(
+        iterations.windows(2).all(|pair| pair[1] > pair[0]),
+        "{iterations:?}"
+    );
+    for line in &lines[..3] {
+        assert!(
+            line["tracking_lin_vel"]
+                .as_f64()
+                .is_some_and(|t| (0.0..=1.0).contains(&t)),
+            "{line}"
+        );
+    }
+    let weights = &lines[3]["weights"];
+    assert_eq!(weights["contents"], "policy", "{weights}");
+    assert!(
+        weights["tensors"].as_u64().is_some_and(|n| n > 0),
+        "{weights}"
+    );
+    let bytes = std::fs::read(&weights_out).expect("the saved weights");
+    let networks =
+        common::nn::PolicyNetworks::from_safetensors(&bytes).expect("the fetched weights load");
+    drop(networks);
+}
