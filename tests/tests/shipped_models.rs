@@ -15,16 +15,36 @@ fn model_dir(name: &str) -> PathBuf {
         .join(name)
 }
 
+/// A shipped model's config, acting networks and robot, as its card's commands load them.
+fn load_model(name: &str) -> (RunConfig, PolicyNetworks, RobotDescription) {
+    let dir = model_dir(name);
+    let config = RunConfig::load(&dir.join("config.toml")).expect("the card's config loads");
+    let bytes = std::fs::read(dir.join("policy.safetensors")).expect("the shipped policy");
+    let networks = PolicyNetworks::from_safetensors(&bytes).expect("policy file parses");
+    let robot = RobotDescription::from_config(&config.sim).expect("robot");
+    (config, networks, robot)
+}
+
+/// Every cell asked passes with at least 75 % (the cards claim 100 %: a few robots on one
+/// seed leave room for one failure in eight).
+fn assert_every_cell_passes(report: &actor_worker::eval::EvalReport) {
+    for cell in &report.cells {
+        assert!(
+            cell.success_mean >= 0.75,
+            "{:?} {:?}: success {} (card: 100 %)",
+            cell.terrain,
+            cell.direction,
+            cell.success_mean
+        );
+    }
+}
+
 /// The flat walker's card claims 100 % forward and backward through the 0.40 m flat tunnel
 /// (relative height 2.0) at 0.5 m/s. A few robots on one seed must still nearly all pass;
 /// the sideways directions, which the card says it cannot do, are not asked.
 #[test]
 fn the_shipped_flat_walker_walks_forward_and_backward_through_the_high_tunnel() {
-    let dir = model_dir("flat-walker");
-    let config = RunConfig::load(&dir.join("config.toml")).expect("the card's config loads");
-    let bytes = std::fs::read(dir.join("policy.safetensors")).expect("the shipped policy");
-    let networks = PolicyNetworks::from_safetensors(&bytes).expect("policy file parses");
-    let robot = RobotDescription::from_config(&config.sim).expect("robot");
+    let (config, networks, robot) = load_model("flat-walker");
     let options = EvalOptions {
         robots: 8,
         seeds: 1,
@@ -35,13 +55,26 @@ fn the_shipped_flat_walker_walks_forward_and_backward_through_the_high_tunnel() 
         directions: vec![EvalDirection::Forward, EvalDirection::Backward],
     };
     let report = run_eval(&networks, &config, &robot, &options, |_, _| {}).expect("eval");
-    for cell in &report.cells {
-        assert!(
-            cell.success_mean >= 0.75,
-            "{:?} {:?}: success {} (card: 100 %)",
-            cell.terrain,
-            cell.direction,
-            cell.success_mean
-        );
-    }
+    assert_every_cell_passes(&report);
+}
+
+/// The two-core crawl policy's card claims 100 % backward and left side first through the
+/// 0.30 m flat tunnel (relative height 1.5) at 0.5 m/s. A few robots on one seed must still
+/// nearly all pass; forward and right side first, which the card says it cannot do, are not
+/// asked.
+#[test]
+fn the_shipped_crawl_policy_crawls_backward_and_left_through_the_30_cm_tunnel() {
+    let (config, networks, robot) = load_model("crawl-two-core");
+    let options = EvalOptions {
+        robots: 8,
+        seeds: 1,
+        first_seed: 11,
+        duration_s: 20.0,
+        speed_m_s: 0.5,
+        terrains: vec![(EvalTerrain::FlatTunnel, vec![1.5])],
+        directions: vec![EvalDirection::Backward, EvalDirection::Left],
+    };
+    let report = run_eval(&networks, &config, &robot, &options, |_, _| {}).expect("eval");
+    assert_eq!(report.cells.len(), 2);
+    assert_every_cell_passes(&report);
 }

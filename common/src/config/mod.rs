@@ -264,6 +264,8 @@ mod tests {
         assert!(crawl.sim.domain_randomization);
         // Commands that do not pay a standing robot (issue 16's probes).
         assert_eq!(crawl.sim.course_speed_m_s, Some([0.5, 1.0]));
+        // The paper's termination: flipping or falling, not trunk contact (issue 16's probe).
+        assert!(!crawl.sim.terminate_on_trunk_contact);
     }
 
     #[test]
