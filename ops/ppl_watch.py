@@ -79,11 +79,12 @@ def open_session(connect, mode):
     return zenoh.open(config)
 
 
-def watch_metrics(session, run, iterations, keys, timeout_s, run_id):
-    """Prints `iterations` metrics messages of `run`; returns the run id they carried."""
+def watch_metrics(session, run, iterations, keys, timeout_s):
+    """Prints `iterations` metrics messages of `run`, all of the run id the first carried;
+    returns how many it printed and that run id."""
     subscriber = session.declare_subscriber(f"ppl/{run}/metrics")
     deadline = time.monotonic() + timeout_s
-    seen = 0
+    seen, run_id = 0, None
     while seen < iterations and time.monotonic() < deadline:
         sample = subscriber.try_recv()
         if sample is None:
@@ -141,8 +142,7 @@ def main():
     session = open_session(args.connect, args.mode)
     try:
         keys = [key for key in args.keys.split(",") if key]
-        seen, run_id = watch_metrics(session, args.run, args.iterations, keys, args.timeout_s,
-                                     None)
+        seen, run_id = watch_metrics(session, args.run, args.iterations, keys, args.timeout_s)
         if seen < args.iterations:
             print(f"only {seen} of {args.iterations} metrics messages in {args.timeout_s} s",
                   file=sys.stderr)

@@ -149,6 +149,7 @@ pub struct EpisodeStatistics {
 
 impl EpisodeStatistics {
     /// Adds `other` into `self`.
+    ///
     /// Counts saturate rather than overflow: a window of hostile chunks can skew the
     /// statistics, never panic or wrap them.
     pub fn merge(&mut self, other: &EpisodeStatistics) {
@@ -450,14 +451,8 @@ impl TrajectoryChunk {
                 self.curriculum.total()
             ));
         }
-        if let Some(level) = self.curriculum.max_level() {
-            if level >= MAX_CURRICULUM_LEVELS {
-                return bad(format!(
-                    "curriculum level {level} is past the largest possible ({})",
-                    MAX_CURRICULUM_LEVELS - 1
-                ));
-            }
-        }
+        // A level list longer than the levels that exist is refused even when its extra
+        // entries are zeros: they would still be carried into the learner's sum.
         if let Some((kind, counts)) = self
             .curriculum
             .env_counts
@@ -465,8 +460,9 @@ impl TrajectoryChunk {
             .find(|(_, counts)| counts.len() > MAX_CURRICULUM_LEVELS)
         {
             return bad(format!(
-                "curriculum of {kind} lists {} levels, at most {MAX_CURRICULUM_LEVELS} exist",
-                counts.len()
+                "curriculum level {} of {kind} is past the largest possible ({})",
+                counts.len() - 1,
+                MAX_CURRICULUM_LEVELS - 1
             ));
         }
         Ok(())

@@ -151,9 +151,15 @@ impl DeployConfig {
     /// # Errors
     /// The first offending field with what is wrong.
     pub fn validate(&self) -> Result<(), DeployConfigError> {
-        for (field, value) in [
-            ("kp_n_m_per_rad", self.kp_n_m_per_rad),
-            ("action_clip", self.action_clip),
+        // (key, value, upper bound): the upper bounds are what the Go2 can take, so that a
+        // typo cannot reach the motors.
+        for (field, value, max) in [
+            (
+                "kp_n_m_per_rad",
+                self.kp_n_m_per_rad,
+                Some(MAX_KP_N_M_PER_RAD),
+            ),
+            ("action_clip", self.action_clip, None),
         ] {
             if !(value.is_finite() && value > 0.0) {
                 return Err(problem(
@@ -161,13 +167,24 @@ impl DeployConfig {
                     format!("must be finite and positive, is {value}"),
                 ));
             }
+            if let Some(max) = max.filter(|&max| value > max) {
+                return Err(problem(field, format!("must be at most {max}, is {value}")));
+            }
         }
-        for (field, value) in [
-            ("kd_n_m_s_per_rad", self.kd_n_m_s_per_rad),
-            ("damping_kd_n_m_s_per_rad", self.damping_kd_n_m_s_per_rad),
-            ("max_lin_vel_x_m_s", self.max_lin_vel_x_m_s),
-            ("max_lin_vel_y_m_s", self.max_lin_vel_y_m_s),
-            ("max_ang_vel_z_rad_s", self.max_ang_vel_z_rad_s),
+        for (field, value, max) in [
+            (
+                "kd_n_m_s_per_rad",
+                self.kd_n_m_s_per_rad,
+                Some(MAX_KD_N_M_S_PER_RAD),
+            ),
+            (
+                "damping_kd_n_m_s_per_rad",
+                self.damping_kd_n_m_s_per_rad,
+                Some(MAX_KD_N_M_S_PER_RAD),
+            ),
+            ("max_lin_vel_x_m_s", self.max_lin_vel_x_m_s, None),
+            ("max_lin_vel_y_m_s", self.max_lin_vel_y_m_s, None),
+            ("max_ang_vel_z_rad_s", self.max_ang_vel_z_rad_s, None),
         ] {
             if !(value.is_finite() && value >= 0.0) {
                 return Err(problem(
@@ -175,10 +192,17 @@ impl DeployConfig {
                     format!("must be finite and non-negative, is {value}"),
                 ));
             }
+            if let Some(max) = max.filter(|&max| value > max) {
+                return Err(problem(field, format!("must be at most {max}, is {value}")));
+            }
         }
-        for (field, value) in [
-            ("watchdog_timeout_s", self.watchdog_timeout_s),
-            ("soft_start_duration_s", self.soft_start_duration_s),
+        for (field, value, max) in [
+            (
+                "watchdog_timeout_s",
+                self.watchdog_timeout_s,
+                Some(MAX_WATCHDOG_TIMEOUT_S),
+            ),
+            ("soft_start_duration_s", self.soft_start_duration_s, None),
         ] {
             if !(value.is_finite() && value > 0.0) {
                 return Err(problem(
@@ -186,36 +210,9 @@ impl DeployConfig {
                     format!("must be finite and positive, is {value}"),
                 ));
             }
-        }
-        // Upper bounds: what the Go2 can take, so a typo cannot reach the motors.
-        if self.kp_n_m_per_rad > MAX_KP_N_M_PER_RAD {
-            return Err(problem(
-                "kp_n_m_per_rad",
-                format!(
-                    "must be at most {MAX_KP_N_M_PER_RAD}, is {}",
-                    self.kp_n_m_per_rad
-                ),
-            ));
-        }
-        for (field, value) in [
-            ("kd_n_m_s_per_rad", self.kd_n_m_s_per_rad),
-            ("damping_kd_n_m_s_per_rad", self.damping_kd_n_m_s_per_rad),
-        ] {
-            if value > MAX_KD_N_M_S_PER_RAD {
-                return Err(problem(
-                    field,
-                    format!("must be at most {MAX_KD_N_M_S_PER_RAD}, is {value}"),
-                ));
+            if let Some(max) = max.filter(|&max| value > max) {
+                return Err(problem(field, format!("must be at most {max}, is {value}")));
             }
-        }
-        if self.watchdog_timeout_s > MAX_WATCHDOG_TIMEOUT_S {
-            return Err(problem(
-                "watchdog_timeout_s",
-                format!(
-                    "must be at most {MAX_WATCHDOG_TIMEOUT_S}, is {}",
-                    self.watchdog_timeout_s
-                ),
-            ));
         }
         let fraction = self.soft_start_initial_kp_fraction;
         if !(0.0..=1.0).contains(&fraction) {

@@ -66,11 +66,10 @@ pub fn run(config: &RouterConfig) -> anyhow::Result<()> {
         RouterConfig::Listen(listen) => open_router(listen)?,
         RouterConfig::File(path) => open_router_from_file(path)?,
     };
-    let listen = format!("{config:?}");
     let stop = Arc::new(AtomicBool::new(false));
     let flag = Arc::clone(&stop);
     ctrlc::set_handler(move || flag.store(true, Ordering::SeqCst))?;
-    tracing::info!(config = %listen, zid = %session.zid(), "router running; Ctrl-C stops it");
+    tracing::info!(?config, zid = %session.zid(), "router running; Ctrl-C stops it");
     while !stop.load(Ordering::SeqCst) {
         std::thread::sleep(Duration::from_millis(100));
     }

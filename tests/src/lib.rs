@@ -139,14 +139,21 @@ pub struct Process {
 impl Process {
     /// Waits up to `timeout` for the process to exit; returns whether it exited with success.
     pub fn wait_success(&mut self, timeout: Duration) -> bool {
+        self.wait_exit(timeout)
+            .is_some_and(|status| status.success())
+    }
+
+    /// Waits up to `timeout` for the process to exit; its exit status, or `None` while it
+    /// still runs.
+    pub fn wait_exit(&mut self, timeout: Duration) -> Option<std::process::ExitStatus> {
         let deadline = Instant::now() + timeout;
         while Instant::now() < deadline {
             if let Ok(Some(status)) = self.child.try_wait() {
-                return status.success();
+                return Some(status);
             }
             std::thread::sleep(Duration::from_millis(50));
         }
-        false
+        None
     }
 
     /// Kills the process at once (SIGKILL: no clean-up, like a crash).

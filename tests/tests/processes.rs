@@ -659,18 +659,7 @@ fn cluster_over_mutual_tls_and_the_acl_refuses_foreign_certificates_and_forged_w
             &set_file(&intruder_file),
         ],
     );
-    let intruder_status = {
-        let deadline = std::time::Instant::now() + Duration::from_secs(60);
-        loop {
-            if let Ok(Some(status)) = intruder.child.try_wait() {
-                break Some(status);
-            }
-            if std::time::Instant::now() > deadline {
-                break None;
-            }
-            std::thread::sleep(Duration::from_millis(100));
-        }
-    };
+    let intruder_status = intruder.wait_exit(Duration::from_secs(60));
     assert!(
         intruder_status.is_some_and(|status| !status.success()),
         "a worker with another authority's certificate ran ({intruder_status:?}):\n{}\nrouter:\n{}",
