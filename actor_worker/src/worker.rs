@@ -204,6 +204,8 @@ pub fn run(options: WorkerOptions) -> anyhow::Result<WorkerSummary> {
             match load_policy(&weights, &config) {
                 Ok(policy) => {
                     start_at_run_levels(&mut env, &weights);
+                    // Episode ends spread over one length from the start, as in a long run.
+                    env.stagger_episode_ends();
                     break policy;
                 }
                 Err(error) => tracing::error!(%error, "refused weights"),
@@ -417,6 +419,8 @@ fn episode_statistics(summary: &EpisodeSummary) -> EpisodeStatistics {
             .map(|&end| (episode_end_name(end).to_owned(), summary.ended_by(end)))
             .collect(),
         terrain_levels: summary.terrain_level_counts().collect(),
+        course_verdicts: summary.course_verdict_counts().collect(),
+        course_walked_m_sums: summary.course_walked_m_sums_by_name().collect(),
     }
 }
 

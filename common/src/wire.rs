@@ -145,6 +145,14 @@ pub struct EpisodeStatistics {
     pub end_counts: BTreeMap<String, u32>,
     /// Episodes per terrain kind and curriculum level (`"<terrain>/<level>"`), when known.
     pub terrain_levels: BTreeMap<String, u32>,
+    /// Crawl-course episodes per traversal and curriculum verdict
+    /// (`"<traversal>/<promoted|demoted|kept|unjudged>"`): which ways through a course the
+    /// policy has learned.
+    #[serde(default)]
+    pub course_verdicts: BTreeMap<String, u32>,
+    /// Per traversal, Σ distance walked along the course over those episodes (m).
+    #[serde(default)]
+    pub course_walked_m_sums: BTreeMap<String, f64>,
 }
 
 impl EpisodeStatistics {
@@ -169,10 +177,17 @@ impl EpisodeStatistics {
             let ours = self.terrain_levels.entry(name.clone()).or_default();
             *ours = ours.saturating_add(*count);
         }
+        for (name, count) in &other.course_verdicts {
+            let ours = self.course_verdicts.entry(name.clone()).or_default();
+            *ours = ours.saturating_add(*count);
+        }
+        for (name, value) in &other.course_walked_m_sums {
+            *self.course_walked_m_sums.entry(name.clone()).or_default() += value;
+        }
     }
 
     /// Checks what a chunk of `steps` env steps can hold: at most one finished episode per
-    /// step, time-outs among them, finite sums.
+    /// step, time-outs and course verdicts among them, finite sums.
     ///
     /// # Errors
     /// The first inconsistency, as a sentence.
@@ -193,9 +208,20 @@ impl EpisodeStatistics {
             ("return_sum", self.return_sum),
             ("tracking_lin_vel_sum", self.tracking_lin_vel_sum),
         ];
+        let verdicts = self
+            .course_verdicts
+            .values()
+            .fold(0u64, |sum, &n| sum.saturating_add(u64::from(n)));
+        if verdicts > u64::from(self.episodes) {
+            return Err(format!(
+                "{verdicts} course verdicts among {} episodes",
+                self.episodes
+            ));
+        }
         let terms = self
             .reward_term_rate_sums
             .iter()
+            .chain(&self.course_walked_m_sums)
             .map(|(name, &value)| (name.as_str(), value));
         for (name, value) in sums.into_iter().chain(terms) {
             if !value.is_finite() {
@@ -248,6 +274,20 @@ impl CurriculumLevels {
             .flatten()
             .map(|&n| u64::from(n))
             .sum()
+    }
+
+    /// Environments counted: keys `"<kind>"` count each environment once, keys
+    /// `"<kind>/<traversal>"` (a level per traversal) once per traversal, so this is the
+    /// largest sum over the keys that share a traversal (or have none).
+    pub fn environments(&self) -> u64 {
+        let mut per_traversal: BTreeMap<&str, u64> = BTreeMap::new();
+        for (key, counts) in &self.env_counts {
+            let traversal = key.split_once('/').map_or("", |(_, traversal)| traversal);
+            let sum = counts.iter().map(|&n| u64::from(n)).sum::<u64>();
+            let entry = per_traversal.entry(traversal).or_default();
+            *entry = entry.saturating_add(sum);
+        }
+        per_traversal.into_values().max().unwrap_or(0)
     }
 
     /// Whether no environment is counted.
@@ -445,10 +485,10 @@ impl TrajectoryChunk {
         if let Err(reason) = self.episodes.check_against(steps) {
             return bad(reason);
         }
-        if self.curriculum.total() > n as u64 {
+        if self.curriculum.environments() > n as u64 {
             return bad(format!(
                 "curriculum counts {} environments, the chunk has {n}",
-                self.curriculum.total()
+                self.curriculum.environments()
             ));
         }
         // A level list longer than the levels that exist is refused even when its extra
@@ -823,6 +863,8 @@ mod tests {
                 reward_term_rate_sums: BTreeMap::from([("tracking_lin_vel".to_owned(), 2.5)]),
                 end_counts: BTreeMap::from([("time_out".to_owned(), 1), ("tilt".to_owned(), 1)]),
                 terrain_levels: BTreeMap::from([("flat/0".to_owned(), 2)]),
+                course_verdicts: BTreeMap::from([("forward/kept".to_owned(), 1)]),
+                course_walked_m_sums: BTreeMap::from([("forward".to_owned(), 1.5)]),
             },
             curriculum: CurriculumLevels {
                 env_counts: BTreeMap::from([("flat_tunnel".to_owned(), vec![0, 0, num_envs])]),
@@ -980,6 +1022,18 @@ mod tests {
             .validate()
             .expect_err("three envs counted in a chunk of two");
         assert!(error.to_string().contains("curriculum counts 3"), "{error}");
+        // A level per traversal counts each environment once per traversal.
+        let mut chunk = small_chunk(2, 1, 0, 0.0);
+        chunk.curriculum = CurriculumLevels::default();
+        for traversal in ["forward", "backward"] {
+            chunk.curriculum.add(&format!("flat_tunnel/{traversal}"), 1);
+            chunk.curriculum.add(&format!("slope_up/{traversal}"), 2);
+        }
+        assert_eq!(chunk.curriculum.environments(), 2);
+        chunk.validate().expect("two envs, each at a level per traversal");
+        chunk.curriculum.add("stairs_up/forward", 0);
+        let error = chunk.validate().expect_err("three forward levels, two envs");
+        assert!(error.to_string().contains("curriculum counts 3"), "{error}");
         let mut chunk = small_chunk(2, 1, 0, 0.0);
         chunk.curriculum = CurriculumLevels::default();
         chunk.curriculum.add("flat_tunnel", MAX_CURRICULUM_LEVELS);
@@ -1066,12 +1120,27 @@ mod tests {
             .env_counts
             .insert("flat_tunnel".to_owned(), vec![0; MAX_CURRICULUM_LEVELS + 1]);
         assert!(chunk.validate().is_err());
+        // More course verdicts than finished episodes, or a non-finite distance walked.
+        let mut chunk = small_chunk(2, 2, 0, 0.0);
+        chunk.episodes.episodes = 1;
+        chunk
+            .episodes
+            .course_verdicts
+            .insert("forward/promoted".to_owned(), 2);
+        assert!(chunk.validate().is_err());
+        let mut chunk = small_chunk(2, 2, 0, 0.0);
+        chunk
+            .episodes
+            .course_walked_m_sums
+            .insert("forward".to_owned(), f64::NAN);
+        assert!(chunk.validate().is_err());
 
         let huge = EpisodeStatistics {
             episodes: u32::MAX,
             timeouts: u32::MAX,
             length_steps_sum: u64::MAX,
             end_counts: BTreeMap::from([("tilt".to_owned(), u32::MAX)]),
+            course_verdicts: BTreeMap::from([("forward/kept".to_owned(), u32::MAX)]),
             ..EpisodeStatistics::default()
         };
         let mut window = huge.clone();
@@ -1079,6 +1148,7 @@ mod tests {
         assert_eq!(window.episodes, u32::MAX);
         assert_eq!(window.length_steps_sum, u64::MAX);
         assert_eq!(window.end_counts["tilt"], u32::MAX);
+        assert_eq!(window.course_verdicts["forward/kept"], u32::MAX);
     }
 
     proptest! {

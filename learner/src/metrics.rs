@@ -93,6 +93,48 @@ pub fn table_ii_shares(episodes: &EpisodeStatistics, entry_levels: usize) -> BTr
     per_kind_level_mean(episodes, |level| f64::from(u8::from(level >= entry_levels)))
 }
 
+/// Per traversal of the window's crawl-course episodes (from the workers'
+/// `"<traversal>/<verdict>"` counts): `<traversal>_promoted_fraction` and
+/// `<traversal>_demoted_fraction` over its judged episodes, and `<traversal>_walked_m`, the
+/// mean distance walked along the course. Which ways through a course the policy has learned
+/// shows here first (a level is shared by the four traversals). Malformed keys are skipped.
+pub fn course_traversal_metrics(episodes: &EpisodeStatistics) -> BTreeMap<String, f64> {
+    // Per traversal: (promoted, demoted, judged, all episodes).
+    let mut counts: BTreeMap<&str, [f64; 4]> = BTreeMap::new();
+    for (key, &count) in &episodes.course_verdicts {
+        let Some((traversal, verdict)) = key.rsplit_once('/') else {
+            continue;
+        };
+        let entry = counts.entry(traversal).or_default();
+        let count = f64::from(count);
+        match verdict {
+            "promoted" => entry[0] += count,
+            "demoted" => entry[1] += count,
+            "kept" => {}
+            "unjudged" => {
+                entry[3] += count;
+                continue;
+            }
+            _ => continue,
+        }
+        entry[2] += count;
+        entry[3] += count;
+    }
+    let mut metrics = BTreeMap::new();
+    for (traversal, [promoted, demoted, judged, all]) in &counts {
+        if *judged > 0.0 {
+            metrics.insert(format!("{traversal}_promoted_fraction"), promoted / judged);
+            metrics.insert(format!("{traversal}_demoted_fraction"), demoted / judged);
+        }
+        if let Some(walked) = episodes.course_walked_m_sums.get(*traversal) {
+            if *all > 0.0 {
+                metrics.insert(format!("{traversal}_walked_m"), walked / all);
+            }
+        }
+    }
+    metrics
+}
+
 /// One line of `metrics.jsonl`.
 #[derive(Debug, Clone)]
 pub struct IterationRecord {
@@ -200,6 +242,9 @@ impl IterationRecord {
                 put(&format!("curriculum/{kind}_table_ii_share"), share);
             }
         }
+        for (name, value) in course_traversal_metrics(episodes) {
+            put(&format!("course/{name}"), value);
+        }
         for (term, sum) in &episodes.reward_term_rate_sums {
             put(&format!("episode/reward_{term}_per_s"), per_episode(*sum));
         }
@@ -290,6 +335,33 @@ impl MetricsLog {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn course_metrics_per_traversal_over_judged_episodes() {
+        let episodes = EpisodeStatistics {
+            episodes: 10,
+            course_verdicts: BTreeMap::from([
+                ("forward/promoted".to_owned(), 1),
+                ("forward/demoted".to_owned(), 2),
+                ("forward/kept".to_owned(), 1),
+                ("forward/unjudged".to_owned(), 1),
+                ("backward/promoted".to_owned(), 5),
+                ("bad key".to_owned(), 7),
+            ]),
+            course_walked_m_sums: BTreeMap::from([
+                ("forward".to_owned(), 5.0),
+                ("backward".to_owned(), 12.5),
+            ]),
+            ..EpisodeStatistics::default()
+        };
+        let metrics = course_traversal_metrics(&episodes);
+        assert_eq!(metrics["forward_promoted_fraction"], 0.25);
+        assert_eq!(metrics["forward_demoted_fraction"], 0.5);
+        assert_eq!(metrics["forward_walked_m"], 1.0);
+        assert_eq!(metrics["backward_promoted_fraction"], 1.0);
+        assert_eq!(metrics["backward_walked_m"], 2.5);
+        assert_eq!(metrics.len(), 6);
+    }
 
     #[test]
     fn mean_terrain_levels_per_kind_and_overall() {

@@ -406,7 +406,7 @@ fn a_resumed_local_crawl_run_continues_at_its_curriculum_levels() {
         "levels drawn from 0..=7: {level_before}"
     );
 
-    leg("learner-resumed", true, "5", "0");
+    leg("learner-resumed", true, "8", "0");
     let after = run.metrics();
     let first_after = &after[before.len()];
     assert_eq!(
@@ -422,6 +422,22 @@ fn a_resumed_local_crawl_run_continues_at_its_curriculum_levels() {
     assert!(
         (level_after - level_before).abs() <= 1.5,
         "mean level {level_before} before the stop, {level_after} after"
+    );
+    // For one episode length (20 s; the leg runs 2.4 s of it: five iterations of 24 steps) no level moves: the restarted
+    // robots all start at once and their falls would demote long before any crossing is
+    // judged (issue 16: 0.6 levels lost in six iterations of a crawl run).
+    let resumed_levels: Vec<f64> = after[before.len()..]
+        .iter()
+        .map(|record| {
+            record["curriculum/env_mean_level"]
+                .as_f64()
+                .unwrap_or(f64::NAN)
+        })
+        .collect();
+    assert_eq!(resumed_levels.len(), 5, "{resumed_levels:?}");
+    assert!(
+        resumed_levels.iter().all(|&level| level == level_after),
+        "the levels moved while the curriculum was paused: {resumed_levels:?}"
     );
     // The counters and the recent-episode window continue rather than restart.
     for key in ["env_steps", "wall_s"] {

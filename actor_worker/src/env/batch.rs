@@ -221,9 +221,13 @@ struct EnvSlot {
     world: Go2World,
     /// The course the world was built on.
     course: TerrainCourse,
-    /// The terrain kind this environment trains on (fixed) and its curriculum level.
+    /// The terrain kind this environment trains on (fixed) and the curriculum level of its
+    /// current course.
     kind: TerrainKind,
     level: usize,
+    /// With `sim.curriculum_per_traversal`, the level of each traversal
+    /// (`Traversal as usize`); `level` is then the current traversal's.
+    traversal_levels: [usize; Traversal::ALL.len()],
     /// How the robot is turned to the course (crawl mix only).
     traversal: Option<Traversal>,
     /// Commanded speed along the course (m/s), for the curriculum's commanded distance.
@@ -240,6 +244,12 @@ struct EnvSlot {
     tracker: RewardTracker,
     history: ProprioHistory,
     episode: EpisodeAccumulator,
+    /// The policy steps this episode is given before it times out: the episode length, or
+    /// less for a first episode shortened by [`BatchedEnv::stagger_episode_ends`].
+    episode_limit_steps: u32,
+    /// Steps left during which ended episodes move no level: one episode length from
+    /// [`BatchedEnv::start_at_levels`], 0 otherwise.
+    curriculum_paused_steps: u32,
     finished: Option<FinishedEpisode>,
 }
 
@@ -259,6 +269,15 @@ pub struct BatchedEnv {
 fn ground_height_m(course: &TerrainCourse, state: &RobotState) -> f32 {
     let [x, y, _] = state.base_position_m;
     course.ground.height_m(x, y)
+}
+
+/// The key of a terrain kind's curriculum counts: its name, or `"<kind>/<traversal>"` with
+/// `sim.curriculum_per_traversal`.
+pub fn curriculum_key(kind: TerrainKind, traversal: Option<Traversal>) -> String {
+    match traversal {
+        Some(traversal) => format!("{}/{}", kind.name(), traversal.name()),
+        None => kind.name().to_owned(),
+    }
 }
 
 /// Base height above the ground at which the lowest foot sphere of a level robot with joint
@@ -347,6 +366,7 @@ impl BatchedEnv {
                 course,
                 kind,
                 level,
+                traversal_levels: [level; Traversal::ALL.len()],
                 traversal: None,
                 course_speed_m_s: 0.0,
                 pinned: None,
@@ -358,6 +378,8 @@ impl BatchedEnv {
                 tracker: RewardTracker::default(),
                 history: ProprioHistory::default(),
                 episode: EpisodeAccumulator::default(),
+                episode_limit_steps: shared.max_episode_steps,
+                curriculum_paused_steps: 0,
                 finished: None,
             });
         }
@@ -402,12 +424,21 @@ impl BatchedEnv {
     }
 
     /// The curriculum over these environments: per terrain kind, environments at each level
-    /// (empty on flat ground). Pinned environments (evaluation) are not counted.
+    /// (empty on flat ground); with `sim.curriculum_per_traversal`, per
+    /// `"<kind>/<traversal>"` ([`curriculum_key`]), every environment counted once under each
+    /// traversal. Pinned environments (evaluation) are not counted.
     pub fn curriculum_levels(&self) -> CurriculumLevels {
         let mut levels = CurriculumLevels::default();
         if self.shared.crawl {
             for slot in self.slots.iter().filter(|slot| slot.pinned.is_none()) {
-                levels.add(slot.kind.name(), slot.level);
+                if self.shared.sim.curriculum_per_traversal {
+                    for traversal in Traversal::ALL {
+                        let level = slot.traversal_levels[traversal as usize];
+                        levels.add(&curriculum_key(slot.kind, Some(traversal)), level);
+                    }
+                } else {
+                    levels.add(slot.kind.name(), slot.level);
+                }
             }
         }
         levels
@@ -418,6 +449,14 @@ impl BatchedEnv {
     /// worker joining a run (a resumed one, or after a crash) starts where the run's
     /// curriculum is, not at level 0. Meant for a batch that has not stepped yet: running
     /// episodes are dropped uncounted. Returns the environments moved.
+    ///
+    /// Episodes that end within one episode length from here move no level. `levels` is a
+    /// snapshot of a running batch, whose robots are spread over their episodes; here they
+    /// all start at once, and a fall comes seconds into an episode while a crossing is only
+    /// judged at its time-out, so for one episode length the falls would demote with no
+    /// promotion to balance them (a resumed crawl run lost 0.6 levels in six iterations so,
+    /// issue 16). With [`Self::stagger_episode_ends`] the episodes' phases are spread by
+    /// then, and the curriculum resumes as in a run that never stopped.
     ///
     /// # Errors
     /// [`EnvError::CurriculumLevel`] when `levels` holds a level this run does not have;
@@ -430,18 +469,64 @@ impl BatchedEnv {
         if let Some(level) = levels.max_level().filter(|&level| level >= num_levels) {
             return Err(EnvError::CurriculumLevel { level, num_levels });
         }
+        let per_traversal = self.shared.sim.curriculum_per_traversal;
         let mut moved = 0;
         for (env, slot) in self.slots.iter_mut().enumerate() {
             if slot.pinned.is_some() {
                 continue;
             }
-            if let Some(level) = levels.sample_level(slot.kind.name(), &mut slot.rng) {
+            // A run's counts are per kind, or per kind and traversal; either serves either
+            // way of keeping levels (a per-kind level stands for each of its traversals).
+            let draw = |traversal: Option<Traversal>, rng: &mut ChaCha8Rng| {
+                levels
+                    .sample_level(&curriculum_key(slot.kind, traversal), rng)
+                    .or_else(|| levels.sample_level(slot.kind.name(), rng))
+            };
+            let drawn = if per_traversal {
+                let mut any = false;
+                for traversal in Traversal::ALL {
+                    if let Some(level) = draw(Some(traversal), &mut slot.rng) {
+                        slot.traversal_levels[traversal as usize] = level;
+                        any = true;
+                    }
+                }
+                any
+            } else if let Some(level) = draw(None, &mut slot.rng).or_else(|| {
+                // Per-traversal counts, read by a run that keeps one level: any traversal's.
+                let traversal = Traversal::sample(&mut slot.rng);
+                levels.sample_level(&curriculum_key(slot.kind, Some(traversal)), &mut slot.rng)
+            }) {
                 slot.level = level;
+                slot.traversal_levels = [level; Traversal::ALL.len()];
+                true
+            } else {
+                false
+            };
+            if drawn {
                 reset_env(slot, &self.shared, &mut self.buffers, env);
+                slot.curriculum_paused_steps = self.shared.max_episode_steps;
                 moved += 1;
             }
         }
         Ok(moved)
+    }
+
+    /// Spreads the ends of the running episodes over one episode length, as in a batch that
+    /// has been stepping for long (legged_gym's `init_at_random_ep_len`): each environment's
+    /// current episode is given a length drawn uniformly from 1 ..= the episode length (its
+    /// own random stream). A batch started all at once otherwise times out every episode at
+    /// the same step, and its resets keep coming in waves, each wave's robots reaching their
+    /// obstacles together. The curriculum judges a shortened episode against the time it
+    /// was given. Pinned (evaluation) courses keep their full length. Meant for a
+    /// batch that has not stepped yet; a training worker calls it once, after
+    /// [`Self::start_at_levels`].
+    pub fn stagger_episode_ends(&mut self) {
+        let max_steps = self.shared.max_episode_steps;
+        for slot in &mut self.slots {
+            if slot.pinned.is_none() {
+                slot.episode_limit_steps = slot.rng.random_range(1..=max_steps);
+            }
+        }
     }
 
     /// Puts environment `env` on `course` for good (evaluation): every episode from now on
@@ -746,11 +831,14 @@ fn spawn_yaw_offset_rad(
 
 /// The curriculum step at the end of an episode (crawl mix only) in which the base moved
 /// `walked_m` along the course: the level the next course is built at; returns the verdict.
+/// The commanded distance is the commanded speed × the time the episode was given. No
+/// verdict (`None`) off the crawl mix, on pinned courses and while the curriculum is paused.
 fn update_curriculum(slot: &mut EnvSlot, shared: &Shared, walked_m: f32) -> Option<LevelChange> {
-    if !shared.crawl || slot.pinned.is_some() {
+    if !shared.crawl || slot.pinned.is_some() || slot.curriculum_paused_steps > 0 {
         return None;
     }
-    let commanded_m = slot.course_speed_m_s * shared.sim.episode_length_s;
+    let given_s = slot.episode_limit_steps as f32 * POLICY_DT_S;
+    let commanded_m = slot.course_speed_m_s * given_s;
     let change = level_change(walked_m, slot.course.length_m, commanded_m);
     slot.level = next_level(
         slot.level,
@@ -758,6 +846,15 @@ fn update_curriculum(slot: &mut EnvSlot, shared: &Shared, walked_m: f32) -> Opti
         change,
         &mut slot.rng,
     );
+    if let Some(traversal) = slot.traversal {
+        // Kept in step either way, so that switching the option on a resumed batch (or off)
+        // starts from the levels the environment has.
+        if shared.sim.curriculum_per_traversal {
+            slot.traversal_levels[traversal as usize] = slot.level;
+        } else {
+            slot.traversal_levels = [slot.level; Traversal::ALL.len()];
+        }
+    }
     Some(change)
 }
 
@@ -767,7 +864,14 @@ fn update_curriculum(slot: &mut EnvSlot, shared: &Shared, walked_m: f32) -> Opti
 /// just above the ground; Table III drawn and applied with domain randomization; reward
 /// memory cleared.
 fn reset_slot(slot: &mut EnvSlot, shared: &Shared) {
+    slot.traversal = match slot.pinned {
+        Some(pinned) => Some(pinned.traversal),
+        None => shared.crawl.then(|| Traversal::sample(&mut slot.rng)),
+    };
     if shared.crawl && slot.pinned.is_none() {
+        if let (true, Some(traversal)) = (shared.sim.curriculum_per_traversal, slot.traversal) {
+            slot.level = slot.traversal_levels[traversal as usize];
+        }
         let course = TerrainCourse::generate(
             slot.kind,
             slot.level,
@@ -790,10 +894,6 @@ fn reset_slot(slot: &mut EnvSlot, shared: &Shared) {
         }
         *q = q.clamp(range[0], range[1]);
     }
-    slot.traversal = match slot.pinned {
-        Some(pinned) => Some(pinned.traversal),
-        None => shared.crawl.then(|| Traversal::sample(rng)),
-    };
     let yaw_rad = match slot.traversal {
         Some(traversal) => {
             traversal.yaw_rad() + spawn_yaw_offset_rad(slot.pinned, &shared.sim, rng)
@@ -814,6 +914,7 @@ fn reset_slot(slot: &mut EnvSlot, shared: &Shared) {
     sample_command(slot, shared);
     slot.tracker.reset(&slot.world.state().joint_vel_rad_s);
     slot.episode = EpisodeAccumulator::default();
+    slot.episode_limit_steps = shared.max_episode_steps;
 }
 
 /// Writes the privileged view of `slot`'s current state, if scans are on.
@@ -876,6 +977,7 @@ fn episode_end(
     motion: &BaseFrameMotion,
     base_height_m: f32,
     steps: u32,
+    limit_steps: u32,
     shared: &Shared,
 ) -> Option<EpisodeEnd> {
     if motion.roll_rad.abs() > shared.terminate_tilt_rad
@@ -897,7 +999,7 @@ fn episode_end(
     if base_height_m < shared.terminate_base_height_m {
         return Some(EpisodeEnd::BaseTooLow);
     }
-    if steps >= shared.max_episode_steps {
+    if steps >= limit_steps {
         return Some(EpisodeEnd::TimeOut);
     }
     None
@@ -968,7 +1070,14 @@ where
             row.next_proprio,
         );
         slot.previous_proprio = measured;
-        let end = episode_end(state, &motion, base_height_m, episode.steps, shared);
+        let end = episode_end(
+            state,
+            &motion,
+            base_height_m,
+            episode.steps,
+            slot.episode_limit_steps,
+            shared,
+        );
         if end.is_none() {
             slot.history.push(row.next_proprio);
             row.observation
@@ -1033,6 +1142,7 @@ where
             write_first_observation(slot, shared, row.observation);
         }
     }
+    slot.curriculum_paused_steps = slot.curriculum_paused_steps.saturating_sub(1);
 }
 
 /// The statistics of an episode that just ended.
@@ -1664,6 +1774,196 @@ mod tests {
         assert!(summary
             .terrain_level_counts()
             .any(|(name, _)| name == first));
+    }
+
+    /// The steps (1-based) at which each env's episodes end over `steps` zero-action steps,
+    /// with whether each was a time-out.
+    fn episode_ends(env: &mut BatchedEnv, steps: usize) -> Vec<Vec<(usize, bool)>> {
+        let num_envs = env.num_envs();
+        let mut ends = vec![Vec::new(); num_envs];
+        let actions = vec![0.0; num_envs * NUM_JOINTS];
+        for step in 1..=steps {
+            let out = env.step(&actions).expect("steps");
+            for (env_index, (&done, &timeout)) in out.dones.iter().zip(out.timeouts).enumerate() {
+                if done {
+                    ends[env_index].push((step, timeout));
+                }
+            }
+        }
+        ends
+    }
+
+    #[test]
+    fn staggered_first_episodes_end_spread_over_one_episode_length_then_run_full() {
+        // 20-step episodes, robots standing under a zero command (no falls, no level change).
+        let sim = SimConfig {
+            episode_length_s: 0.4,
+            zero_command_fraction: 1.0,
+            ..SimConfig::default()
+        };
+        let full = 20;
+        let num_envs = 40;
+        // Unstaggered, every episode of a fresh batch times out at the same step.
+        let mut together = crawl(num_envs, sim.clone(), 8);
+        let ends = episode_ends(&mut together, full);
+        assert!(ends.iter().all(|e| e == &[(full, true)]), "{ends:?}");
+
+        let mut staggered = crawl(num_envs, sim, 8);
+        let levels: Vec<usize> = staggered.terrain_levels().map(|(_, l)| l).collect();
+        staggered.stagger_episode_ends();
+        let ends = episode_ends(&mut staggered, 2 * full);
+        let mut first_ends = Vec::new();
+        for env_ends in &ends {
+            // A shortened first episode is a time-out (bootstrapped), and the next one runs
+            // the whole length.
+            let &[(first, true), (second, true), ..] = env_ends.as_slice() else {
+                panic!("two time-outs expected: {env_ends:?}");
+            };
+            assert!((1..=full).contains(&first), "first end at {first}");
+            assert_eq!(second, first + full);
+            first_ends.push(first);
+        }
+        first_ends.sort_unstable();
+        first_ends.dedup();
+        assert!(
+            first_ends.len() >= 12,
+            "40 first episodes end at only {} distinct steps",
+            first_ends.len()
+        );
+        // Some episodes end (and could be promoted) within the first quarter of an episode.
+        assert!(first_ends[0] <= full / 4);
+        // A zero command never demotes, whatever the time given.
+        let after: Vec<usize> = staggered.terrain_levels().map(|(_, l)| l).collect();
+        assert_eq!(after, levels);
+    }
+
+    #[test]
+    fn episodes_ending_within_one_length_of_joining_a_run_move_no_level() {
+        // 20-step episodes; standing robots commanded to walk are demoted when judged.
+        let sim = SimConfig {
+            episode_length_s: 0.4,
+            zero_command_fraction: 0.0,
+            ..SimConfig::default()
+        };
+        let num_envs = 16;
+        let mut env = crawl(num_envs, sim, 12);
+        env.keep_finished_episodes(true);
+        let mut levels = CurriculumLevels::default();
+        for kind in env
+            .terrain_levels()
+            .map(|(kind, _)| kind)
+            .collect::<Vec<_>>()
+        {
+            levels.add(kind.name(), 5);
+        }
+        assert_eq!(env.start_at_levels(&levels).expect("levels"), num_envs);
+        env.stagger_episode_ends();
+        // Within one episode length every env ends exactly its (staggered) first episode:
+        // none is judged, every level stays where it was drawn. (A run's robots would fall
+        // here; these stand, so each env's episodes are the staggered one and a full one.)
+        let ends = episode_ends(&mut env, 20);
+        assert!(ends.iter().all(|e| e.len() == 1), "{ends:?}");
+        let first = env.take_finished_episodes();
+        assert_eq!(first.len(), num_envs);
+        for episode in &first {
+            assert_eq!(episode.course.expect("crawl course").level_change, None);
+        }
+        assert!(env.terrain_levels().all(|(_, level)| level == 5));
+        // Ending after that, the second episodes are judged: standing still under a walking
+        // command demotes.
+        let ends = episode_ends(&mut env, 20);
+        assert!(ends.iter().all(|e| e.len() == 1), "{ends:?}");
+        for episode in env.take_finished_episodes() {
+            let course = episode.course.expect("crawl course");
+            assert_eq!(
+                course.level_change,
+                Some(LevelChange::Demoted),
+                "{course:?}"
+            );
+        }
+        assert!(env.terrain_levels().all(|(_, level)| level == 4));
+    }
+
+    #[test]
+    fn per_traversal_levels_move_only_the_traversal_an_episode_ran() {
+        // 20-step episodes, all ending together.
+        let sim = SimConfig {
+            episode_length_s: 0.4,
+            zero_command_fraction: 0.0,
+            curriculum_initial_max_level: 5,
+            curriculum_per_traversal: true,
+            ..SimConfig::default()
+        };
+        let num_envs = 24;
+        let mut env = crawl(num_envs, sim, 14);
+        env.keep_finished_episodes(true);
+        let before: Vec<([usize; 4], Traversal)> = env
+            .slots
+            .iter()
+            .map(|slot| (slot.traversal_levels, slot.traversal.expect("crawl")))
+            .collect();
+        assert!(before.iter().any(|(levels, _)| levels[0] > 0));
+        let ends = episode_ends(&mut env, 20);
+        assert!(ends.iter().all(|e| e == &[(20, true)]), "{ends:?}");
+        // One episode per env, recorded in env order.
+        let finished = env.take_finished_episodes();
+        assert_eq!(finished.len(), num_envs);
+        let mut moved = 0;
+        for ((slot, (levels, ran)), episode) in env.slots.iter().zip(&before).zip(&finished) {
+            let course = episode.course.expect("crawl course");
+            assert_eq!(course.traversal, *ran);
+            for traversal in Traversal::ALL {
+                let t = traversal as usize;
+                let expected = if traversal == *ran {
+                    match course.level_change.expect("judged") {
+                        LevelChange::Promoted => levels[t] + 1,
+                        LevelChange::Demoted => levels[t].saturating_sub(1),
+                        LevelChange::Kept => levels[t],
+                    }
+                } else {
+                    levels[t]
+                };
+                assert_eq!(
+                    slot.traversal_levels[t], expected,
+                    "{traversal:?} after {ran:?}"
+                );
+                moved += usize::from(slot.traversal_levels[t] != levels[t]);
+            }
+            // The next episode runs at its own traversal's level.
+            let now = slot.traversal.expect("crawl") as usize;
+            assert_eq!(slot.level, slot.traversal_levels[now]);
+            assert_eq!(slot.course.level, slot.level);
+        }
+        assert!(moved > 0, "no level moved");
+        // Counted per kind and traversal: every env once under each traversal.
+        let counted = env.curriculum_levels();
+        assert_eq!(counted.total(), 4 * num_envs as u64);
+        let key = curriculum_key(env.slots[0].kind, Some(Traversal::Backward));
+        assert!(counted.env_counts.contains_key(&key), "{counted:?}");
+        assert!(!counted.env_counts.contains_key(env.slots[0].kind.name()));
+    }
+
+    #[test]
+    fn per_kind_and_per_traversal_curricula_resume_into_each_other() {
+        let per_traversal = SimConfig {
+            curriculum_per_traversal: true,
+            ..SimConfig::default()
+        };
+        let mut levels = CurriculumLevels::default();
+        for kind in TerrainKind::ALL {
+            levels.add(kind.name(), 5);
+        }
+        // Per-kind counts into a batch that keeps a level per traversal: each traversal
+        // draws from its kind's counts.
+        let mut env = crawl(12, per_traversal, 3);
+        assert_eq!(env.start_at_levels(&levels).expect("levels"), 12);
+        assert!(env.slots.iter().all(|slot| slot.traversal_levels == [5; 4]));
+        assert!(env.slots.iter().all(|slot| slot.course.level == 5));
+        // Its per-traversal counts into a batch that keeps one level.
+        let counted = env.curriculum_levels();
+        let mut shared = crawl(12, SimConfig::default(), 4);
+        assert_eq!(shared.start_at_levels(&counted).expect("levels"), 12);
+        assert!(shared.terrain_levels().all(|(_, level)| level == 5));
     }
 
     #[test]

@@ -82,6 +82,21 @@ pub struct CourseOutcome {
     pub level_change: Option<LevelChange>,
 }
 
+/// The curriculum verdicts an episode can get, in the order of
+/// [`EpisodeSummary::course_verdicts`]: the three [`LevelChange`]s, and none (a pinned course,
+/// or the pause after joining a run).
+pub const COURSE_VERDICT_NAMES: [&str; 4] = ["promoted", "demoted", "kept", "unjudged"];
+
+/// The index of `verdict` in [`COURSE_VERDICT_NAMES`].
+pub const fn course_verdict_index(verdict: Option<LevelChange>) -> usize {
+    match verdict {
+        Some(LevelChange::Promoted) => 0,
+        Some(LevelChange::Demoted) => 1,
+        Some(LevelChange::Kept) => 2,
+        None => 3,
+    }
+}
+
 /// Sums over the episodes that ended since the summary was started; the trainer takes one
 /// per iteration ([`crate::env::BatchedEnv::take_episode_summary`]) and reads the means.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -102,6 +117,11 @@ pub struct EpisodeSummary {
     /// Episodes ended per terrain kind (`TerrainKind as usize`) and curriculum level: the
     /// level distribution of the curriculum ([`EpisodeSummary::terrain_level_counts`]).
     pub terrain_levels: [[u32; MAX_CURRICULUM_LEVELS]; TerrainKind::COUNT],
+    /// Crawl-course episodes per traversal (`Traversal as usize`, [`Traversal::ALL`]) and
+    /// curriculum verdict ([`COURSE_VERDICT_NAMES`]): which ways through a course are learned.
+    pub course_verdicts: [[u32; COURSE_VERDICT_NAMES.len()]; Traversal::ALL.len()],
+    /// Σ distance walked along the course per traversal (m).
+    pub course_walked_m_sums: [f64; Traversal::ALL.len()],
 }
 
 impl Default for EpisodeSummary {
@@ -114,6 +134,8 @@ impl Default for EpisodeSummary {
             term_rate_sums: [0.0; NUM_REWARD_TERMS],
             tracking_lin_vel_sum: 0.0,
             terrain_levels: [[0; MAX_CURRICULUM_LEVELS]; TerrainKind::COUNT],
+            course_verdicts: [[0; COURSE_VERDICT_NAMES.len()]; Traversal::ALL.len()],
+            course_walked_m_sums: [0.0; Traversal::ALL.len()],
         }
     }
 }
@@ -131,6 +153,11 @@ impl EpisodeSummary {
         self.tracking_lin_vel_sum += f64::from(episode.mean_tracking_lin_vel);
         let level = episode.terrain_level.min(MAX_CURRICULUM_LEVELS - 1);
         self.terrain_levels[episode.terrain as usize][level] += 1;
+        if let Some(course) = &episode.course {
+            let traversal = course.traversal as usize;
+            self.course_verdicts[traversal][course_verdict_index(course.level_change)] += 1;
+            self.course_walked_m_sums[traversal] += f64::from(course.walked_m);
+        }
     }
 
     /// The non-zero level counts as `("<terrain>/<level>", episodes)`, e.g.
@@ -143,6 +170,36 @@ impl EpisodeSummary {
                 .filter(|(_, count)| **count > 0)
                 .map(move |(level, count)| (format!("{}/{level}", kind.name()), *count))
         })
+    }
+
+    /// The course verdicts as `"<traversal>/<verdict>" → episodes`, non-zero ones only (the
+    /// wire's `course_verdicts`).
+    pub fn course_verdict_counts(&self) -> impl Iterator<Item = (String, u32)> + '_ {
+        Traversal::ALL.iter().flat_map(move |traversal| {
+            COURSE_VERDICT_NAMES
+                .iter()
+                .zip(self.course_verdicts[*traversal as usize])
+                .filter(|(_, count)| *count > 0)
+                .map(move |(verdict, count)| (format!("{}/{verdict}", traversal.name()), count))
+        })
+    }
+
+    /// Σ walked along the course per traversal name, for traversals with episodes (the
+    /// wire's `course_walked_m_sums`).
+    pub fn course_walked_m_sums_by_name(&self) -> impl Iterator<Item = (String, f64)> + '_ {
+        Traversal::ALL
+            .iter()
+            .filter(|traversal| {
+                self.course_verdicts[**traversal as usize]
+                    .iter()
+                    .any(|&n| n > 0)
+            })
+            .map(|traversal| {
+                (
+                    traversal.name().to_owned(),
+                    self.course_walked_m_sums[*traversal as usize],
+                )
+            })
     }
 
     /// Adds another summary (e.g. from another worker).
@@ -161,6 +218,18 @@ impl EpisodeSummary {
             for (count, other_count) in mine.iter_mut().zip(theirs) {
                 *count += other_count;
             }
+        }
+        for (mine, theirs) in self.course_verdicts.iter_mut().zip(&other.course_verdicts) {
+            for (count, other_count) in mine.iter_mut().zip(theirs) {
+                *count += other_count;
+            }
+        }
+        for (sum, other_sum) in self
+            .course_walked_m_sums
+            .iter_mut()
+            .zip(other.course_walked_m_sums)
+        {
+            *sum += other_sum;
         }
     }
 

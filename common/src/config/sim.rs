@@ -127,6 +127,13 @@ pub struct SimConfig {
     /// New environments start at a uniform level in 0..=this (legged_gym's
     /// `max_init_terrain_level`), counted from level 0 including entry levels. Default 0.
     pub curriculum_initial_max_level: usize,
+    /// Keep one curriculum level per traversal (forward, backward, each side first) in every
+    /// environment, instead of one shared by the four: an episode runs at its traversal's
+    /// own level and moves only that one. With a shared level the traversal that crosses
+    /// sets the level and the others are drawn at heights they fail at (issue 16).
+    /// Curriculum counts are then kept per `"<kind>/<traversal>"`. Default false (the
+    /// paper's one level per robot).
+    pub curriculum_per_traversal: bool,
     /// Sample the robot's parameters of Table III at every reset and push the robot.
     /// Default false (the flat preset).
     pub domain_randomization: bool,
@@ -167,6 +174,7 @@ impl Default for SimConfig {
             curriculum_levels: 10,
             curriculum_entry_levels: 0,
             curriculum_initial_max_level: 0,
+            curriculum_per_traversal: false,
             domain_randomization: false,
             push_interval_s: 8.0,
             push_duration_s: 0.2,
