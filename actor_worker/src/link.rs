@@ -3,6 +3,7 @@
 
 use common::bus::{zenoh_error, LinkError};
 use common::keys::RunKeys;
+use common::nn::incarnation_in_weights;
 use common::wire::{self, ControlMessage, Header, Message, TrajectoryChunk};
 use std::time::Duration;
 use zenoh::handlers::FifoChannelHandler;
@@ -19,6 +20,9 @@ pub struct ReceivedWeights {
     pub run_id: u64,
     /// Version of these weights.
     pub policy_version: u64,
+    /// The incarnation of the learner that published them (0 when they carry none): with
+    /// the version, what tells two weights apart, since a resumed learner repeats versions.
+    pub learner_incarnation: u64,
     /// The safetensors bytes.
     pub safetensors: Vec<u8>,
 }
@@ -99,10 +103,19 @@ impl WorkerLink {
                         return None;
                     }
                 }
+                let learner_incarnation = match incarnation_in_weights(&weights.safetensors) {
+                    Ok(incarnation) => incarnation,
+                    Err(error) => {
+                        self.refused += 1;
+                        tracing::warn!(%error, "refused weights with unreadable metadata");
+                        return None;
+                    }
+                };
                 self.run_id = Some(header.run_id);
                 Some(ReceivedWeights {
                     run_id: header.run_id,
                     policy_version: header.policy_version,
+                    learner_incarnation,
                     safetensors: weights.safetensors,
                 })
             }

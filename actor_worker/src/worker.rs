@@ -116,7 +116,17 @@ pub fn default_worker_id() -> u32 {
 /// The policy a worker acts with, and the version it came as.
 struct ActingPolicy {
     version: u64,
+    learner_incarnation: u64,
     networks: PolicyNetworks,
+}
+
+impl ActingPolicy {
+    /// Whether `weights` are other than the ones acting: another version, or the same
+    /// version from another learner incarnation (a resumed learner repeats versions).
+    fn differs_from(&self, weights: &ReceivedWeights) -> bool {
+        (weights.learner_incarnation, weights.policy_version)
+            != (self.learner_incarnation, self.version)
+    }
 }
 
 fn load_policy(weights: &ReceivedWeights, config: &RunConfig) -> anyhow::Result<ActingPolicy> {
@@ -124,6 +134,7 @@ fn load_policy(weights: &ReceivedWeights, config: &RunConfig) -> anyhow::Result<
     networks.ensure_layout(&config.network)?;
     Ok(ActingPolicy {
         version: weights.policy_version,
+        learner_incarnation: weights.learner_incarnation,
         networks,
     })
 }
@@ -229,6 +240,8 @@ pub fn run(options: WorkerOptions) -> anyhow::Result<WorkerSummary> {
     let mut last_weights_at = Instant::now();
     'chunks: loop {
         let mut chunk_version = policy.version;
+        // The chunk is tagged with the weights it started with (the oldest in it).
+        recorder.chunk.learner_incarnation = policy.learner_incarnation;
         for step in 0..steps {
             // A stop mid-chunk drops the partial chunk: the learner that asked wants no more
             // data, and an interrupted or orphaned worker has no one to send it to.
@@ -246,7 +259,7 @@ pub fn run(options: WorkerOptions) -> anyhow::Result<WorkerSummary> {
             // Hot-swap between two steps: the new networks are fully built before the swap.
             if let Some(weights) = link.newest_published_weights() {
                 last_weights_at = Instant::now();
-                if weights.policy_version != policy.version {
+                if policy.differs_from(&weights) {
                     match load_policy(&weights, &config) {
                         Ok(new_policy) => {
                             policy = act_with(&mut env, &config.reward, new_policy);
@@ -301,7 +314,7 @@ pub fn run(options: WorkerOptions) -> anyhow::Result<WorkerSummary> {
         if last_weights_at.elapsed() > WEIGHTS_QUERY_INTERVAL * 5 {
             if let Some(weights) = link.fetch_latest_weights(WEIGHTS_QUERY_INTERVAL) {
                 last_weights_at = Instant::now();
-                if weights.policy_version != policy.version {
+                if policy.differs_from(&weights) {
                     if let Ok(new_policy) = load_policy(&weights, &config) {
                         policy = act_with(&mut env, &config.reward, new_policy);
                         summary.weight_swaps += 1;
@@ -345,6 +358,7 @@ impl ChunkRecorder {
                 timeouts: vec![0; transitions],
                 episodes: EpisodeStatistics::default(),
                 curriculum: CurriculumLevels::default(),
+                learner_incarnation: 0,
             },
         }
     }
@@ -432,5 +446,37 @@ fn episode_end_name(end: EpisodeEnd) -> &'static str {
         EpisodeEnd::BaseTooLow => "base_too_low",
         EpisodeEnd::Diverged => "diverged",
         EpisodeEnd::TimeOut => "time_out",
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use common::config::NetworkConfig;
+    use common::nn::PplNetworks;
+
+    #[test]
+    fn weights_differ_by_version_or_by_learner_incarnation() {
+        let networks = PplNetworks::<f32>::new(
+            &NetworkConfig::default(),
+            1.0,
+            &mut ChaCha8Rng::seed_from_u64(2),
+        )
+        .to_policy_networks(None);
+        let acting = ActingPolicy {
+            version: 7,
+            learner_incarnation: 11,
+            networks,
+        };
+        let weights = |policy_version, learner_incarnation| ReceivedWeights {
+            run_id: 1,
+            policy_version,
+            learner_incarnation,
+            safetensors: Vec::new(),
+        };
+        assert!(!acting.differs_from(&weights(7, 11)));
+        assert!(acting.differs_from(&weights(8, 11)));
+        // A resumed learner's version 7 is not the crashed one's.
+        assert!(acting.differs_from(&weights(7, 12)));
     }
 }

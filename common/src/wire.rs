@@ -382,6 +382,10 @@ pub struct TrajectoryChunk {
     /// The worker's curriculum at the chunk's end: its environments' levels per terrain kind
     /// (empty on flat ground).
     pub curriculum: CurriculumLevels,
+    /// The incarnation of the learner whose weights the chunk was acted with (the
+    /// `learner_incarnation` of those weights; 0 when they carried none). A learner refuses
+    /// chunks of an earlier incarnation: after a crash and resume, version numbers repeat.
+    pub learner_incarnation: u64,
 }
 
 #[derive(Serialize, Deserialize)]
@@ -392,6 +396,8 @@ struct ChunkDescription {
     scan_dim: u32,
     episodes: EpisodeStatistics,
     curriculum: CurriculumLevels,
+    #[serde(default)]
+    learner_incarnation: u64,
 }
 
 impl TrajectoryChunk {
@@ -701,6 +707,7 @@ fn encode_chunk(chunk: &TrajectoryChunk, out: &mut Vec<u8>) {
         scan_dim: chunk.scan_dim,
         episodes: chunk.episodes.clone(),
         curriculum: chunk.curriculum.clone(),
+        learner_incarnation: chunk.learner_incarnation,
     });
     let floats: usize = chunk_float_fields(chunk)
         .iter()
@@ -742,6 +749,7 @@ fn decode_chunk(payload: &[u8]) -> Result<TrajectoryChunk, WireError> {
         scan_dim: description.scan_dim,
         episodes: description.episodes,
         curriculum: description.curriculum,
+        learner_incarnation: description.learner_incarnation,
         ..TrajectoryChunk::default()
     };
     let mut floats = Vec::with_capacity(11);
@@ -869,6 +877,7 @@ mod tests {
             curriculum: CurriculumLevels {
                 env_counts: BTreeMap::from([("flat_tunnel".to_owned(), vec![0, 0, num_envs])]),
             },
+            learner_incarnation: 0x5eed_0000_0000_0001,
         }
     }
 
@@ -1030,9 +1039,13 @@ mod tests {
             chunk.curriculum.add(&format!("slope_up/{traversal}"), 2);
         }
         assert_eq!(chunk.curriculum.environments(), 2);
-        chunk.validate().expect("two envs, each at a level per traversal");
+        chunk
+            .validate()
+            .expect("two envs, each at a level per traversal");
         chunk.curriculum.add("stairs_up/forward", 0);
-        let error = chunk.validate().expect_err("three forward levels, two envs");
+        let error = chunk
+            .validate()
+            .expect_err("three forward levels, two envs");
         assert!(error.to_string().contains("curriculum counts 3"), "{error}");
         let mut chunk = small_chunk(2, 1, 0, 0.0);
         chunk.curriculum = CurriculumLevels::default();

@@ -38,6 +38,9 @@ pub struct ReceiveCounters {
     /// Chunks of another length than the run's `ppo.steps_per_env` (a worker started with
     /// another configuration): they cannot join a batch, so they are refused here.
     pub wrong_length: u64,
+    /// Chunks acted with the weights of another learner incarnation (one that crashed
+    /// before this one resumed): their version numbers may equal ours with other weights.
+    pub previous_learner: u64,
 }
 
 /// A chunk that passed every check.
@@ -67,6 +70,7 @@ pub struct LearnerLink {
     keys: RunKeys,
     sequence: u64,
     steps_per_env: Option<u32>,
+    learner_incarnation: Option<u64>,
     /// Refusals and losses so far.
     pub counters: ReceiveCounters,
 }
@@ -135,6 +139,7 @@ impl LearnerLink {
             keys,
             sequence: 0,
             steps_per_env: None,
+            learner_incarnation: None,
             counters: ReceiveCounters::default(),
         })
     }
@@ -144,6 +149,13 @@ impl LearnerLink {
     #[must_use]
     pub fn expecting_steps_per_env(mut self, steps_per_env: usize) -> Self {
         self.steps_per_env = u32::try_from(steps_per_env).ok();
+        self
+    }
+
+    /// Refuses (and counts) chunks acted with the weights of another learner incarnation
+    /// from now on ([`check_incarnation`]); without it the link takes any.
+    pub fn expecting_learner_incarnation(mut self, incarnation: u64) -> Self {
+        self.learner_incarnation = Some(incarnation);
         self
     }
 
@@ -227,9 +239,10 @@ impl LearnerLink {
             let key = sample.key_expr().as_str().to_owned();
             match self.check_chunk(&sample.payload().to_bytes(), &acceptable_versions) {
                 Ok(chunk) => return Some(chunk),
-                // Stale chunks are the expected cost of the lag bound (and of a resume):
-                // counted, logged quietly; anything else is a defect worth a warning.
-                Err(refusal @ Refusal::Stale { .. }) => {
+                // Stale chunks are the expected cost of the lag bound (and of a resume, as are
+                // a crashed learner's): counted, logged quietly; anything else is a defect
+                // worth a warning.
+                Err(refusal @ (Refusal::Stale { .. } | Refusal::PreviousLearner { .. })) => {
                     tracing::debug!(key, %refusal, "dropped a stale trajectory chunk");
                 }
                 Err(refusal) => {
@@ -283,6 +296,11 @@ impl LearnerLink {
                     .lost
                     .saturating_add(header.sequence - last - 1);
             }
+        }
+        if let Err(refusal) = check_incarnation(chunk.learner_incarnation, self.learner_incarnation)
+        {
+            self.counters.previous_learner += 1;
+            return Err(refusal);
         }
         if let Err(refusal) = check_version(header.policy_version, acceptable_versions) {
             self.counters.stale += 1;
@@ -341,6 +359,13 @@ pub enum Refusal {
         /// The chunk's.
         got: u32,
     },
+    /// Acted with the weights of another learner incarnation: a learner that crashed after
+    /// publishing them, whose version numbers this resumed one repeats with other weights.
+    #[error("acted with the weights of learner incarnation {incarnation}, not this one's")]
+    PreviousLearner {
+        /// The chunk's incarnation.
+        incarnation: u64,
+    },
     /// Outside the accepted versions: beyond the policy-lag bound, or newer than the
     /// learner's own version.
     #[error("policy version {policy_version} is outside the accepted {oldest_acceptable}..={newest_acceptable}")]
@@ -354,6 +379,20 @@ pub enum Refusal {
         /// that checkpoint, never had them.
         newest_acceptable: u64,
     },
+}
+
+/// Whether a chunk acted with the weights of learner incarnation `chunk_incarnation` may
+/// enter the batch of the learner `ours` (any, when `None`).
+///
+/// # Errors
+/// [`Refusal::PreviousLearner`] for another incarnation.
+pub fn check_incarnation(chunk_incarnation: u64, ours: Option<u64>) -> Result<(), Refusal> {
+    match ours {
+        Some(ours) if ours != chunk_incarnation => Err(Refusal::PreviousLearner {
+            incarnation: chunk_incarnation,
+        }),
+        _ => Ok(()),
+    }
 }
 
 /// Whether a chunk of `policy_version` may enter the batch.
@@ -375,6 +414,20 @@ pub fn check_version(policy_version: u64, acceptable: &RangeInclusive<u64>) -> R
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn chunks_of_another_learner_incarnation_are_refused() {
+        assert!(check_incarnation(7, Some(7)).is_ok());
+        assert!(check_incarnation(7, None).is_ok());
+        let refusal = check_incarnation(6, Some(7)).expect_err("a crashed learner's chunk");
+        assert!(matches!(
+            refusal,
+            Refusal::PreviousLearner { incarnation: 6 }
+        ));
+        assert!(refusal.to_string().contains("incarnation 6"), "{refusal}");
+        // A chunk acted with weights that carried no incarnation (0) is not ours either.
+        assert!(check_incarnation(0, Some(7)).is_err());
+    }
 
     #[test]
     fn versions_outside_the_lag_bound_or_ahead_of_the_learner_are_refused() {

@@ -263,6 +263,7 @@ impl IterationRecord {
         put("bus/foreign_run", counters.foreign_run as f64);
         put("bus/wrong_length", counters.wrong_length as f64);
         put("bus/stale", counters.stale as f64);
+        put("bus/previous_learner", counters.previous_learner as f64);
         put("bus/lost", counters.lost as f64);
         Self { values }
     }

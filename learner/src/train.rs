@@ -151,11 +151,19 @@ pub fn run(options: TrainOptions) -> anyhow::Result<()> {
     };
     let session = common::bus::open_session(&learner_bus, &[])?;
     let keys = RunKeys::new(&config.run.name);
+    // A fresh id for this process: version numbers repeat after a crash and resume, so
+    // weights and chunks carry it and neither side mistakes the dead learner's for ours.
+    let incarnation = rand::random::<u64>().max(1);
     let mut link = LearnerLink::new(session, keys, progress.run_id)?
-        .expecting_steps_per_env(config.ppo.steps_per_env);
+        .expecting_steps_per_env(config.ppo.steps_per_env)
+        .expecting_learner_incarnation(incarnation);
     link.publish_weights(
         progress.policy_version,
-        weights_message(&trainer, &curriculum.current(progress.iteration))?,
+        weights_message(
+            &trainer,
+            &curriculum.current(progress.iteration),
+            incarnation,
+        )?,
     )?;
 
     let mut workers = match &local_endpoint {
@@ -268,7 +276,7 @@ pub fn run(options: TrainOptions) -> anyhow::Result<()> {
         let run_levels = curriculum.current(progress.iteration);
         link.publish_weights(
             progress.policy_version,
-            weights_message(&trainer, &run_levels)?,
+            weights_message(&trainer, &run_levels, incarnation)?,
         )?;
         let learn_s = learn_started.elapsed().as_secs_f64();
 
@@ -415,8 +423,13 @@ fn with_older_generations(error: anyhow::Error, run_dir: &Path) -> anyhow::Error
 }
 
 /// The weights message: the acting networks, with the run's curriculum in their metadata
-/// for joining workers ([`actor_worker`] starts a fresh batch at those levels).
-fn weights_message(trainer: &PplTrainer, curriculum: &CurriculumLevels) -> anyhow::Result<Vec<u8>> {
+/// for joining workers ([`actor_worker`] starts a fresh batch at those levels) and this
+/// learner's incarnation (workers tag their chunks with it).
+fn weights_message(
+    trainer: &PplTrainer,
+    curriculum: &CurriculumLevels,
+    incarnation: u64,
+) -> anyhow::Result<Vec<u8>> {
     anyhow::ensure!(
         trainer.parameters_are_finite(),
         "refusing to publish non-finite weights"
@@ -424,7 +437,7 @@ fn weights_message(trainer: &PplTrainer, curriculum: &CurriculumLevels) -> anyho
     let levels = (!curriculum.is_empty()).then_some(curriculum);
     Ok(trainer
         .to_policy_networks()
-        .to_safetensors_with_curriculum(levels)?)
+        .to_safetensors_for_run(levels, Some(incarnation))?)
 }
 
 /// The training distribution as the checkpoint keeps it.
@@ -818,6 +831,7 @@ mod tests {
             timeouts: vec![0; transitions],
             episodes: EpisodeStatistics::default(),
             curriculum: Default::default(),
+            learner_incarnation: 0,
         }
     }
 

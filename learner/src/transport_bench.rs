@@ -64,6 +64,7 @@ pub fn full_size_chunk(num_envs: usize, num_steps: usize, with_scans: bool) -> T
         timeouts: vec![0; steps],
         episodes: Default::default(),
         curriculum: Default::default(),
+        learner_incarnation: 0,
     }
 }
 

@@ -142,9 +142,11 @@ fn a_killed_worker_leaves_training_going_and_can_rejoin() {
     );
 }
 
-fn small_chunk() -> TrajectoryChunk {
+/// A valid one-env chunk of `t` steps, acted with the weights of learner incarnation
+/// `learner_incarnation`.
+fn small_chunk(t: usize, learner_incarnation: u64) -> TrajectoryChunk {
     use common::layout::*;
-    let (n, t) = (1usize, 1usize);
+    let n = 1usize;
     TrajectoryChunk {
         num_envs: n as u32,
         num_steps: t as u32,
@@ -164,6 +166,7 @@ fn small_chunk() -> TrajectoryChunk {
         timeouts: vec![0; t * n],
         episodes: EpisodeStatistics::default(),
         curriculum: Default::default(),
+        learner_incarnation,
     }
 }
 
@@ -209,7 +212,7 @@ fn malformed_and_foreign_messages_are_refused_and_counted() {
         policy_version: 0,
         sequence: 1,
     };
-    let bytes = wire::encode(&foreign, &Message::Trajectory(Box::new(small_chunk())));
+    let bytes = wire::encode(&foreign, &Message::Trajectory(Box::new(small_chunk(1, 0))));
     publisher.put(bytes).wait().expect("put foreign");
     // This run's id, from its checkpoint: a chunk of this run but one step long where the
     // run's chunks are 24 cannot join a batch; it is refused at the door, not in the update.
@@ -224,8 +227,24 @@ fn malformed_and_foreign_messages_are_refused_and_counted() {
         policy_version: 0,
         sequence: 1,
     };
-    let bytes = wire::encode(&short, &Message::Trajectory(Box::new(small_chunk())));
+    let bytes = wire::encode(&short, &Message::Trajectory(Box::new(small_chunk(1, 0))));
     publisher.put(bytes).wait().expect("put short");
+    // A chunk of this run and length, at this learner's version, acted with the weights of
+    // another learner incarnation (one that crashed before this one resumed): refused.
+    let previous = Header {
+        run_id,
+        sender_id: 97,
+        policy_version: 1,
+        sequence: 1,
+    };
+    let bytes = wire::encode(
+        &previous,
+        &Message::Trajectory(Box::new(small_chunk(24, 0x01d_1ea7))),
+    );
+    publisher
+        .put(bytes)
+        .wait()
+        .expect("put previous incarnation");
 
     let counted = |key: &str| {
         run.metrics()
@@ -236,7 +255,8 @@ fn malformed_and_foreign_messages_are_refused_and_counted() {
     assert!(
         wait_until(LONG, || counted("bus/malformed")
             && counted("bus/foreign_run")
-            && counted("bus/wrong_length")),
+            && counted("bus/wrong_length")
+            && counted("bus/previous_learner")),
         "refusals not counted: {:?}\n{}",
         run.metrics().last(),
         learner.log()

@@ -23,7 +23,7 @@ pub use networks::{
 pub use normalizer::{ProprioNormalizer, NORMALIZER_EPSILON};
 pub use scalar::Scalar;
 pub use weights::{
-    curriculum_in_weights, tensor_checksum, Tensor, TensorFile, WeightsError, CONTENTS_POLICY,
-    CONTENTS_PPL_NETWORKS, CURRICULUM_METADATA_KEY, LOG_STD_TENSOR, WEIGHTS_FORMAT,
-    WEIGHTS_FORMAT_VERSION,
+    curriculum_in_weights, incarnation_in_weights, tensor_checksum, Tensor, TensorFile,
+    WeightsError, CONTENTS_POLICY, CONTENTS_PPL_NETWORKS, CURRICULUM_METADATA_KEY,
+    INCARNATION_METADATA_KEY, LOG_STD_TENSOR, WEIGHTS_FORMAT, WEIGHTS_FORMAT_VERSION,
 };

@@ -70,6 +70,11 @@ pub const LOG_STD_TENSOR: &str = "log_std";
 /// [`CurriculumLevels`]): the run's level distribution, which a joining worker starts from.
 pub const CURRICULUM_METADATA_KEY: &str = "training_curriculum";
 
+/// Metadata key of the learner's incarnation on its weights messages: a random id drawn at
+/// every start of `learner train`, so that a worker tells a resumed learner's weights from
+/// the crashed one's at the same policy version (decimal u64).
+pub const INCARNATION_METADATA_KEY: &str = "learner_incarnation";
+
 /// Why a weights file was refused.
 #[derive(Debug, thiserror::Error, PartialEq)]
 pub enum WeightsError {
@@ -506,6 +511,13 @@ impl PplNetworks<f32> {
     }
 }
 
+/// The value of metadata `key` of a weights file; `None` when absent.
+fn metadata_value(bytes: &[u8], key: &str) -> Result<Option<String>, WeightsError> {
+    let (_, header) = safetensors::SafeTensors::read_metadata(bytes)
+        .map_err(|e| WeightsError::Malformed(e.to_string()))?;
+    Ok(header.metadata().as_ref().and_then(|m| m.get(key)).cloned())
+}
+
 /// The curriculum a weights file carries in its [`CURRICULUM_METADATA_KEY`] metadata;
 /// `None` when it carries none.
 ///
@@ -513,19 +525,30 @@ impl PplNetworks<f32> {
 /// [`WeightsError::Malformed`] for unreadable bytes; [`WeightsError::InvalidMetadata`] when
 /// the value is not a curriculum.
 pub fn curriculum_in_weights(bytes: &[u8]) -> Result<Option<CurriculumLevels>, WeightsError> {
-    let (_, header) = safetensors::SafeTensors::read_metadata(bytes)
-        .map_err(|e| WeightsError::Malformed(e.to_string()))?;
-    let Some(json) = header
-        .metadata()
-        .as_ref()
-        .and_then(|m| m.get(CURRICULUM_METADATA_KEY))
-    else {
+    let Some(json) = metadata_value(bytes, CURRICULUM_METADATA_KEY)? else {
         return Ok(None);
     };
-    serde_json::from_str(json)
+    serde_json::from_str(&json)
         .map(Some)
         .map_err(|e| WeightsError::InvalidMetadata {
             key: CURRICULUM_METADATA_KEY.to_owned(),
+            message: e.to_string(),
+        })
+}
+
+/// The learner incarnation a weights file carries ([`INCARNATION_METADATA_KEY`]); 0 when it
+/// carries none (an exported policy, a bench).
+///
+/// # Errors
+/// [`WeightsError::Malformed`] for unreadable bytes; [`WeightsError::InvalidMetadata`] when
+/// the value is not a decimal u64.
+pub fn incarnation_in_weights(bytes: &[u8]) -> Result<u64, WeightsError> {
+    let Some(text) = metadata_value(bytes, INCARNATION_METADATA_KEY)? else {
+        return Ok(0);
+    };
+    text.parse()
+        .map_err(|e: std::num::ParseIntError| WeightsError::InvalidMetadata {
+            key: INCARNATION_METADATA_KEY.to_owned(),
             message: e.to_string(),
         })
 }
@@ -536,23 +559,29 @@ impl PolicyNetworks {
     /// # Errors
     /// Never for a consistent layout; see [`TensorFile::to_bytes`].
     pub fn to_safetensors(&self) -> Result<Vec<u8>, WeightsError> {
-        self.to_safetensors_with_curriculum(None)
+        self.to_safetensors_for_run(None, None)
     }
 
     /// As [`PolicyNetworks::to_safetensors`], with the run's curriculum in the
-    /// [`CURRICULUM_METADATA_KEY`] metadata when given (the learner's weights messages).
+    /// [`CURRICULUM_METADATA_KEY`] metadata and the learner's incarnation in the
+    /// [`INCARNATION_METADATA_KEY`] metadata when given (the learner's weights messages).
     ///
     /// # Errors
     /// Never for a consistent layout; see [`TensorFile::to_bytes`].
-    pub fn to_safetensors_with_curriculum(
+    pub fn to_safetensors_for_run(
         &self,
         curriculum: Option<&CurriculumLevels>,
+        learner_incarnation: Option<u64>,
     ) -> Result<Vec<u8>, WeightsError> {
         let mut file = TensorFile::default();
         if let Some(curriculum) = curriculum {
             let json = serde_json::to_string(curriculum)
                 .map_err(|e| WeightsError::Serialize(e.to_string()))?;
             file.metadata.insert(CURRICULUM_METADATA_KEY.into(), json);
+        }
+        if let Some(incarnation) = learner_incarnation {
+            file.metadata
+                .insert(INCARNATION_METADATA_KEY.into(), incarnation.to_string());
         }
         file.put_mlp(
             Network::Estimator.name(),
@@ -636,6 +665,34 @@ mod tests {
 
     fn networks() -> PplNetworks<f32> {
         PplNetworks::new(&small_config(), 1.0, &mut ChaCha8Rng::seed_from_u64(5))
+    }
+
+    #[test]
+    fn weights_messages_carry_the_run_curriculum_and_the_learner_incarnation() {
+        let policy = networks().to_policy_networks(None);
+        let plain = policy.to_safetensors().expect("policy bytes");
+        assert_eq!(curriculum_in_weights(&plain), Ok(None));
+        assert_eq!(incarnation_in_weights(&plain), Ok(0));
+        let mut levels = CurriculumLevels::default();
+        levels.add("flat_tunnel", 4);
+        let message = policy
+            .to_safetensors_for_run(Some(&levels), Some(u64::MAX - 3))
+            .expect("message bytes");
+        assert_eq!(curriculum_in_weights(&message), Ok(Some(levels)));
+        assert_eq!(incarnation_in_weights(&message), Ok(u64::MAX - 3));
+        assert_eq!(
+            PolicyNetworks::from_safetensors(&message).expect("policy"),
+            policy
+        );
+        // A value that is not a u64 is refused with its key named.
+        let mut file = TensorFile::from_bytes(&plain).expect("parse");
+        file.metadata
+            .insert(INCARNATION_METADATA_KEY.into(), "-1".to_owned());
+        let forged = file.to_bytes().expect("bytes");
+        assert!(matches!(
+            incarnation_in_weights(&forged),
+            Err(WeightsError::InvalidMetadata { key, .. }) if key == INCARNATION_METADATA_KEY
+        ));
     }
 
     #[test]
