@@ -276,20 +276,6 @@ impl CurriculumLevels {
             .sum()
     }
 
-    /// Environments counted: keys `"<kind>"` count each environment once, keys
-    /// `"<kind>/<traversal>"` (a level per traversal) once per traversal, so this is the
-    /// largest sum over the keys that share a traversal (or have none).
-    pub fn environments(&self) -> u64 {
-        let mut per_traversal: BTreeMap<&str, u64> = BTreeMap::new();
-        for (key, counts) in &self.env_counts {
-            let traversal = key.split_once('/').map_or("", |(_, traversal)| traversal);
-            let sum = counts.iter().map(|&n| u64::from(n)).sum::<u64>();
-            let entry = per_traversal.entry(traversal).or_default();
-            *entry = entry.saturating_add(sum);
-        }
-        per_traversal.into_values().max().unwrap_or(0)
-    }
-
     /// Whether no environment is counted.
     pub fn is_empty(&self) -> bool {
         self.total() == 0
@@ -324,6 +310,37 @@ impl CurriculumLevels {
                 return Some(level);
             }
             pick -= u64::from(n);
+        }
+        None
+    }
+
+    /// A level of terrain kind `kind` drawn in proportion to its counts over every key of
+    /// the kind: `"<kind>"` and each `"<kind>/<traversal>"`; `None` when it has none.
+    pub fn sample_kind_level(&self, kind: &str, rng: &mut impl rand::Rng) -> Option<usize> {
+        let of_kind = |key: &&String| {
+            key.as_str() == kind
+                || key
+                    .strip_prefix(kind)
+                    .is_some_and(|rest| rest.starts_with('/'))
+        };
+        let total: u64 = self
+            .env_counts
+            .iter()
+            .filter(|(key, _)| of_kind(key))
+            .flat_map(|(_, counts)| counts)
+            .map(|&n| u64::from(n))
+            .sum();
+        if total == 0 {
+            return None;
+        }
+        let mut pick = rng.random_range(0..total);
+        for (_, counts) in self.env_counts.iter().filter(|(key, _)| of_kind(key)) {
+            for (level, &n) in counts.iter().enumerate() {
+                if pick < u64::from(n) {
+                    return Some(level);
+                }
+                pick -= u64::from(n);
+            }
         }
         None
     }
@@ -491,10 +508,10 @@ impl TrajectoryChunk {
         if let Err(reason) = self.episodes.check_against(steps) {
             return bad(reason);
         }
-        if self.curriculum.environments() > n as u64 {
+        if self.curriculum.total() > n as u64 {
             return bad(format!(
                 "curriculum counts {} environments, the chunk has {n}",
-                self.curriculum.environments()
+                self.curriculum.total()
             ));
         }
         // A level list longer than the levels that exist is refused even when its extra
@@ -1021,6 +1038,23 @@ mod tests {
         let ratio = f64::from(drawn[2]) / f64::from(drawn[0]);
         assert!((2.6..3.4).contains(&ratio), "{drawn:?}");
         assert_eq!(levels.sample_level("slope_up", &mut rng), None);
+        // Over a kind's keys with and without a traversal, and no other kind's.
+        let mut by_traversal = CurriculumLevels::default();
+        by_traversal.add("flat_tunnel/forward", 4);
+        by_traversal.add("flat_tunnel/backward", 6);
+        by_traversal.add("flat_tunnel_long/forward", 9);
+        by_traversal.add("slope_up", 1);
+        let drawn: Vec<usize> = (0..200)
+            .filter_map(|_| by_traversal.sample_kind_level("flat_tunnel", &mut rng))
+            .collect();
+        assert_eq!(drawn.len(), 200);
+        assert!(drawn.iter().all(|l| *l == 4 || *l == 6));
+        assert!(drawn.contains(&4) && drawn.contains(&6));
+        assert_eq!(
+            by_traversal.sample_kind_level("slope_up", &mut rng),
+            Some(1)
+        );
+        assert_eq!(by_traversal.sample_kind_level("stairs_up", &mut rng), None);
     }
 
     #[test]
@@ -1031,21 +1065,16 @@ mod tests {
             .validate()
             .expect_err("three envs counted in a chunk of two");
         assert!(error.to_string().contains("curriculum counts 3"), "{error}");
-        // A level per traversal counts each environment once per traversal.
+        // Counts per kind and traversal are environments too.
         let mut chunk = small_chunk(2, 1, 0, 0.0);
         chunk.curriculum = CurriculumLevels::default();
-        for traversal in ["forward", "backward"] {
-            chunk.curriculum.add(&format!("flat_tunnel/{traversal}"), 1);
-            chunk.curriculum.add(&format!("slope_up/{traversal}"), 2);
-        }
-        assert_eq!(chunk.curriculum.environments(), 2);
-        chunk
-            .validate()
-            .expect("two envs, each at a level per traversal");
+        chunk.curriculum.add("flat_tunnel/forward", 1);
+        chunk.curriculum.add("slope_up/backward", 2);
+        chunk.validate().expect("two envs");
         chunk.curriculum.add("stairs_up/forward", 0);
         let error = chunk
             .validate()
-            .expect_err("three forward levels, two envs");
+            .expect_err("three envs counted in a chunk of two");
         assert!(error.to_string().contains("curriculum counts 3"), "{error}");
         let mut chunk = small_chunk(2, 1, 0, 0.0);
         chunk.curriculum = CurriculumLevels::default();

@@ -225,9 +225,9 @@ struct EnvSlot {
     /// current course.
     kind: TerrainKind,
     level: usize,
-    /// With `sim.curriculum_per_traversal`, the level of each traversal
-    /// (`Traversal as usize`); `level` is then the current traversal's.
-    traversal_levels: [usize; Traversal::ALL.len()],
+    /// With `sim.curriculum_per_traversal`, the one traversal this environment runs (its
+    /// level is then that traversal's); otherwise each episode draws one.
+    fixed_traversal: Option<Traversal>,
     /// How the robot is turned to the course (crawl mix only).
     traversal: Option<Traversal>,
     /// Commanded speed along the course (m/s), for the curriculum's commanded distance.
@@ -366,7 +366,10 @@ impl BatchedEnv {
                 course,
                 kind,
                 level,
-                traversal_levels: [level; Traversal::ALL.len()],
+                // Kinds are assigned in contiguous blocks, so this spreads the four
+                // traversals evenly over every kind's environments.
+                fixed_traversal: (crawl && sim_config.curriculum_per_traversal)
+                    .then(|| Traversal::ALL[env % Traversal::ALL.len()]),
                 traversal: None,
                 course_speed_m_s: 0.0,
                 pinned: None,
@@ -425,20 +428,13 @@ impl BatchedEnv {
 
     /// The curriculum over these environments: per terrain kind, environments at each level
     /// (empty on flat ground); with `sim.curriculum_per_traversal`, per
-    /// `"<kind>/<traversal>"` ([`curriculum_key`]), every environment counted once under each
-    /// traversal. Pinned environments (evaluation) are not counted.
+    /// `"<kind>/<traversal>"` ([`curriculum_key`]). Pinned environments (evaluation) are not
+    /// counted.
     pub fn curriculum_levels(&self) -> CurriculumLevels {
         let mut levels = CurriculumLevels::default();
         if self.shared.crawl {
             for slot in self.slots.iter().filter(|slot| slot.pinned.is_none()) {
-                if self.shared.sim.curriculum_per_traversal {
-                    for traversal in Traversal::ALL {
-                        let level = slot.traversal_levels[traversal as usize];
-                        levels.add(&curriculum_key(slot.kind, Some(traversal)), level);
-                    }
-                } else {
-                    levels.add(slot.kind.name(), slot.level);
-                }
+                levels.add(&curriculum_key(slot.kind, slot.fixed_traversal), slot.level);
             }
         }
         levels
@@ -469,40 +465,20 @@ impl BatchedEnv {
         if let Some(level) = levels.max_level().filter(|&level| level >= num_levels) {
             return Err(EnvError::CurriculumLevel { level, num_levels });
         }
-        let per_traversal = self.shared.sim.curriculum_per_traversal;
         let mut moved = 0;
         for (env, slot) in self.slots.iter_mut().enumerate() {
             if slot.pinned.is_some() {
                 continue;
             }
             // A run's counts are per kind, or per kind and traversal; either serves either
-            // way of keeping levels (a per-kind level stands for each of its traversals).
-            let draw = |traversal: Option<Traversal>, rng: &mut ChaCha8Rng| {
-                levels
-                    .sample_level(&curriculum_key(slot.kind, traversal), rng)
-                    .or_else(|| levels.sample_level(slot.kind.name(), rng))
-            };
-            let drawn = if per_traversal {
-                let mut any = false;
-                for traversal in Traversal::ALL {
-                    if let Some(level) = draw(Some(traversal), &mut slot.rng) {
-                        slot.traversal_levels[traversal as usize] = level;
-                        any = true;
-                    }
-                }
-                any
-            } else if let Some(level) = draw(None, &mut slot.rng).or_else(|| {
-                // Per-traversal counts, read by a run that keeps one level: any traversal's.
-                let traversal = Traversal::sample(&mut slot.rng);
+            // way of keeping levels: an environment with a traversal draws from its own
+            // counts where the run has them, otherwise from its kind's, over all traversals.
+            let own = slot.fixed_traversal.and_then(|traversal| {
                 levels.sample_level(&curriculum_key(slot.kind, Some(traversal)), &mut slot.rng)
-            }) {
+            });
+            let drawn = own.or_else(|| levels.sample_kind_level(slot.kind.name(), &mut slot.rng));
+            if let Some(level) = drawn {
                 slot.level = level;
-                slot.traversal_levels = [level; Traversal::ALL.len()];
-                true
-            } else {
-                false
-            };
-            if drawn {
                 reset_env(slot, &self.shared, &mut self.buffers, env);
                 slot.curriculum_paused_steps = self.shared.max_episode_steps;
                 moved += 1;
@@ -846,15 +822,6 @@ fn update_curriculum(slot: &mut EnvSlot, shared: &Shared, walked_m: f32) -> Opti
         change,
         &mut slot.rng,
     );
-    if let Some(traversal) = slot.traversal {
-        // Kept in step either way, so that switching the option on a resumed batch (or off)
-        // starts from the levels the environment has.
-        if shared.sim.curriculum_per_traversal {
-            slot.traversal_levels[traversal as usize] = slot.level;
-        } else {
-            slot.traversal_levels = [slot.level; Traversal::ALL.len()];
-        }
-    }
     Some(change)
 }
 
@@ -864,14 +831,12 @@ fn update_curriculum(slot: &mut EnvSlot, shared: &Shared, walked_m: f32) -> Opti
 /// just above the ground; Table III drawn and applied with domain randomization; reward
 /// memory cleared.
 fn reset_slot(slot: &mut EnvSlot, shared: &Shared) {
-    slot.traversal = match slot.pinned {
-        Some(pinned) => Some(pinned.traversal),
-        None => shared.crawl.then(|| Traversal::sample(&mut slot.rng)),
+    slot.traversal = match (slot.pinned, slot.fixed_traversal) {
+        (Some(pinned), _) => Some(pinned.traversal),
+        (None, Some(fixed)) => Some(fixed),
+        (None, None) => shared.crawl.then(|| Traversal::sample(&mut slot.rng)),
     };
     if shared.crawl && slot.pinned.is_none() {
-        if let (true, Some(traversal)) = (shared.sim.curriculum_per_traversal, slot.traversal) {
-            slot.level = slot.traversal_levels[traversal as usize];
-        }
         let course = TerrainCourse::generate(
             slot.kind,
             slot.level,
@@ -1885,7 +1850,7 @@ mod tests {
     }
 
     #[test]
-    fn per_traversal_levels_move_only_the_traversal_an_episode_ran() {
+    fn per_traversal_environments_keep_their_traversal_and_count_their_level_under_it() {
         // 20-step episodes, all ending together.
         let sim = SimConfig {
             episode_length_s: 0.4,
@@ -1894,53 +1859,56 @@ mod tests {
             curriculum_per_traversal: true,
             ..SimConfig::default()
         };
-        let num_envs = 24;
+        let num_envs = 28;
         let mut env = crawl(num_envs, sim, 14);
         env.keep_finished_episodes(true);
-        let before: Vec<([usize; 4], Traversal)> = env
+        let traversals: Vec<Traversal> = env
             .slots
             .iter()
-            .map(|slot| (slot.traversal_levels, slot.traversal.expect("crawl")))
+            .map(|slot| slot.traversal.expect("crawl"))
             .collect();
-        assert!(before.iter().any(|(levels, _)| levels[0] > 0));
-        let ends = episode_ends(&mut env, 20);
-        assert!(ends.iter().all(|e| e == &[(20, true)]), "{ends:?}");
-        // One episode per env, recorded in env order.
-        let finished = env.take_finished_episodes();
-        assert_eq!(finished.len(), num_envs);
-        let mut moved = 0;
-        for ((slot, (levels, ran)), episode) in env.slots.iter().zip(&before).zip(&finished) {
-            let course = episode.course.expect("crawl course");
-            assert_eq!(course.traversal, *ran);
-            for traversal in Traversal::ALL {
-                let t = traversal as usize;
-                let expected = if traversal == *ran {
-                    match course.level_change.expect("judged") {
-                        LevelChange::Promoted => levels[t] + 1,
-                        LevelChange::Demoted => levels[t].saturating_sub(1),
-                        LevelChange::Kept => levels[t],
-                    }
-                } else {
-                    levels[t]
-                };
-                assert_eq!(
-                    slot.traversal_levels[t], expected,
-                    "{traversal:?} after {ran:?}"
-                );
-                moved += usize::from(slot.traversal_levels[t] != levels[t]);
-            }
-            // The next episode runs at its own traversal's level.
-            let now = slot.traversal.expect("crawl") as usize;
-            assert_eq!(slot.level, slot.traversal_levels[now]);
-            assert_eq!(slot.course.level, slot.level);
+        // A quarter of the environments each, spread over the kinds.
+        for traversal in Traversal::ALL {
+            let count = traversals.iter().filter(|t| **t == traversal).count();
+            assert_eq!(count, num_envs / 4, "{traversal:?}");
         }
-        assert!(moved > 0, "no level moved");
-        // Counted per kind and traversal: every env once under each traversal.
+        let flat: Vec<Traversal> = env
+            .slots
+            .iter()
+            .filter(|slot| slot.kind == TerrainKind::FlatTunnel)
+            .map(|slot| slot.fixed_traversal.expect("fixed"))
+            .collect();
+        assert!(flat.len() >= 4 && Traversal::ALL.iter().all(|t| flat.contains(t)));
+        let before: Vec<usize> = env.slots.iter().map(|slot| slot.level).collect();
+        for _ in 0..2 {
+            let ends = episode_ends(&mut env, 20);
+            assert!(ends.iter().all(|e| e == &[(20, true)]), "{ends:?}");
+        }
+        // Every episode ran the environment's own traversal, and each verdict moved its
+        // level (two episodes per environment, recorded in env order per step).
+        let finished = env.take_finished_episodes();
+        assert_eq!(finished.len(), 2 * num_envs);
+        let mut expected = before.clone();
+        for (index, episode) in finished.iter().enumerate() {
+            let env_index = index % num_envs;
+            let course = episode.course.expect("crawl course");
+            assert_eq!(course.traversal, traversals[env_index]);
+            assert_eq!(episode.terrain_level, expected[env_index]);
+            expected[env_index] = match course.level_change.expect("judged") {
+                LevelChange::Promoted => expected[env_index] + 1,
+                LevelChange::Demoted => expected[env_index].saturating_sub(1),
+                LevelChange::Kept => expected[env_index],
+            };
+        }
+        let after: Vec<usize> = env.slots.iter().map(|slot| slot.level).collect();
+        assert_eq!(after, expected);
+        assert_ne!(after, before, "no level moved");
+        // Counted once per environment, under its kind and traversal.
         let counted = env.curriculum_levels();
-        assert_eq!(counted.total(), 4 * num_envs as u64);
-        let key = curriculum_key(env.slots[0].kind, Some(Traversal::Backward));
+        assert_eq!(counted.total(), num_envs as u64);
+        let key = curriculum_key(env.slots[1].kind, Some(traversals[1]));
         assert!(counted.env_counts.contains_key(&key), "{counted:?}");
-        assert!(!counted.env_counts.contains_key(env.slots[0].kind.name()));
+        assert!(!counted.env_counts.contains_key(env.slots[1].kind.name()));
     }
 
     #[test]
@@ -1953,14 +1921,15 @@ mod tests {
         for kind in TerrainKind::ALL {
             levels.add(kind.name(), 5);
         }
-        // Per-kind counts into a batch that keeps a level per traversal: each traversal
-        // draws from its kind's counts.
+        // Per-kind counts into a batch that keeps a traversal per environment: each draws
+        // from its kind's counts.
         let mut env = crawl(12, per_traversal, 3);
         assert_eq!(env.start_at_levels(&levels).expect("levels"), 12);
-        assert!(env.slots.iter().all(|slot| slot.traversal_levels == [5; 4]));
+        assert!(env.slots.iter().all(|slot| slot.level == 5));
         assert!(env.slots.iter().all(|slot| slot.course.level == 5));
-        // Its per-traversal counts into a batch that keeps one level.
+        // Its per-traversal counts into a batch that keeps one level per kind.
         let counted = env.curriculum_levels();
+        assert!(counted.env_counts.keys().all(|key| key.contains('/')));
         let mut shared = crawl(12, SimConfig::default(), 4);
         assert_eq!(shared.start_at_levels(&counted).expect("levels"), 12);
         assert!(shared.terrain_levels().all(|(_, level)| level == 5));

@@ -127,12 +127,12 @@ pub struct SimConfig {
     /// New environments start at a uniform level in 0..=this (legged_gym's
     /// `max_init_terrain_level`), counted from level 0 including entry levels. Default 0.
     pub curriculum_initial_max_level: usize,
-    /// Keep one curriculum level per traversal (forward, backward, each side first) in every
-    /// environment, instead of one shared by the four: an episode runs at its traversal's
-    /// own level and moves only that one. With a shared level the traversal that crosses
-    /// sets the level and the others are drawn at heights they fail at (issue 16).
-    /// Curriculum counts are then kept per `"<kind>/<traversal>"`. Default false (the
-    /// paper's one level per robot).
+    /// Give every crawl environment one traversal for good (forward, backward, left or right
+    /// side first: a quarter of each kind's environments each), so that its level is that
+    /// traversal's own. With a traversal drawn per episode, the level is shared by the four
+    /// and set by those that cross, and the others are drawn at heights they fail at (issue
+    /// 16). Curriculum counts are then kept per `"<kind>/<traversal>"`. Default false (the
+    /// paper's one level per robot, a traversal per episode).
     pub curriculum_per_traversal: bool,
     /// Sample the robot's parameters of Table III at every reset and push the robot.
     /// Default false (the flat preset).
