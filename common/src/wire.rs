@@ -297,50 +297,48 @@ impl CurriculumLevels {
         (count > 0).then(|| weighted / count as f64)
     }
 
-    /// A level of `kind` drawn in proportion to its counts; `None` when the kind has none.
-    pub fn sample_level(&self, kind: &str, rng: &mut impl rand::Rng) -> Option<usize> {
-        let counts = self.env_counts.get(kind)?;
-        let total: u64 = counts.iter().map(|&n| u64::from(n)).sum();
-        if total == 0 {
-            return None;
-        }
-        let mut pick = rng.random_range(0..total);
-        for (level, &n) in counts.iter().enumerate() {
-            if pick < u64::from(n) {
-                return Some(level);
-            }
-            pick -= u64::from(n);
-        }
-        None
+    /// A level drawn in proportion to the counts of `key` (a kind, or `"<kind>/<traversal>"`);
+    /// `None` when it has none.
+    pub fn sample_level(&self, key: &str, rng: &mut impl rand::Rng) -> Option<usize> {
+        self.sample_over(|counted| counted == key, rng)
     }
 
     /// A level of terrain kind `kind` drawn in proportion to its counts over every key of
     /// the kind: `"<kind>"` and each `"<kind>/<traversal>"`; `None` when it has none.
     pub fn sample_kind_level(&self, kind: &str, rng: &mut impl rand::Rng) -> Option<usize> {
-        let of_kind = |key: &&String| {
-            key.as_str() == kind
-                || key
-                    .strip_prefix(kind)
-                    .is_some_and(|rest| rest.starts_with('/'))
+        self.sample_over(
+            |key| {
+                key == kind
+                    || key
+                        .strip_prefix(kind)
+                        .is_some_and(|rest| rest.starts_with('/'))
+            },
+            rng,
+        )
+    }
+
+    /// A level drawn in proportion to the summed counts of the keys `include` accepts.
+    fn sample_over(
+        &self,
+        include: impl Fn(&str) -> bool,
+        rng: &mut impl rand::Rng,
+    ) -> Option<usize> {
+        let included = || {
+            self.env_counts
+                .iter()
+                .filter(|(key, _)| include(key))
+                .flat_map(|(_, counts)| counts.iter().enumerate())
         };
-        let total: u64 = self
-            .env_counts
-            .iter()
-            .filter(|(key, _)| of_kind(key))
-            .flat_map(|(_, counts)| counts)
-            .map(|&n| u64::from(n))
-            .sum();
+        let total: u64 = included().map(|(_, &n)| u64::from(n)).sum();
         if total == 0 {
             return None;
         }
         let mut pick = rng.random_range(0..total);
-        for (_, counts) in self.env_counts.iter().filter(|(key, _)| of_kind(key)) {
-            for (level, &n) in counts.iter().enumerate() {
-                if pick < u64::from(n) {
-                    return Some(level);
-                }
-                pick -= u64::from(n);
+        for (level, &n) in included() {
+            if pick < u64::from(n) {
+                return Some(level);
             }
+            pick -= u64::from(n);
         }
         None
     }
