@@ -38,6 +38,7 @@ pub struct WorkerLink {
     _token: LivelinessToken,
     run_id: Option<u64>,
     sequence: u64,
+    worker_incarnation: u64,
     /// Messages refused (malformed or foreign) on the weights and control keys.
     pub refused: u64,
 }
@@ -78,6 +79,7 @@ impl WorkerLink {
             _token: token,
             run_id: None,
             sequence: 0,
+            worker_incarnation: rand::random::<u64>().max(1),
             refused: 0,
         })
     }
@@ -85,6 +87,13 @@ impl WorkerLink {
     /// This worker's id.
     pub fn worker_id(&self) -> u32 {
         self.worker_id
+    }
+
+    /// This worker process's incarnation, drawn when the link is made (never 0): every chunk
+    /// it sends carries it, so that the learner tells a restarted worker, whose sequence
+    /// numbers start again at 1, from a duplicate delivery.
+    pub fn worker_incarnation(&self) -> u64 {
+        self.worker_incarnation
     }
 
     fn accept_weights(&mut self, bytes: &[u8]) -> Option<ReceivedWeights> {
@@ -211,7 +220,8 @@ impl WorkerLink {
         None
     }
 
-    /// Publishes one chunk produced with `policy_version` (blocking under congestion).
+    /// Publishes one chunk produced with `policy_version` (blocking under congestion),
+    /// stamped with this process's [`Self::worker_incarnation`].
     ///
     /// # Errors
     /// [`LinkError::Zenoh`] when the put fails, or when no weights (hence no run id) have
@@ -219,12 +229,13 @@ impl WorkerLink {
     pub fn publish_chunk(
         &mut self,
         policy_version: u64,
-        chunk: &TrajectoryChunk,
+        chunk: &mut TrajectoryChunk,
     ) -> Result<usize, LinkError> {
         let run_id = self.run_id.ok_or_else(|| {
             LinkError::Zenoh("no weights received yet: run id unknown".to_owned())
         })?;
         self.sequence += 1;
+        chunk.worker_incarnation = self.worker_incarnation;
         let header = Header {
             run_id,
             sender_id: self.worker_id,

@@ -296,7 +296,7 @@ pub fn run(options: WorkerOptions) -> anyhow::Result<WorkerSummary> {
             &env.take_episode_summary(),
             env.curriculum_levels(),
         );
-        let bytes = link.publish_chunk(chunk_version, &recorder.chunk)?;
+        let bytes = link.publish_chunk(chunk_version, &mut recorder.chunk)?;
         summary.chunks += 1;
         summary.env_steps += (steps * num_envs) as u64;
         tracing::debug!(
@@ -359,6 +359,7 @@ impl ChunkRecorder {
                 episodes: EpisodeStatistics::default(),
                 curriculum: CurriculumLevels::default(),
                 learner_incarnation: 0,
+                worker_incarnation: 0,
             },
         }
     }

@@ -10,6 +10,9 @@ pub enum LinkError {
     /// Zenoh refused something; the message says what.
     #[error("zenoh: {0}")]
     Zenoh(String),
+    /// A thread the link needs could not be started; the message says which.
+    #[error("cannot start a thread for {0}")]
+    Thread(String),
 }
 
 /// Wraps any Zenoh error.

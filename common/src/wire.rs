@@ -401,6 +401,12 @@ pub struct TrajectoryChunk {
     /// `learner_incarnation` of those weights; 0 when they carried none). A learner refuses
     /// chunks of an earlier incarnation: after a crash and resume, version numbers repeat.
     pub learner_incarnation: u64,
+    /// The incarnation of the worker process that sent the chunk (drawn at its start; 0 when
+    /// it sends none). With the header's sender id and sequence it names a chunk uniquely: a
+    /// learner refuses a sequence number that has arrived before from the same worker process
+    /// (a duplicate delivered over two routes; it remembers the newest 64), and a restarted
+    /// worker, whose sequence starts again at 1, is told apart from a replay.
+    pub worker_incarnation: u64,
 }
 
 #[derive(Serialize, Deserialize)]
@@ -413,6 +419,8 @@ struct ChunkDescription {
     curriculum: CurriculumLevels,
     #[serde(default)]
     learner_incarnation: u64,
+    #[serde(default)]
+    worker_incarnation: u64,
 }
 
 impl TrajectoryChunk {
@@ -723,6 +731,7 @@ fn encode_chunk(chunk: &TrajectoryChunk, out: &mut Vec<u8>) {
         episodes: chunk.episodes.clone(),
         curriculum: chunk.curriculum.clone(),
         learner_incarnation: chunk.learner_incarnation,
+        worker_incarnation: chunk.worker_incarnation,
     });
     let floats: usize = chunk_float_fields(chunk)
         .iter()
@@ -765,6 +774,7 @@ fn decode_chunk(payload: &[u8]) -> Result<TrajectoryChunk, WireError> {
         episodes: description.episodes,
         curriculum: description.curriculum,
         learner_incarnation: description.learner_incarnation,
+        worker_incarnation: description.worker_incarnation,
         ..TrajectoryChunk::default()
     };
     let mut floats = Vec::with_capacity(11);
@@ -893,6 +903,7 @@ mod tests {
                 env_counts: BTreeMap::from([("flat_tunnel".to_owned(), vec![0, 0, num_envs])]),
             },
             learner_incarnation: 0x5eed_0000_0000_0001,
+            worker_incarnation: 0x0ddb_a110_0000_0002,
         }
     }
 

@@ -10,7 +10,8 @@ use common::wire::{
 };
 use std::collections::{BTreeMap, BTreeSet};
 use std::ops::RangeInclusive;
-use std::sync::{Arc, Mutex, PoisonError};
+use std::sync::{Arc, Condvar, Mutex, PoisonError};
+use std::thread::JoinHandle;
 use std::time::Duration;
 use zenoh::handlers::FifoChannelHandler;
 use zenoh::pubsub::{Publisher, Subscriber};
@@ -41,6 +42,103 @@ pub struct ReceiveCounters {
     /// Chunks acted with the weights of another learner incarnation (one that crashed
     /// before this one resumed): their version numbers may equal ours with other weights.
     pub previous_learner: u64,
+    /// Chunks whose sequence number the same worker process already sent: a second delivery
+    /// (two routes in a mesh, a replay), refused so that no transition is counted twice.
+    pub duplicate: u64,
+    /// Chunks accepted, by sending worker: which workers feed the run (a worker cut off by a
+    /// partition stops counting, and counts again once it has rejoined).
+    pub accepted_by_worker: BTreeMap<u32, u64>,
+}
+
+/// How many of a worker process's newest sequence numbers [`ChunkSequences`] remembers: a
+/// chunk later than this behind the newest cannot be told from a second delivery.
+pub const SEQUENCE_WINDOW: u64 = 64;
+
+/// The sequence numbers seen from each worker id, by worker process (incarnation): what
+/// tells a lost chunk, a late one, a second delivery and a restarted worker apart. One worker
+/// process per id is assumed (two live processes sharing an id reset each other's record).
+#[derive(Debug, Clone, Default)]
+pub struct ChunkSequences {
+    by_worker: BTreeMap<u32, SeenSequences>,
+}
+
+/// One worker process's newest sequence number and which of the [`SEQUENCE_WINDOW`] before
+/// it have arrived (bit k: `newest − k`).
+#[derive(Debug, Clone, Copy)]
+struct SeenSequences {
+    worker_incarnation: u64,
+    newest: u64,
+    seen: u64,
+}
+
+/// What a chunk's sequence number says about it.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum SequenceNote {
+    /// The newest from its worker process, `skipped` sequence numbers after the previous
+    /// newest (lost, unless they arrive late).
+    Newest {
+        /// Sequence numbers jumped over.
+        skipped: u64,
+    },
+    /// Earlier than the newest, arriving for the first time: one counted as skipped before.
+    Late,
+}
+
+impl ChunkSequences {
+    /// Notes a chunk of `sequence` from worker `worker_id`'s process `worker_incarnation`.
+    ///
+    /// # Errors
+    /// [`Refusal::Duplicate`] when that process's `sequence` has arrived before (a second
+    /// delivery, a replay), or lies more than [`SEQUENCE_WINDOW`] behind its newest, too far
+    /// back to tell. A worker that sends no incarnation (0) cannot be told from its own
+    /// restart: a sequence number not above its newest then starts it afresh, never refused.
+    pub fn note(
+        &mut self,
+        worker_id: u32,
+        worker_incarnation: u64,
+        sequence: u64,
+    ) -> Result<SequenceNote, Refusal> {
+        let fresh = SeenSequences {
+            worker_incarnation,
+            newest: sequence,
+            seen: 1,
+        };
+        let Some(record) = self.by_worker.get_mut(&worker_id) else {
+            self.by_worker.insert(worker_id, fresh);
+            return Ok(SequenceNote::Newest { skipped: 0 });
+        };
+        // Another incarnation is a restarted worker process under the same id: it numbers
+        // its chunks from 1 again, and nothing before it was lost.
+        if record.worker_incarnation != worker_incarnation {
+            *record = fresh;
+            return Ok(SequenceNote::Newest { skipped: 0 });
+        }
+        if sequence > record.newest {
+            let skipped = sequence - record.newest - 1;
+            let shift = sequence - record.newest;
+            record.seen = if shift >= SEQUENCE_WINDOW {
+                1
+            } else {
+                (record.seen << shift) | 1
+            };
+            record.newest = sequence;
+            return Ok(SequenceNote::Newest { skipped });
+        }
+        if worker_incarnation == 0 {
+            *record = fresh;
+            return Ok(SequenceNote::Newest { skipped: 0 });
+        }
+        let behind = record.newest - sequence;
+        if behind < SEQUENCE_WINDOW && record.seen & (1 << behind) == 0 {
+            record.seen |= 1 << behind;
+            return Ok(SequenceNote::Late);
+        }
+        Err(Refusal::Duplicate {
+            worker_id,
+            sequence,
+            last: record.newest,
+        })
+    }
 }
 
 /// A chunk that passed every check.
@@ -54,19 +152,96 @@ pub struct ReceivedChunk {
     pub chunk: TrajectoryChunk,
 }
 
+/// The newest message waiting for a [`Broadcaster`]'s thread, and whether it should end.
+#[derive(Default)]
+struct BroadcastSlot {
+    newest: Option<Vec<u8>>,
+    closing: bool,
+}
+
+/// Puts messages on one key from a thread of its own: a put that must not be
+/// dropped blocks under congestion (behind a wedged peer, until Zenoh closes that link), and
+/// the training loop must not block with it. Only the newest message is kept: one not yet sent
+/// when a newer one comes is replaced by it, since weights and stop messages are worth only
+/// their newest value (and a late joiner asks the queryable for the weights anyway).
+struct Broadcaster {
+    slot: Arc<(Mutex<BroadcastSlot>, Condvar)>,
+    thread: Option<JoinHandle<()>>,
+}
+
+impl Broadcaster {
+    /// Starts the thread that owns `publisher`; `what` names the messages in its logs.
+    fn start(publisher: Publisher<'static>, what: &'static str) -> Result<Self, LinkError> {
+        let slot: Arc<(Mutex<BroadcastSlot>, Condvar)> = Arc::default();
+        let shared = Arc::clone(&slot);
+        let thread = std::thread::Builder::new()
+            .name(format!("publish-{what}"))
+            .spawn(move || {
+                let (lock, wake) = &*shared;
+                loop {
+                    let bytes = {
+                        let mut slot = lock.lock().unwrap_or_else(PoisonError::into_inner);
+                        while slot.newest.is_none() && !slot.closing {
+                            slot = wake.wait(slot).unwrap_or_else(PoisonError::into_inner);
+                        }
+                        match slot.newest.take() {
+                            Some(bytes) => bytes,
+                            None => return,
+                        }
+                    };
+                    if let Err(error) = publisher.put(bytes).wait() {
+                        tracing::warn!(%error, what, "could not publish");
+                    }
+                }
+            })
+            .map_err(|error| LinkError::Thread(format!("the {what} publisher: {error}")))?;
+        Ok(Self {
+            slot,
+            thread: Some(thread),
+        })
+    }
+
+    /// Hands `bytes` to the thread, replacing a message it has not sent yet.
+    fn send(&self, bytes: Vec<u8>) {
+        let (lock, wake) = &*self.slot;
+        lock.lock().unwrap_or_else(PoisonError::into_inner).newest = Some(bytes);
+        wake.notify_one();
+    }
+
+    /// Sends what is waiting, then ends the thread.
+    fn finish(&mut self) {
+        let (lock, wake) = &*self.slot;
+        lock.lock().unwrap_or_else(PoisonError::into_inner).closing = true;
+        wake.notify_one();
+        if let Some(thread) = self.thread.take() {
+            if thread.join().is_err() {
+                tracing::warn!("a publishing thread panicked");
+            }
+        }
+    }
+}
+
+impl Drop for Broadcaster {
+    fn drop(&mut self) {
+        self.finish();
+    }
+}
+
 /// The learner's Zenoh entities.
 pub struct LearnerLink {
+    // The broadcasters come first so that they are dropped, flushing their last message,
+    // before the session closes.
+    weights_broadcaster: Broadcaster,
+    control_broadcaster: Broadcaster,
     session: Session,
     run_id: u64,
-    weights_publisher: Publisher<'static>,
     metrics_publisher: Publisher<'static>,
-    control_publisher: Publisher<'static>,
     latest_weights: Arc<Mutex<Option<Vec<u8>>>>,
     _weights_queryable: Queryable<()>,
     trajectories: Subscriber<FifoChannelHandler<Sample>>,
     liveliness: Subscriber<FifoChannelHandler<Sample>>,
     live_workers: BTreeSet<u32>,
-    last_sequence: BTreeMap<u32, u64>,
+    sequences: ChunkSequences,
     keys: RunKeys,
     sequence: u64,
     steps_per_env: Option<u32>,
@@ -124,18 +299,20 @@ impl LearnerLink {
             .history(true)
             .wait()
             .map_err(zenoh_error)?;
+        let weights_broadcaster = Broadcaster::start(weights_publisher, "weights")?;
+        let control_broadcaster = Broadcaster::start(control_publisher, "control")?;
         Ok(Self {
+            weights_broadcaster,
+            control_broadcaster,
             session,
             run_id,
-            weights_publisher,
             metrics_publisher,
-            control_publisher,
             latest_weights,
             _weights_queryable: weights_queryable,
             trajectories,
             liveliness,
             live_workers: BTreeSet::new(),
-            last_sequence: BTreeMap::new(),
+            sequences: ChunkSequences::default(),
             keys,
             sequence: 0,
             steps_per_env: None,
@@ -169,25 +346,18 @@ impl LearnerLink {
         }
     }
 
-    /// Publishes policy weights of `policy_version` and makes them the queryable's answer.
-    ///
-    /// # Errors
-    /// [`LinkError::Zenoh`] when the put fails.
-    pub fn publish_weights(
-        &mut self,
-        policy_version: u64,
-        safetensors: Vec<u8>,
-    ) -> Result<(), LinkError> {
+    /// Publishes policy weights of `policy_version` and makes them the queryable's answer at
+    /// once. The put itself happens on the weights thread, so that a wedged peer never
+    /// blocks training; newer weights replace ones not sent yet (a failed put is logged
+    /// there: the next version, or the queryable, reaches the workers).
+    pub fn publish_weights(&mut self, policy_version: u64, safetensors: Vec<u8>) {
         let header = self.header(policy_version);
         let bytes = wire::encode(&header, &Message::Weights(WeightsMessage { safetensors }));
         *self
             .latest_weights
             .lock()
             .unwrap_or_else(PoisonError::into_inner) = Some(bytes.clone());
-        self.weights_publisher
-            .put(bytes)
-            .wait()
-            .map_err(zenoh_error)
+        self.weights_broadcaster.send(bytes);
     }
 
     /// Publishes one iteration's metrics.
@@ -203,23 +373,20 @@ impl LearnerLink {
             .map_err(zenoh_error)
     }
 
-    /// Tells every worker to stop.
-    ///
-    /// # Errors
-    /// [`LinkError::Zenoh`] when the put fails.
-    pub fn publish_stop(&mut self, reason: &str) -> Result<(), LinkError> {
+    /// Tells every worker to stop. The put happens on the control thread (as
+    /// [`Self::publish_weights`]); dropping the link waits until it is sent.
+    pub fn publish_stop(&mut self, reason: &str) {
         let header = self.header(0);
         let message = Message::Control(ControlMessage::Stop {
             reason: reason.to_owned(),
         });
-        self.control_publisher
-            .put(wire::encode(&header, &message))
-            .wait()
-            .map_err(zenoh_error)
+        self.control_broadcaster
+            .send(wire::encode(&header, &message));
     }
 
     /// Waits up to `timeout` for the next acceptable chunk, refusing (and counting) what is
-    /// malformed, foreign, or of a policy version outside `acceptable_versions`.
+    /// malformed, foreign, of another length or learner incarnation, a duplicate, or of a
+    /// policy version outside `acceptable_versions`.
     pub fn receive_chunk(
         &mut self,
         timeout: Duration,
@@ -244,6 +411,11 @@ impl LearnerLink {
                 // worth a warning.
                 Err(refusal @ (Refusal::Stale { .. } | Refusal::PreviousLearner { .. })) => {
                     tracing::debug!(key, %refusal, "dropped a stale trajectory chunk");
+                }
+                // A second delivery comes with every chunk where two routes exist: counted
+                // (`bus/duplicate`), not worth a warning each.
+                Err(refusal @ Refusal::Duplicate { .. }) => {
+                    tracing::debug!(key, %refusal, "dropped a duplicate trajectory chunk");
                 }
                 Err(refusal) => {
                     tracing::warn!(key, %refusal, "refused a trajectory message");
@@ -288,13 +460,18 @@ impl LearnerLink {
                 });
             }
         }
-        let last = self.last_sequence.insert(header.sender_id, header.sequence);
-        if let Some(last) = last {
-            if header.sequence > last.saturating_add(1) {
-                self.counters.lost = self
-                    .counters
-                    .lost
-                    .saturating_add(header.sequence - last - 1);
+        match self
+            .sequences
+            .note(header.sender_id, chunk.worker_incarnation, header.sequence)
+        {
+            Ok(SequenceNote::Newest { skipped }) => {
+                self.counters.lost = self.counters.lost.saturating_add(skipped);
+            }
+            // Counted lost when the newer one came: it was only late.
+            Ok(SequenceNote::Late) => self.counters.lost = self.counters.lost.saturating_sub(1),
+            Err(refusal) => {
+                self.counters.duplicate += 1;
+                return Err(refusal);
             }
         }
         if let Err(refusal) = check_incarnation(chunk.learner_incarnation, self.learner_incarnation)
@@ -307,6 +484,11 @@ impl LearnerLink {
             return Err(refusal);
         }
         self.counters.accepted += 1;
+        *self
+            .counters
+            .accepted_by_worker
+            .entry(header.sender_id)
+            .or_default() += 1;
         Ok(ReceivedChunk {
             worker_id: header.sender_id,
             policy_version: header.policy_version,
@@ -358,6 +540,16 @@ pub enum Refusal {
         expected: u32,
         /// The chunk's.
         got: u32,
+    },
+    /// A sequence number the same worker process already sent (`last` is the newest seen).
+    #[error("worker {worker_id} sent sequence {sequence} again (newest seen {last})")]
+    Duplicate {
+        /// The sender.
+        worker_id: u32,
+        /// The chunk's sequence number.
+        sequence: u64,
+        /// The newest sequence number seen from that worker process.
+        last: u64,
     },
     /// Acted with the weights of another learner incarnation: a learner that crashed after
     /// publishing them, whose version numbers this resumed one repeats with other weights.
@@ -414,6 +606,49 @@ pub fn check_version(policy_version: u64, acceptable: &RangeInclusive<u64>) -> R
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn a_second_delivery_is_refused_and_a_gap_a_late_chunk_or_a_restart_is_not() {
+        let newest = |skipped| Some(SequenceNote::Newest { skipped });
+        let mut sequences = ChunkSequences::default();
+        assert_eq!(sequences.note(1, 40, 1).ok(), newest(0));
+        assert_eq!(sequences.note(1, 40, 2).ok(), newest(0));
+        // Chunks 3 and 4 skipped; 4 arrives late (another route), 3 never.
+        assert_eq!(sequences.note(1, 40, 5).ok(), newest(2));
+        assert_eq!(sequences.note(1, 40, 4).ok(), Some(SequenceNote::Late));
+        // A chunk that has arrived, again: a second delivery.
+        for again in [5, 4, 2] {
+            let refusal = sequences.note(1, 40, again).expect_err("a duplicate");
+            assert!(
+                matches!(
+                    refusal,
+                    Refusal::Duplicate {
+                        worker_id: 1,
+                        last: 5,
+                        ..
+                    }
+                ),
+                "{refusal}"
+            );
+        }
+        // Beyond the window nothing can be told apart: refused.
+        assert_eq!(
+            sequences.note(1, 40, 5 + SEQUENCE_WINDOW).ok(),
+            newest(SEQUENCE_WINDOW - 1)
+        );
+        assert!(sequences.note(1, 40, 3).is_err());
+        // Another worker's sequence numbers are its own.
+        assert_eq!(sequences.note(2, 41, 1).ok(), newest(0));
+        // Worker 1 restarted (a new process): it counts from 1 again, nothing lost.
+        assert_eq!(sequences.note(1, 42, 1).ok(), newest(0));
+        assert_eq!(sequences.note(1, 42, 2).ok(), newest(0));
+        assert!(sequences.note(1, 42, 2).is_err());
+        // A worker that sends no incarnation cannot be told from its restart: never refused.
+        assert_eq!(sequences.note(3, 0, 7).ok(), newest(0));
+        assert_eq!(sequences.note(3, 0, 7).ok(), newest(0));
+        assert_eq!(sequences.note(3, 0, 1).ok(), newest(0));
+        assert_eq!(sequences.note(3, 0, 3).ok(), newest(1));
+    }
 
     #[test]
     fn chunks_of_another_learner_incarnation_are_refused() {

@@ -265,6 +265,13 @@ impl IterationRecord {
         put("bus/stale", counters.stale as f64);
         put("bus/previous_learner", counters.previous_learner as f64);
         put("bus/lost", counters.lost as f64);
+        put("bus/duplicate", counters.duplicate as f64);
+        for (worker_id, accepted) in &counters.accepted_by_worker {
+            put(
+                &format!("bus/accepted_chunks_worker_{worker_id}"),
+                *accepted as f64,
+            );
+        }
         Self { values }
     }
 

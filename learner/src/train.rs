@@ -164,7 +164,7 @@ pub fn run(options: TrainOptions) -> anyhow::Result<()> {
             &curriculum.current(progress.iteration),
             incarnation,
         )?,
-    )?;
+    );
 
     let mut workers = match &local_endpoint {
         Some(endpoint) => LocalWorkers::spawn(&config, &config_path, &run_dir, endpoint)?,
@@ -277,7 +277,7 @@ pub fn run(options: TrainOptions) -> anyhow::Result<()> {
         link.publish_weights(
             progress.policy_version,
             weights_message(&trainer, &run_levels, incarnation)?,
-        )?;
+        );
         let learn_s = learn_started.elapsed().as_secs_f64();
 
         // 4. Stats.
@@ -357,9 +357,7 @@ pub fn run(options: TrainOptions) -> anyhow::Result<()> {
         progress.iteration,
         checkpoint_path.display()
     );
-    if let Err(error) = link.publish_stop(stop_reason) {
-        tracing::warn!(%error, "could not tell the workers to stop");
-    }
+    link.publish_stop(stop_reason);
     workers.shut_down(Duration::from_secs(5));
     Ok(())
 }
@@ -832,6 +830,7 @@ mod tests {
             episodes: EpisodeStatistics::default(),
             curriculum: Default::default(),
             learner_incarnation: 0,
+            worker_incarnation: 0,
         }
     }
 

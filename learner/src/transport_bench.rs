@@ -65,6 +65,7 @@ pub fn full_size_chunk(num_envs: usize, num_steps: usize, with_scans: bool) -> T
         episodes: Default::default(),
         curriculum: Default::default(),
         learner_incarnation: 0,
+        worker_incarnation: 0,
     }
 }
 
@@ -132,7 +133,7 @@ pub fn run_transport_bench(seconds: f64) -> anyhow::Result<serde_json::Value> {
         .to_safetensors()
         .context("serialising the bench weights")?;
     let weights_bytes = weights.len();
-    learner.publish_weights(0, weights.clone())?;
+    learner.publish_weights(0, weights.clone());
     // Every worker learns the run id from the queryable, as a late joiner does.
     let mut workers = workers;
     for worker in &mut workers {
@@ -179,7 +180,7 @@ pub fn run_transport_bench(seconds: f64) -> anyhow::Result<serde_json::Value> {
     let mut sent = Vec::new();
     for version in 1..=WEIGHTS_ROUNDS {
         sent.push(clock.elapsed());
-        learner.publish_weights(version, weights.clone())?;
+        learner.publish_weights(version, weights.clone());
         // One version at a time, as in training (an update takes seconds).
         std::thread::sleep(Duration::from_millis(20));
     }
@@ -216,10 +217,12 @@ pub fn run_transport_bench(seconds: f64) -> anyhow::Result<serde_json::Value> {
             let chunk = Arc::clone(&chunk);
             let stop = Arc::clone(&stop);
             handles.push(std::thread::spawn(move || {
+                // Each worker stamps its own copy with its incarnation.
+                let mut chunk = TrajectoryChunk::clone(&chunk);
                 let mut published = 0u64;
                 let mut error = None;
                 while !stop.load(Ordering::Relaxed) {
-                    match worker.publish_chunk(WEIGHTS_ROUNDS, &chunk) {
+                    match worker.publish_chunk(WEIGHTS_ROUNDS, &mut chunk) {
                         Ok(_) => published += 1,
                         Err(e) => {
                             error = Some(e);

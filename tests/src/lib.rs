@@ -103,20 +103,40 @@ checkpoint_every = 1
         with_config.push(&config);
         spawn_learner_binary(self, log_name, &with_config)
     }
+
+    /// Starts `learner <args…>` (exactly `args`: add `--config` where the subcommand takes
+    /// one) inside the network namespace `namespace`. `ip netns exec` execs the binary, so
+    /// the child is the learner process itself and killing it kills the learner.
+    pub fn spawn_in_namespace(&self, namespace: &str, log_name: &str, args: &[&str]) -> Process {
+        let binary = self.learner_binary.display().to_string();
+        let mut command_line = vec!["netns", "exec", namespace, &binary];
+        command_line.extend_from_slice(args);
+        spawn_program(self, log_name, std::path::Path::new("ip"), &command_line)
+    }
 }
 
 /// Starts the `learner` binary with exactly `args`, logging to `<log_name>.log` in the run's
 /// folder.
 pub fn spawn_learner_binary(run: &TestRun, log_name: &str, args: &[&str]) -> Process {
+    spawn_program(run, log_name, &run.learner_binary, args)
+}
+
+/// Starts `program` with exactly `args`, logging to `<log_name>.log` in the run's folder.
+fn spawn_program(
+    run: &TestRun,
+    log_name: &str,
+    program: &std::path::Path,
+    args: &[&str],
+) -> Process {
     let log_path = run.dir.join(format!("{log_name}.log"));
     let log = std::fs::File::create(&log_path).expect("log file");
-    let child = Command::new(&run.learner_binary)
+    let child = Command::new(program)
         .args(args)
         .stdin(Stdio::null())
         .stdout(log.try_clone().expect("log handle"))
         .stderr(log)
         .spawn()
-        .expect("start a learner binary");
+        .unwrap_or_else(|error| panic!("cannot start {}: {error}", program.display()));
     Process { child, log_path }
 }
 
@@ -154,6 +174,16 @@ impl Process {
             std::thread::sleep(Duration::from_millis(50));
         }
         None
+    }
+
+    /// Sends SIGTERM, what SLURM, systemd and Kubernetes send before a kill (panics if
+    /// `kill` cannot be run or refuses).
+    pub fn terminate(&self) {
+        let sent = Command::new("kill")
+            .args(["-TERM", &self.child.id().to_string()])
+            .status()
+            .expect("run kill");
+        assert!(sent.success(), "kill -TERM {} failed", self.child.id());
     }
 
     /// Kills the process at once (SIGKILL: no clean-up, like a crash).

@@ -167,6 +167,7 @@ fn small_chunk(t: usize, learner_incarnation: u64) -> TrajectoryChunk {
         episodes: EpisodeStatistics::default(),
         curriculum: Default::default(),
         learner_incarnation,
+        worker_incarnation: 0,
     }
 }
 
@@ -493,11 +494,7 @@ fn sigterm_stops_a_local_run_with_its_final_checkpoint_and_clean_workers() {
         "no iterations:\n{}",
         learner.log()
     );
-    let sent = std::process::Command::new("kill")
-        .args(["-TERM", &learner.child.id().to_string()])
-        .status()
-        .expect("run kill");
-    assert!(sent.success());
+    learner.terminate();
     assert!(
         learner.wait_success(LONG),
         "the learner did not exit cleanly on SIGTERM:\n{}",
