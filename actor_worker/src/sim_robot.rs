@@ -19,6 +19,7 @@ use common::bus::{open_session, zenoh_error};
 use common::config::{ActuatorModel, BusConfig, SimConfig};
 use common::keys::RobotKeys;
 use common::layout::{NUM_JOINTS, PHYSICS_DT_S};
+use common::proprioception::world_to_base;
 use common::unitree::{
     CdrError, CrcMismatch, LowCmd, LowState, MotorCmd, GO2_HEAD, LOW_LEVEL_FLAG, MOTOR_MODE_SERVO,
     POSITION_STOP_RAD, VELOCITY_STOP_RAD_S,
@@ -226,8 +227,8 @@ impl SimulatedGo2 {
         ];
         let imu = &mut self.low_state.imu_state;
         imu.quaternion = orientation_wxyz;
-        imu.gyroscope = world_to_base(&orientation_wxyz, &state.base_ang_vel_world_rad_s);
-        imu.accelerometer = world_to_base(&orientation_wxyz, &specific_force_world);
+        imu.gyroscope = world_to_base(orientation_wxyz, state.base_ang_vel_world_rad_s);
+        imu.accelerometer = world_to_base(orientation_wxyz, specific_force_world);
         imu.rpy = roll_pitch_yaw(&orientation_wxyz);
         self.low_state.set_joint_measurements(
             &state.joint_pos_rad,
@@ -268,29 +269,6 @@ impl SimulatedGo2 {
     pub fn counters(&self) -> SimRobotCounters {
         self.counters
     }
-}
-
-/// `v` (world frame) in the base frame of a world-from-base quaternion (w, x, y, z): Rᵀ·v.
-fn world_to_base(q_wxyz: &[f32; 4], v: &[f32; 3]) -> [f32; 3] {
-    let [w, x, y, z] = *q_wxyz;
-    let r = [
-        [
-            1.0 - 2.0 * (y * y + z * z),
-            2.0 * (x * y - w * z),
-            2.0 * (x * z + w * y),
-        ],
-        [
-            2.0 * (x * y + w * z),
-            1.0 - 2.0 * (x * x + z * z),
-            2.0 * (y * z - w * x),
-        ],
-        [
-            2.0 * (x * z - w * y),
-            2.0 * (y * z + w * x),
-            1.0 - 2.0 * (x * x + y * y),
-        ],
-    ];
-    std::array::from_fn(|i| r[0][i] * v[0] + r[1][i] * v[1] + r[2][i] * v[2])
 }
 
 /// Roll, pitch, yaw (rad; intrinsic Z-Y-X, as the Go2's `rpy`) of a quaternion (w, x, y, z).
@@ -593,14 +571,14 @@ mod tests {
         // Yawed 90° (counter-clockwise about z): world +x is base −y.
         let half = std::f32::consts::FRAC_PI_4;
         let q = [half.cos(), 0.0, 0.0, half.sin()];
-        let v = world_to_base(&q, &[1.0, 0.0, 0.0]);
+        let v = world_to_base(q, [1.0, 0.0, 0.0]);
         assert!((v[0]).abs() < 1e-6 && (v[1] + 1.0).abs() < 1e-6 && v[2].abs() < 1e-6);
         let [roll, pitch, yaw] = roll_pitch_yaw(&q);
         assert!(roll.abs() < 1e-6 && pitch.abs() < 1e-6);
         assert!((yaw - std::f32::consts::FRAC_PI_2).abs() < 1e-6);
         // Pitched nose-down by 0.3 rad (positive pitch about y): gravity leans forward.
         let q = [(0.15f32).cos(), 0.0, (0.15f32).sin(), 0.0];
-        let g = world_to_base(&q, &[0.0, 0.0, -1.0]);
+        let g = world_to_base(q, [0.0, 0.0, -1.0]);
         assert!((g[0] - 0.3f32.sin()).abs() < 1e-6, "{g:?}");
         assert!((roll_pitch_yaw(&q)[1] - 0.3).abs() < 1e-6);
     }

@@ -17,6 +17,7 @@ pub mod mcap_file;
 pub mod nn;
 #[cfg(feature = "plot")]
 pub mod plot;
+pub mod proprioception;
 pub mod symmetry;
 pub mod tracking;
 pub mod unitree;

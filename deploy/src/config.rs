@@ -17,7 +17,8 @@ pub struct DeployConfig {
     /// pose: hips ∓0.1 (right −0.1, left +0.1), thighs 0.8 front / 1.0 rear, calves −1.5.
     pub default_joint_pos_rad: [f32; NUM_JOINTS],
     /// Actions are clipped to ±this before they become targets and the next o_p's last
-    /// action. Default 100 (the rollout workers' clip).
+    /// action. Default [`common::proprioception::ACTION_CLIP`] (100, the rollout workers'
+    /// clip).
     pub action_clip: f32,
     /// Joint position range [lower, upper] targets are clamped to (rad). Default the Go2
     /// MJCF ranges: hip ±1.0472, front thigh −1.5708…3.4907, rear thigh −0.5236…4.5379,
@@ -111,7 +112,7 @@ impl Default for DeployConfig {
             default_joint_pos_rad: [
                 -0.1, 0.8, -1.5, 0.1, 0.8, -1.5, -0.1, 1.0, -1.5, 0.1, 1.0, -1.5,
             ],
-            action_clip: 100.0,
+            action_clip: common::proprioception::ACTION_CLIP,
             joint_pos_limits_rad: GO2_JOINT_RANGES_RAD,
             torque_limits_n_m: GO2_TORQUE_LIMITS_N_M,
             watchdog_timeout_s: 0.05,

@@ -8,8 +8,8 @@
 //! 1. the safety supervisor takes the state, runs the watchdog and moves between modes
 //!    ([`crate::safety`]);
 //! 2. in policy mode, on the first tick at or after each 20 ms boundary of the clock (not
-//!    every n-th state), one policy step runs: o_p is built from the latest state exactly as
-//!    [`common::layout::PROPRIO_SEGMENTS`] defines it and pushed into the 5-frame history
+//!    every n-th state), one policy step runs: o_p is built from the latest state by
+//!    [`common::proprioception`], the code the simulator runs, and pushed into the 5-frame history
 //!    (filled with the first frame when the policy engages, as at an episode start), the
 //!    estimator and actor run ([`common::nn::PolicyNetworks::act_deterministic`]), and the
 //!    clipped action a gives the joint targets q* = q₀ + 0.25·a (eq. 2);
@@ -25,10 +25,11 @@ use crate::safety::{
 };
 use crate::weights::VerifiedPolicy;
 use common::layout::{
-    apply_scales, ACTION_SCALE, COMMAND_DIM, COMMAND_SEGMENTS, ESTIMATE_DIM, HISTORY_DIM,
-    HISTORY_LEN, NUM_JOINTS, POLICY_DT_S, PROPRIO_DIM, PROPRIO_SEGMENTS,
+    apply_scales, COMMAND_DIM, COMMAND_SEGMENTS, ESTIMATE_DIM, HISTORY_DIM, NUM_JOINTS,
+    POLICY_DT_S, PROPRIO_DIM,
 };
 use common::nn::PolicyWorkspace;
+use common::proprioception::{joint_targets, ProprioHistory, ProprioceptiveState};
 use std::sync::Arc;
 
 /// What the controller reads from the robot, in joint order.
@@ -45,18 +46,20 @@ pub struct RobotLowState {
 }
 
 impl RobotLowState {
-    /// Unit gravity direction in the base frame, R(q)ᵀ·(0, 0, −1): (0, 0, −1) when level.
-    /// The quaternion is normalised first.
+    /// Unit gravity direction in the base frame, R(q)ᵀ·(0, 0, −1): (0, 0, −1) when level
+    /// ([`common::proprioception::projected_gravity`]).
     pub fn projected_gravity(&self) -> [f32; 3] {
-        let [w, x, y, z] = self.imu_quaternion_wxyz;
-        let norm = (w * w + x * x + y * y + z * z).sqrt();
-        let (w, x, y, z) = (w / norm, x / norm, y / norm, z / norm);
-        // Minus the third row of the rotation matrix.
-        [
-            -2.0 * (x * z - w * y),
-            -2.0 * (y * z + w * x),
-            -(1.0 - 2.0 * (x * x + y * y)),
-        ]
+        common::proprioception::projected_gravity(self.imu_quaternion_wxyz)
+    }
+
+    /// What o_p is made of: the gyroscope is already in the base frame.
+    pub fn proprioceptive_state(&self) -> ProprioceptiveState {
+        ProprioceptiveState {
+            base_ang_vel_rad_s: self.imu_gyroscope_rad_s,
+            projected_gravity: self.projected_gravity(),
+            joint_pos_rad: self.joint_pos_rad,
+            joint_vel_rad_s: self.joint_vel_rad_s,
+        }
     }
 }
 
@@ -152,7 +155,7 @@ pub struct Controller {
     safety: SafetySupervisor,
     policy: Arc<VerifiedPolicy>,
     workspace: PolicyWorkspace,
-    history: [f32; HISTORY_DIM],
+    history: ProprioHistory,
     history_started: bool,
     proprio: [f32; PROPRIO_DIM],
     last_action: [f32; NUM_JOINTS],
@@ -180,7 +183,7 @@ impl Controller {
             safety: SafetySupervisor::new(&config),
             policy,
             workspace,
-            history: [0.0; HISTORY_DIM],
+            history: ProprioHistory::default(),
             history_started: false,
             proprio: [0.0; PROPRIO_DIM],
             last_action: [0.0; NUM_JOINTS],
@@ -271,17 +274,15 @@ impl Controller {
             &mut self.proprio,
         );
         if self.history_started {
-            self.history.copy_within(PROPRIO_DIM.., 0);
-            self.history[(HISTORY_LEN - 1) * PROPRIO_DIM..].copy_from_slice(&self.proprio);
+            self.history.push(&self.proprio);
         } else {
-            for frame in self.history.chunks_exact_mut(PROPRIO_DIM) {
-                frame.copy_from_slice(&self.proprio);
-            }
+            // Engaging the policy starts an episode: the history is filled with this frame.
+            self.history.fill(&self.proprio);
             self.history_started = true;
         }
         let command_input = command.clamped(&self.max_command).to_network_input();
         let (action, estimate) = self.policy.networks().act_deterministic(
-            &self.history,
+            self.history.as_slice(),
             &self.proprio,
             &command_input,
             &mut self.workspace,
@@ -290,11 +291,11 @@ impl Controller {
             self.safety.trip(time_s, DampingCause::NonFiniteAction);
             return None;
         }
-        let clip = self.config.action_clip;
-        let action = action.map(|a| a.clamp(-clip, clip));
-        let joint_targets_rad = std::array::from_fn(|j| {
-            self.config.default_joint_pos_rad[j] + ACTION_SCALE * action[j]
-        });
+        let (action, joint_targets_rad) = joint_targets(
+            &self.config.default_joint_pos_rad,
+            &action,
+            self.config.action_clip,
+        );
         self.last_action = action;
         self.targets_rad = joint_targets_rad;
         Some(PolicyStep {
@@ -370,7 +371,7 @@ impl Controller {
 
     /// The estimator's input o_H (210, oldest frame first) as of the last policy step.
     pub fn history(&self) -> &[f32; HISTORY_DIM] {
-        &self.history
+        self.history.as_slice()
     }
 
     /// The newest o_p (42, scaled) as of the last policy step.
@@ -384,27 +385,21 @@ impl Controller {
     }
 }
 
-/// Writes o_p (42, scaled per [`PROPRIO_SEGMENTS`]): gyroscope (base frame), projected
-/// gravity, joint positions minus the default pose, joint velocities, last action.
+/// Writes o_p (42, [`common::proprioception::write_proprioception`], the code the simulator
+/// runs): gyroscope (base frame), projected gravity, joint positions minus the default pose,
+/// joint velocities, last action.
 pub fn write_proprioception(
     state: &RobotLowState,
     default_joint_pos_rad: &[f32; NUM_JOINTS],
     last_action: &[f32; NUM_JOINTS],
     out: &mut [f32; PROPRIO_DIM],
 ) {
-    let mut physical = [0.0; PROPRIO_DIM];
-    physical[PROPRIO_SEGMENTS[0].range()].copy_from_slice(&state.imu_gyroscope_rad_s);
-    physical[PROPRIO_SEGMENTS[1].range()].copy_from_slice(&state.projected_gravity());
-    for ((offset, q), q_default) in physical[PROPRIO_SEGMENTS[2].range()]
-        .iter_mut()
-        .zip(&state.joint_pos_rad)
-        .zip(default_joint_pos_rad)
-    {
-        *offset = q - q_default;
-    }
-    physical[PROPRIO_SEGMENTS[3].range()].copy_from_slice(&state.joint_vel_rad_s);
-    physical[PROPRIO_SEGMENTS[4].range()].copy_from_slice(last_action);
-    apply_scales(&PROPRIO_SEGMENTS, &physical, out);
+    common::proprioception::write_proprioception(
+        &state.proprioceptive_state(),
+        default_joint_pos_rad,
+        last_action,
+        out,
+    );
 }
 
 #[cfg(test)]

@@ -2,8 +2,8 @@
 //! rewards and episode ends out, into buffers the environment owns (no allocation per step).
 //!
 //! One [`BatchedEnv::step`] per policy step (50 Hz), in this order for every environment:
-//! 1. clip the action to ±[`ACTION_CLIP`], joint targets = default + 0.25 × action (eq. 2),
-//!    4 physics substeps;
+//! 1. clip the action to ±[`ACTION_CLIP`], joint targets = default + 0.25 × action (eq. 2,
+//!    [`common::proprioception::joint_targets`]), 4 physics substeps;
 //! 2. rewards of the step (under the command the step was taken with), accumulated per
 //!    episode per term;
 //! 3. terminations (tilt, trunk–ground contact, base too low, non-finite physics) and
@@ -25,7 +25,7 @@
 use super::command::{Command, CommandSampler};
 use super::curriculum::{level_change, next_level, LevelChange};
 use super::episode::{CourseOutcome, EpisodeEnd, EpisodeSummary, FinishedEpisode};
-use super::observe::{write_privileged, write_proprioception, BaseFrameMotion, ProprioHistory};
+use super::observe::{write_privileged, write_proprioception, BaseFrameMotion};
 use super::randomize::{delay_observation, PushSchedule, RobotRandomization};
 use super::reward::{RewardInputs, RewardTracker, TermValues, NUM_REWARD_TERMS};
 use super::scan::{view_dims, write_view, ScanPattern};
@@ -34,16 +34,14 @@ use crate::sim::{Go2World, RobotDescription, RobotState};
 use crate::terrain::{LevelScale, TerrainCourse, TerrainKind, Traversal};
 use common::config::{PrivilegedView, RewardConfig, SimConfig, TerrainPreset};
 use common::layout::{
-    ACTION_SCALE, COMMAND_DIM, HISTORY_DIM, NUM_JOINTS, POLICY_DT_S, PRIVILEGED_DIM, PROPRIO_DIM,
+    COMMAND_DIM, HISTORY_DIM, NUM_JOINTS, POLICY_DT_S, PRIVILEGED_DIM, PROPRIO_DIM,
 };
+use common::proprioception::{joint_targets, ProprioHistory, ACTION_CLIP};
 use common::wire::CurriculumLevels;
 use nalgebra::{Isometry3, Translation3, Unit, UnitQuaternion, Vector3};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use rayon::prelude::*;
-
-/// Actions are clipped to ±this before scaling (legged_gym's `clip_actions`).
-pub const ACTION_CLIP: f32 = 100.0;
 
 /// At reset the robot is placed this high above the point where its lowest foot would touch
 /// the ground (m), then drops onto its feet.
@@ -975,12 +973,7 @@ fn step_slot<F>(slot: &mut EnvSlot, action: &[f32], shared: &Shared, physics: &F
 where
     F: Fn(&mut Go2World, &[f32; NUM_JOINTS]),
 {
-    let mut clipped = [0.0; NUM_JOINTS];
-    let mut targets_rad = [0.0; NUM_JOINTS];
-    for j in 0..NUM_JOINTS {
-        clipped[j] = action[j].clamp(-ACTION_CLIP, ACTION_CLIP);
-        targets_rad[j] = shared.default_joint_pos_rad[j] + ACTION_SCALE * clipped[j];
-    }
+    let (clipped, targets_rad) = joint_targets(&shared.default_joint_pos_rad, action, ACTION_CLIP);
     if shared.domain_randomization {
         slot.push.advance(&mut slot.world, &mut slot.rng);
     }

@@ -2,8 +2,8 @@
 //!
 //! - [`BatchedEnv`]: N worlds stepped with an N × 12 action matrix into preallocated
 //!   buffers ([`StepOutput`]), auto-reset, time-outs flagged apart from terminations.
-//! - [`observe`](write_proprioception): o_p, o_H and the privileged state, per
-//!   [`common::layout`].
+//! - [`observe`](write_proprioception): o_p (built by [`common::proprioception`], as on the
+//!   robot) and the privileged state, per [`common::layout`].
 //! - [`reward`]: every term of Table I and eq. 8–10, one function each, weights from
 //!   [`common::config::RewardConfig`].
 //! - [`CommandSampler`]: velocity commands, resampled within episodes.
@@ -25,12 +25,13 @@ pub mod scan;
 mod symmetry_tests;
 
 pub use batch::{
-    standing_base_height_m, BatchedEnv, StepOutput, ACTION_CLIP, HEADING_GAIN, RESET_DROP_HEIGHT_M,
+    standing_base_height_m, BatchedEnv, StepOutput, HEADING_GAIN, RESET_DROP_HEIGHT_M,
 };
 pub use bench::{env_steps_per_s, env_steps_per_s_crawl, scan_us};
 pub use command::{Command, CommandSampler};
+pub use common::proprioception::{ProprioHistory, ACTION_CLIP};
 pub use episode::{CourseOutcome, EpisodeEnd, EpisodeSummary, FinishedEpisode};
-pub use observe::{write_privileged, write_proprioception, BaseFrameMotion, ProprioHistory};
+pub use observe::{proprioceptive_state, write_privileged, write_proprioception, BaseFrameMotion};
 pub use reward::{RewardInputs, RewardTerm, RewardTracker, TermValues, NUM_REWARD_TERMS};
 
 use crate::sim::SimError;

@@ -1,11 +1,10 @@
-//! Observations (SPEC §3): proprioception o_p, its 5-frame history o_H and the measured
+//! Observations (SPEC §3): proprioception o_p from the simulator's state (built by
+//! [`common::proprioception`], the code the deployed controller runs too) and the measured
 //! privileged state, laid out and scaled exactly as [`common::layout`] defines them.
 
 use crate::sim::RobotState;
-use common::layout::{
-    HISTORY_DIM, HISTORY_LEN, NUM_JOINTS, PRIVILEGED_DIM, PRIVILEGED_SEGMENTS, PROPRIO_DIM,
-    PROPRIO_SEGMENTS,
-};
+use common::layout::{NUM_JOINTS, PRIVILEGED_DIM, PRIVILEGED_SEGMENTS, PROPRIO_DIM};
+use common::proprioception::ProprioceptiveState;
 use nalgebra::{Quaternion, UnitQuaternion, Vector3};
 
 /// The robot's motion expressed in its base frame: what o_p, the privileged state and the
@@ -24,18 +23,16 @@ pub struct BaseFrameMotion {
     pub pitch_rad: f32,
 }
 
-fn to_array(vector: Vector3<f32>) -> [f32; 3] {
-    [vector.x, vector.y, vector.z]
-}
-
 impl BaseFrameMotion {
     /// Rotates the world-frame velocities and gravity of `state` into its base frame.
     pub fn from_state(state: &RobotState) -> Self {
         let [x, y, z, w] = state.base_orientation_xyzw;
         let world_from_base = UnitQuaternion::from_quaternion(Quaternion::new(w, x, y, z));
-        let to_base =
-            |v: [f32; 3]| to_array(world_from_base.inverse_transform_vector(&Vector3::from(v)));
         let (roll_rad, pitch_rad, _yaw) = world_from_base.euler_angles();
+        let to_base = |v: [f32; 3]| {
+            let base = world_from_base.inverse_transform_vector(&Vector3::from(v));
+            [base.x, base.y, base.z]
+        };
         Self {
             lin_vel_m_s: to_base(state.base_lin_vel_world_m_s),
             ang_vel_rad_s: to_base(state.base_ang_vel_world_rad_s),
@@ -46,9 +43,18 @@ impl BaseFrameMotion {
     }
 }
 
-/// Writes o_p (42, scaled per [`PROPRIO_SEGMENTS`]): base angular velocity (base frame),
-/// projected gravity, joint positions minus the default pose, joint velocities, and
-/// `last_action` (the action the policy took before this observation; zeros after a reset).
+/// What o_p is made of, from the simulator's state and its base-frame motion.
+pub fn proprioceptive_state(state: &RobotState, motion: &BaseFrameMotion) -> ProprioceptiveState {
+    ProprioceptiveState {
+        base_ang_vel_rad_s: motion.ang_vel_rad_s,
+        projected_gravity: motion.projected_gravity,
+        joint_pos_rad: state.joint_pos_rad,
+        joint_vel_rad_s: state.joint_vel_rad_s,
+    }
+}
+
+/// Writes o_p (42, [`common::proprioception::write_proprioception`]) of the simulated robot;
+/// `last_action` is the action the policy took before this observation (zeros after a reset).
 pub fn write_proprioception(
     state: &RobotState,
     motion: &BaseFrameMotion,
@@ -56,18 +62,12 @@ pub fn write_proprioception(
     last_action: &[f32; NUM_JOINTS],
     out: &mut [f32; PROPRIO_DIM],
 ) {
-    let mut physical = [0.0; PROPRIO_DIM];
-    physical[PROPRIO_SEGMENTS[0].range()].copy_from_slice(&motion.ang_vel_rad_s);
-    physical[PROPRIO_SEGMENTS[1].range()].copy_from_slice(&motion.projected_gravity);
-    for (offset, (q, q_default)) in physical[PROPRIO_SEGMENTS[2].range()]
-        .iter_mut()
-        .zip(state.joint_pos_rad.iter().zip(default_joint_pos_rad))
-    {
-        *offset = q - q_default;
-    }
-    physical[PROPRIO_SEGMENTS[3].range()].copy_from_slice(&state.joint_vel_rad_s);
-    physical[PROPRIO_SEGMENTS[4].range()].copy_from_slice(last_action);
-    common::layout::apply_scales(&PROPRIO_SEGMENTS, &physical, out);
+    common::proprioception::write_proprioception(
+        &proprioceptive_state(state, motion),
+        default_joint_pos_rad,
+        last_action,
+        out,
+    );
 }
 
 /// Writes the measured privileged state (28, scaled per [`PRIVILEGED_SEGMENTS`]): base linear
@@ -98,40 +98,6 @@ pub fn write_privileged(
     physical[PRIVILEGED_SEGMENTS[4].range()].copy_from_slice(&state.external_force_world_n);
     physical[PRIVILEGED_SEGMENTS[5].range()].copy_from_slice(&state.external_force_point_base_m);
     common::layout::apply_scales(&PRIVILEGED_SEGMENTS, &physical, out);
-}
-
-/// The last [`HISTORY_LEN`] frames of (scaled) o_p, oldest first: o_H of the estimator.
-#[derive(Debug, Clone, Copy, PartialEq)]
-pub struct ProprioHistory {
-    frames: [f32; HISTORY_DIM],
-}
-
-impl Default for ProprioHistory {
-    fn default() -> Self {
-        Self {
-            frames: [0.0; HISTORY_DIM],
-        }
-    }
-}
-
-impl ProprioHistory {
-    /// Starts a new episode: every frame is `first` (no made-up zeros before the start).
-    pub fn fill(&mut self, first: &[f32; PROPRIO_DIM]) {
-        for frame in self.frames.chunks_exact_mut(PROPRIO_DIM) {
-            frame.copy_from_slice(first);
-        }
-    }
-
-    /// Drops the oldest frame and appends `newest`.
-    pub fn push(&mut self, newest: &[f32; PROPRIO_DIM]) {
-        self.frames.copy_within(PROPRIO_DIM.., 0);
-        self.frames[(HISTORY_LEN - 1) * PROPRIO_DIM..].copy_from_slice(newest);
-    }
-
-    /// o_H (210): o_{t−4} … o_t.
-    pub fn as_slice(&self) -> &[f32; HISTORY_DIM] {
-        &self.frames
-    }
 }
 
 #[cfg(test)]
@@ -229,19 +195,5 @@ mod tests {
         close(out[22], 0.3);
         close(out[25], 0.1);
         close(out[27], 0.05);
-    }
-
-    #[test]
-    fn history_starts_filled_and_keeps_the_oldest_first() {
-        let frame = |value: f32| [value; PROPRIO_DIM];
-        let mut history = ProprioHistory::default();
-        history.fill(&frame(1.0));
-        assert!(history.as_slice().iter().all(|&v| v == 1.0));
-        for value in 2..=6 {
-            history.push(&frame(value as f32));
-        }
-        for (index, chunk) in history.as_slice().chunks_exact(PROPRIO_DIM).enumerate() {
-            assert!(chunk.iter().all(|&v| v == (index + 2) as f32));
-        }
     }
 }
