@@ -31,8 +31,20 @@ fn learner_and_two_workers_run_three_iterations() {
     let run = TestRun::new("three_iterations", "", LEARNER);
     let listen = listen_on(port);
     let connect = endpoint(port);
-    // Workers first: they wait for the learner's weights, so both take part from the start
-    // (three small iterations last about a second).
+    // The learner first, and the workers once it listens: a worker started earlier retries
+    // its connection after 1, 2, 4 s, and three small iterations (about a second) could end
+    // between two tries, leaving it waiting for a stop that was sent before it came. Started
+    // on a listening endpoint, both connect at once; the learner waits for their chunks.
+    let mut learner = run.spawn(
+        "learner",
+        &["train", "--max-iterations", "3", "--set", &listen],
+    );
+    assert!(
+        wait_until(LONG, || std::net::TcpStream::connect(("127.0.0.1", port))
+            .is_ok()),
+        "the learner never listened:\n{}",
+        learner.log()
+    );
     let mut worker_1 = run.spawn(
         "worker-1",
         &["worker", "--connect", &connect, "--worker-id", "1"],
@@ -40,11 +52,6 @@ fn learner_and_two_workers_run_three_iterations() {
     let mut worker_2 = run.spawn(
         "worker-2",
         &["worker", "--connect", &connect, "--worker-id", "2"],
-    );
-    std::thread::sleep(Duration::from_secs(1));
-    let mut learner = run.spawn(
-        "learner",
-        &["train", "--max-iterations", "3", "--set", &listen],
     );
     assert!(
         learner.wait_success(LONG),
