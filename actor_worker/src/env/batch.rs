@@ -984,6 +984,15 @@ where
     let end = if all_finite(state) {
         let motion = BaseFrameMotion::from_state(state);
         let base_height_m = state.base_position_m[2] - ground_height_m(&slot.course, state);
+        // The end is known before the reward: a fall pays the termination term.
+        let end = episode_end(
+            state,
+            &motion,
+            base_height_m,
+            slot.episode.steps,
+            slot.episode_limit_steps,
+            shared,
+        );
         let mut weighted = [0.0; NUM_REWARD_TERMS];
         let inputs = RewardInputs {
             state,
@@ -993,6 +1002,7 @@ where
             base_height_m,
             command: &slot.command,
             action: &clipped,
+            terminated: end.is_some_and(|end| end != EpisodeEnd::TimeOut),
         };
         let reward = slot.tracker.compute(
             &inputs,
@@ -1028,14 +1038,6 @@ where
             row.next_proprio,
         );
         slot.previous_proprio = measured;
-        let end = episode_end(
-            state,
-            &motion,
-            base_height_m,
-            episode.steps,
-            slot.episode_limit_steps,
-            shared,
-        );
         if end.is_none() {
             slot.history.push(row.next_proprio);
             row.observation

@@ -49,10 +49,13 @@ pub enum RewardTerm {
     FeetAirTime,
     /// Base height (h − h*)², a flat-ground aid, off by default.
     BaseHeight,
+    /// 1 on the step an episode ends by a fall (not a time-out): the termination penalty
+    /// (legged_gym, Isaac Lab), off by default.
+    Termination,
 }
 
 /// Number of reward terms.
-pub const NUM_REWARD_TERMS: usize = 16;
+pub const NUM_REWARD_TERMS: usize = 17;
 
 /// Raw or weighted values of all terms, indexed by `RewardTerm as usize`.
 pub type TermValues = [f32; NUM_REWARD_TERMS];
@@ -76,6 +79,7 @@ impl RewardTerm {
         RewardTerm::FootSlip,
         RewardTerm::FeetAirTime,
         RewardTerm::BaseHeight,
+        RewardTerm::Termination,
     ];
 
     /// The term's name: its weight key in `[reward]` and its metric name in logs.
@@ -97,6 +101,7 @@ impl RewardTerm {
             RewardTerm::FootSlip => "foot_slip",
             RewardTerm::FeetAirTime => "feet_air_time",
             RewardTerm::BaseHeight => "base_height",
+            RewardTerm::Termination => "termination",
         }
     }
 
@@ -136,6 +141,7 @@ impl RewardTerm {
             RewardTerm::FootSlip => config.foot_slip,
             RewardTerm::FeetAirTime => config.feet_air_time,
             RewardTerm::BaseHeight => config.base_height,
+            RewardTerm::Termination => config.termination,
         }
     }
 }
@@ -461,6 +467,8 @@ pub struct RewardInputs<'a> {
     pub command: &'a Command,
     /// a_t, the (clipped) action of this step.
     pub action: &'a [f32; NUM_JOINTS],
+    /// Whether the episode ends at this step by a fall or flip (not by time-out).
+    pub terminated: bool,
 }
 
 /// Per-environment reward memory: past actions and joint velocities, the eq. 10 window and
@@ -560,6 +568,7 @@ impl RewardTracker {
         );
         raw[RewardTerm::BaseHeight as usize] =
             base_height(inputs.base_height_m, config.base_height_target_m);
+        raw[RewardTerm::Termination as usize] = f32::from(u8::from(inputs.terminated));
 
         let mut total = 0.0;
         for (term, (weighted, value)) in RewardTerm::ALL
@@ -840,6 +849,7 @@ mod tests {
             base_height_m: 0.3,
             command: &cmd,
             action: &action,
+            terminated: false,
         };
         let mut weighted = [0.0; NUM_REWARD_TERMS];
         let unclipped = RewardConfig {
@@ -884,6 +894,7 @@ mod tests {
             base_height_m: 0.3,
             command: &cmd,
             action: &action,
+            terminated: false,
         };
         let mut weighted = [0.0; NUM_REWARD_TERMS];
         let total = tracker.compute(&inputs, &config, 1.0, &mut weighted);
@@ -916,6 +927,48 @@ mod tests {
     }
 
     #[test]
+    fn a_fall_costs_the_termination_weight_times_dt_once() {
+        let state = RobotState {
+            base_orientation_xyzw: [0.0, 0.0, 0.0, 1.0],
+            ..RobotState::default()
+        };
+        let cmd = command(0.0, 0.0, 0.0);
+        let action = [0.0; NUM_JOINTS];
+        let config = RewardConfig {
+            termination: -200.0,
+            ..RewardConfig::paper()
+        };
+        let reward = |terminated: bool, regularization_scale: f32| {
+            let inputs = RewardInputs {
+                state: &state,
+                base_lin_vel_m_s: [0.0; 3],
+                base_ang_vel_rad_s: [0.0; 3],
+                projected_gravity: [0.0, 0.0, -1.0],
+                base_height_m: 0.3,
+                command: &cmd,
+                action: &action,
+                terminated,
+            };
+            let mut weighted = [0.0; NUM_REWARD_TERMS];
+            let total = RewardTracker::default().compute(
+                &inputs,
+                &config,
+                regularization_scale,
+                &mut weighted,
+            );
+            (total, weighted[RewardTerm::Termination as usize])
+        };
+        let (living, living_term) = reward(false, 1.0);
+        let (falling, falling_term) = reward(true, 1.0);
+        assert_eq!(living_term, 0.0);
+        close(falling_term, -200.0 * POLICY_DT_S);
+        close(falling - living, -4.0);
+        // Not a regularization term: the curriculum's scale leaves it whole.
+        assert!(!RewardTerm::Termination.is_regularization());
+        close(reward(true, 0.1).1, -4.0);
+    }
+
+    #[test]
     fn the_regularization_scale_multiplies_only_the_regularization_terms() {
         let mut state = RobotState {
             base_orientation_xyzw: [0.0, 0.0, 0.0, 1.0],
@@ -933,6 +986,7 @@ mod tests {
             base_height_m: 0.3,
             command: &cmd,
             action: &action,
+            terminated: false,
         };
         let config = RewardConfig::paper();
         let mut full = [0.0; NUM_REWARD_TERMS];

@@ -257,9 +257,14 @@ mod tests {
         let without_curriculum = RewardConfig {
             regularization_initial_scale: 1.0,
             regularization_ramp_iterations: 0,
+            termination: 0.0,
             ..crawl.reward.clone()
         };
         assert_eq!(without_curriculum, RewardConfig::paper());
+        // Falling at once must never pay (issue 16's probe): the termination penalty.
+        assert_eq!(crawl.reward.termination, -200.0);
+        // Each environment keeps one traversal, its level that traversal's own.
+        assert!(crawl.sim.curriculum_per_traversal);
         assert_eq!(crawl.sim.terrain, TerrainPreset::CrawlMix);
         assert!(crawl.sim.domain_randomization);
         // Commands that do not pay a standing robot (issue 16's probes).

@@ -65,6 +65,13 @@ pub struct RewardConfig {
     pub base_height: f32,
     /// Target of the base-height term (m). Default 0.30.
     pub base_height_target_m: f32,
+    /// Termination penalty (legged_gym's and Isaac Lab's `termination`), not in Table I:
+    /// weight of a term that is 1 on the step an episode ends by falling or flipping (not by
+    /// time-out), times dt like every term (−200 costs 4 per fall). Without it, once the
+    /// collision and regularization penalties outweigh the tracking terms the value of living
+    /// is negative and falling at once pays: runs on the crawl mix then fall in 90 % of the
+    /// episodes and lose their curriculum (BENCHMARKS.md, issue 16). Default 0 (off).
+    pub termination: f32,
     /// Clip each step's weighted sum at zero (legged_gym's `only_positive_rewards`): falling
     /// at once never pays, as it can while the penalties outweigh the tracking terms. With
     /// Table I's weights and σ = 1 actions the clipped sum is zero almost everywhere at the
@@ -129,6 +136,7 @@ impl RewardConfig {
             feet_air_time_target_s: 0.5,
             base_height: 0.0,
             base_height_target_m: 0.30,
+            termination: 0.0,
             only_positive_rewards: false,
             regularization_initial_scale: 1.0,
             regularization_ramp_iterations: 0,
@@ -172,6 +180,9 @@ impl RewardConfig {
         }
         if !(0.0..=std::f32::consts::PI).contains(&self.foot_collision_min_angle_rad) {
             return bad("foot_collision_min_angle_rad", "must lie in [0, π]");
+        }
+        if !self.termination.is_finite() || self.termination > 0.0 {
+            return bad("termination", "must be finite and not positive (a penalty)");
         }
         if !(0.0..=1.0).contains(&self.regularization_initial_scale) {
             return bad("regularization_initial_scale", "must lie in [0, 1]");
