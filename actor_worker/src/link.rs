@@ -89,13 +89,6 @@ impl WorkerLink {
         self.worker_id
     }
 
-    /// This worker process's incarnation, drawn when the link is made (never 0): every chunk
-    /// it sends carries it, so that the learner tells a restarted worker, whose sequence
-    /// numbers start again at 1, from a duplicate delivery.
-    pub fn worker_incarnation(&self) -> u64 {
-        self.worker_incarnation
-    }
-
     fn accept_weights(&mut self, bytes: &[u8]) -> Option<ReceivedWeights> {
         match wire::decode(bytes) {
             Ok((header, Message::Weights(weights))) => {
@@ -221,7 +214,9 @@ impl WorkerLink {
     }
 
     /// Publishes one chunk produced with `policy_version` (blocking under congestion),
-    /// stamped with this process's [`Self::worker_incarnation`].
+    /// stamped with this process's incarnation (drawn when the link is made, never 0), so
+    /// that the learner tells a restarted worker, whose sequence numbers start again at 1,
+    /// from a duplicate delivery.
     ///
     /// # Errors
     /// [`LinkError::Zenoh`] when the put fails, or when no weights (hence no run id) have

@@ -31,7 +31,7 @@ pub use bench::{env_steps_per_s, env_steps_per_s_crawl, scan_us};
 pub use command::{Command, CommandSampler};
 pub use common::proprioception::{ProprioHistory, ACTION_CLIP};
 pub use episode::{CourseOutcome, EpisodeEnd, EpisodeSummary, FinishedEpisode};
-pub use observe::{proprioceptive_state, write_privileged, write_proprioception, BaseFrameMotion};
+pub use observe::{write_privileged, write_proprioception, BaseFrameMotion};
 pub use reward::{RewardInputs, RewardTerm, RewardTracker, TermValues, NUM_REWARD_TERMS};
 
 use crate::sim::SimError;

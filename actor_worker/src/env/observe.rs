@@ -44,7 +44,7 @@ impl BaseFrameMotion {
 }
 
 /// What o_p is made of, from the simulator's state and its base-frame motion.
-pub fn proprioceptive_state(state: &RobotState, motion: &BaseFrameMotion) -> ProprioceptiveState {
+fn proprioceptive_state(state: &RobotState, motion: &BaseFrameMotion) -> ProprioceptiveState {
     ProprioceptiveState {
         base_ang_vel_rad_s: motion.ang_vel_rad_s,
         projected_gravity: motion.projected_gravity,

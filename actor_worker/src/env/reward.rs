@@ -608,6 +608,25 @@ mod tests {
         );
     }
 
+    /// The reward inputs of a level robot at rest 0.3 m high, under `command`, acting `action`.
+    fn at_rest<'a>(
+        state: &'a RobotState,
+        command: &'a Command,
+        action: &'a [f32; NUM_JOINTS],
+        terminated: bool,
+    ) -> RewardInputs<'a> {
+        RewardInputs {
+            state,
+            base_lin_vel_m_s: [0.0; 3],
+            base_ang_vel_rad_s: [0.0; 3],
+            projected_gravity: [0.0, 0.0, -1.0],
+            base_height_m: 0.3,
+            command,
+            action,
+            terminated,
+        }
+    }
+
     fn command(vx: f32, vy: f32, wz: f32) -> Command {
         Command {
             lin_vel_xy_m_s: [vx, vy],
@@ -886,16 +905,7 @@ mod tests {
         let cmd = command(0.0, 0.0, 0.0);
         let mut action = [0.0; NUM_JOINTS];
         action[0] = 1.0;
-        let inputs = RewardInputs {
-            state: &state,
-            base_lin_vel_m_s: [0.0; 3],
-            base_ang_vel_rad_s: [0.0; 3],
-            projected_gravity: [0.0, 0.0, -1.0],
-            base_height_m: 0.3,
-            command: &cmd,
-            action: &action,
-            terminated: false,
-        };
+        let inputs = at_rest(&state, &cmd, &action, false);
         let mut weighted = [0.0; NUM_REWARD_TERMS];
         let total = tracker.compute(&inputs, &config, 1.0, &mut weighted);
         let dt = POLICY_DT_S;
@@ -939,16 +949,7 @@ mod tests {
             ..RewardConfig::paper()
         };
         let reward = |terminated: bool, regularization_scale: f32| {
-            let inputs = RewardInputs {
-                state: &state,
-                base_lin_vel_m_s: [0.0; 3],
-                base_ang_vel_rad_s: [0.0; 3],
-                projected_gravity: [0.0, 0.0, -1.0],
-                base_height_m: 0.3,
-                command: &cmd,
-                action: &action,
-                terminated,
-            };
+            let inputs = at_rest(&state, &cmd, &action, terminated);
             let mut weighted = [0.0; NUM_REWARD_TERMS];
             let total = RewardTracker::default().compute(
                 &inputs,
