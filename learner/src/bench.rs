@@ -9,15 +9,21 @@
 //! - `gemm_gflops`: `[4096, 512] · [512, 256]` f32 split by rows across two threads;
 //! - `crawl_learn_s`: one update of a crawl-preset batch (1024 × 24 transitions with both
 //!   scan halves): the learning half of a local-mode crawl iteration;
-//!   `crawl_learn_s_symmetry`: the same with `ppo.symmetry_augmentation` (twice the samples).
+//!   `crawl_learn_s_symmetry`: the same with `ppo.symmetry_augmentation` (twice the samples);
+//! - with `ppo.precision = "bf16"` (issue 17): `ppo_update_samples_per_s_bf16`,
+//!   `update_s_bf16`, `crawl_learn_s_bf16` and `gemm_gflops_bf16`, the same measurements with
+//!   bf16 operands; `bf16_kernel` says what ran them (`"avx512_bf16"`, or `"f32_fallback"` on
+//!   a CPU without bf16 instructions, where the figures repeat f32's).
 //!
 //! The batch is synthetic (seeded, in the value ranges of real observations): timing does
 //! not depend on the values.
 
 use crate::buffer::RolloutBatch;
 use crate::ppo::{ComputeOptions, PplTrainer};
-use common::config::{NetworkConfig, PpoConfig};
-use common::nn::matrix::{gemm, row_major, row_major_mut};
+use common::config::{NetworkConfig, PpoConfig, Precision};
+use common::nn::matrix::{
+    bf16_native, gemm, row_major, row_major_mut, set_thread_gemm_mode, GemmMode,
+};
 use common::nn::{Network, PolicyWorkspace, PplLayout};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -95,8 +101,8 @@ pub fn run_bench() -> anyhow::Result<serde_json::Value> {
     let batch = synthetic_batch(BENCH_ENVS, BENCH_STEPS, 2);
     // On stderr, so that the figures and the JSON line on stdout stay as they are.
     let progress = actor_worker::cli::Progress::new(
-        "bench: warm-up, update, inference, GEMM, crawl update, with symmetry",
-        6,
+        "bench: warm-up, update, inference, GEMM, crawl update, with symmetry, bf16",
+        7,
     );
     // The first update sizes every workspace; the second is the measurement.
     let warm_up = trainer.update(&batch)?;
@@ -131,7 +137,7 @@ pub fn run_bench() -> anyhow::Result<serde_json::Value> {
     let inference_us = started.elapsed().as_secs_f64() * 1e6 / f64::from(repetitions);
     progress.set(3);
 
-    let gemm_gflops = gemm_benchmark(compute.threads)?;
+    let gemm_gflops = gemm_benchmark(compute.threads, GemmMode::F32)?;
     progress.set(4);
 
     // A local-mode crawl iteration's learning: one update of a crawl batch (24,576 env
@@ -152,6 +158,27 @@ pub fn run_bench() -> anyhow::Result<serde_json::Value> {
     symmetric.update(&crawl_batch)?;
     let crawl_learn_s_symmetry = started.elapsed().as_secs_f64();
     progress.set(6);
+
+    // The same update, crawl update and GEMM with bf16 operands.
+    let bf16_config = PpoConfig {
+        precision: Precision::Bf16,
+        ..config.clone()
+    };
+    let mut bf16_trainer = PplTrainer::with_compute(&network, &bf16_config, 1, compute)?;
+    bf16_trainer.update(&batch)?;
+    let started = Instant::now();
+    bf16_trainer.update(&batch)?;
+    let update_s_bf16 = started.elapsed().as_secs_f64();
+    let started = Instant::now();
+    bf16_trainer.update(&crawl_batch)?;
+    let crawl_learn_s_bf16 = started.elapsed().as_secs_f64();
+    let gemm_gflops_bf16 = gemm_benchmark(compute.threads, GemmMode::Bf16)?;
+    let bf16_kernel = if bf16_native() {
+        "avx512_bf16"
+    } else {
+        "f32_fallback"
+    };
+    progress.set(7);
     progress.finish();
     Ok(serde_json::json!({
         "ppo_update_samples_per_s": samples_per_s,
@@ -168,17 +195,23 @@ pub fn run_bench() -> anyhow::Result<serde_json::Value> {
         "gemm_gflops": gemm_gflops,
         "crawl_learn_s": crawl_learn_s,
         "crawl_learn_s_symmetry": crawl_learn_s_symmetry,
+        "ppo_update_samples_per_s_bf16": sample_passes / update_s_bf16,
+        "update_s_bf16": update_s_bf16,
+        "crawl_learn_s_bf16": crawl_learn_s_bf16,
+        "gemm_gflops_bf16": gemm_gflops_bf16,
+        "bf16_kernel": bf16_kernel,
         "crawl_batch_env_steps": crawl_batch.len(),
         "final_total_loss": stats.total_loss,
         "inference_checksum": checksum,
     }))
 }
 
-/// GFLOP/s of `[4096, 512] · [512, 256]` f32, rows split across `threads` threads.
-fn gemm_benchmark(threads: usize) -> anyhow::Result<f64> {
+/// GFLOP/s of `[4096, 512] · [512, 256]` in `mode`, rows split across `threads` threads.
+fn gemm_benchmark(threads: usize, mode: GemmMode) -> anyhow::Result<f64> {
     let (m, k, n) = (4096, 512, 256);
     let pool = rayon::ThreadPoolBuilder::new()
         .num_threads(threads)
+        .start_handler(move |_| set_thread_gemm_mode(mode))
         .build()?;
     let mut rng = ChaCha8Rng::seed_from_u64(3);
     let lhs: Vec<f32> = (0..m * k).map(|_| rng.random_range(-1.0..1.0)).collect();

@@ -102,6 +102,35 @@ pub struct MinibatchInputs<'a, T> {
     pub next_proprio: &'a [T],
 }
 
+impl<'a, T> MinibatchInputs<'a, T> {
+    /// The inputs from 14 buffers in field order (history, proprio, command, privileged,
+    /// ground scan, space scan, actions, old log-probs, old means, old σ, advantages,
+    /// returns, old values, next proprio), `len` samples each.
+    ///
+    /// # Panics
+    /// If fewer than 14 buffers are given (a programming error).
+    pub fn from_fields(fields: &'a [Vec<T>], len: usize) -> Self {
+        assert!(fields.len() >= 14, "minibatch inputs need 14 buffers");
+        Self {
+            len,
+            history: &fields[0],
+            proprio: &fields[1],
+            command: &fields[2],
+            privileged: &fields[3],
+            ground_scan: &fields[4],
+            space_scan: &fields[5],
+            actions: &fields[6],
+            old_log_probs: &fields[7],
+            old_action_means: &fields[8],
+            old_action_stds: &fields[9],
+            advantages: &fields[10],
+            returns: &fields[11],
+            old_values: &fields[12],
+            next_proprio: &fields[13],
+        }
+    }
+}
+
 /// Each loss term's contribution to the minibatch means, and the diagnostics PPO users read.
 #[derive(Debug, Clone, Copy, Default, PartialEq)]
 pub struct LossTerms {
@@ -845,24 +874,7 @@ mod tests {
         }
 
         fn inputs(&self) -> MinibatchInputs<'_, f64> {
-            let f = &self.fields;
-            MinibatchInputs {
-                len: self.len,
-                history: &f[0],
-                proprio: &f[1],
-                command: &f[2],
-                privileged: &f[3],
-                ground_scan: &f[4],
-                space_scan: &f[5],
-                actions: &f[6],
-                old_log_probs: &f[7],
-                old_action_means: &f[8],
-                old_action_stds: &f[9],
-                advantages: &f[10],
-                returns: &f[11],
-                old_values: &f[12],
-                next_proprio: &f[13],
-            }
+            MinibatchInputs::from_fields(&self.fields, self.len)
         }
     }
 
@@ -971,6 +983,79 @@ mod tests {
             );
         }
         assert!(max_error < 1e-3);
+    }
+
+    /// bf16 GEMMs (issue 17, `ppo.precision = "bf16"`): the whole composite loss and its
+    /// gradient with bf16 operands agree with f32 at the default widths (measured: relative
+    /// error 3.3e-3, cosine 0.999995; allowed 1e-2 and 0.9999). Runs the portable
+    /// kernel (bf16 numerics on any CPU), and the native one too where the CPU has it.
+    #[test]
+    fn bf16_gradient_of_the_composite_loss_agrees_with_f32() {
+        use common::nn::matrix::{bf16_native, set_thread_gemm_mode, GemmMode};
+        let mut rng = ChaCha8Rng::seed_from_u64(21);
+        let networks64: PplNetworks<f64> =
+            PplNetworks::new(&NetworkConfig::default(), 0.8, &mut rng);
+        let len = 96;
+        let data = Data::random(&networks64, len, &mut rng);
+        let networks: PplNetworks<f32> = networks64.cast();
+        let fields: Vec<Vec<f32>> = data
+            .fields
+            .iter()
+            .map(|field| field.iter().map(|&v| v as f32).collect())
+            .collect();
+        let inputs = MinibatchInputs::from_fields(&fields, len);
+        let settings = settings(FeatureEncoderTraining::Joint, true);
+        let mut workspace = LossWorkspace::new(networks.layout(), len);
+        let mut run = |mode: GemmMode| {
+            set_thread_gemm_mode(mode);
+            let mut gradient = vec![0.0_f32; networks.parameters().len()];
+            let terms = loss_and_gradient(
+                &networks,
+                &inputs,
+                &settings,
+                len,
+                &mut workspace,
+                &mut gradient,
+            );
+            set_thread_gemm_mode(GemmMode::F32);
+            (terms.total, gradient)
+        };
+        let (loss_f32, gradient_f32) = run(GemmMode::F32);
+        let mut modes = vec![GemmMode::Bf16Portable];
+        if bf16_native() {
+            modes.push(GemmMode::Bf16);
+        } else {
+            eprintln!("native bf16 kernel skipped: this CPU has no bf16 instructions");
+        }
+        let norm = |g: &[f32]| g.iter().map(|&x| f64::from(x).powi(2)).sum::<f64>().sqrt();
+        for mode in modes {
+            let (loss_bf16, gradient_bf16) = run(mode);
+            let difference: Vec<f32> = gradient_bf16
+                .iter()
+                .zip(&gradient_f32)
+                .map(|(a, b)| a - b)
+                .collect();
+            let relative_error = norm(&difference) / norm(&gradient_f32);
+            let cosine = gradient_bf16
+                .iter()
+                .zip(&gradient_f32)
+                .map(|(&a, &b)| f64::from(a) * f64::from(b))
+                .sum::<f64>()
+                / (norm(&gradient_bf16) * norm(&gradient_f32));
+            let loss_error = (loss_bf16 - loss_f32).abs() / loss_f32.abs().max(1e-3);
+            eprintln!(
+                "{mode:?}: loss {loss_bf16:.6} vs f32 {loss_f32:.6}, gradient relative error \
+                 {relative_error:.2e}, cosine {cosine:.6}"
+            );
+            assert!(
+                loss_error < 5e-3,
+                "{mode:?}: loss relative error {loss_error:e}"
+            );
+            assert!(
+                relative_error < 1e-2 && cosine > 0.9999,
+                "{mode:?}: gradient relative error {relative_error:e}, cosine {cosine}"
+            );
+        }
     }
 
     #[test]

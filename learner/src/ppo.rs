@@ -24,10 +24,11 @@ use crate::losses::{
     critic_values, loss_and_gradient, LossSettings, LossTerms, LossWorkspace, MinibatchInputs,
 };
 use crate::optim::{clip_gradient_norm, Adam, AdamState};
-use common::config::{NetworkConfig, PpoConfig};
+use common::config::{NetworkConfig, PpoConfig, Precision};
 use common::layout::{
     COMMAND_DIM, HISTORY_DIM, NUM_JOINTS, PRIVILEGED_DIM, PROPRIO_DIM, SCAN_HALF_DIM,
 };
+use common::nn::matrix::{set_thread_gemm_mode, GemmMode};
 use common::nn::{
     gaussian_log_prob, PolicyNetworks, PolicyWorkspace, PplNetworks, ProprioNormalizer,
     WeightsError,
@@ -277,27 +278,6 @@ impl ChunkWorker {
     }
 }
 
-/// The gathered buffers as loss inputs.
-fn gathered_inputs(g: &[Vec<f32>], len: usize) -> MinibatchInputs<'_, f32> {
-    MinibatchInputs {
-        len,
-        history: &g[0],
-        proprio: &g[1],
-        command: &g[2],
-        privileged: &g[3],
-        ground_scan: &g[4],
-        space_scan: &g[5],
-        actions: &g[6],
-        old_log_probs: &g[7],
-        old_action_means: &g[8],
-        old_action_stds: &g[9],
-        advantages: &g[10],
-        returns: &g[11],
-        old_values: &g[12],
-        next_proprio: &g[13],
-    }
-}
-
 /// PPO + PPL-Net trainer: networks, Adam state, learning rate, iteration, normaliser, RNG.
 pub struct PplTrainer {
     config: PpoConfig,
@@ -432,9 +412,14 @@ impl PplTrainer {
         compute: ComputeOptions,
     ) -> Result<Self, TrainerError> {
         let threads = compute.threads.max(1);
+        let gemm_mode = match config.precision {
+            Precision::F32 => GemmMode::F32,
+            Precision::Bf16 => GemmMode::Bf16,
+        };
         let pool = rayon::ThreadPoolBuilder::new()
             .num_threads(threads)
             .thread_name(|i| format!("ppo-{i}"))
+            .start_handler(move |_| set_thread_gemm_mode(gemm_mode))
             .build()
             .map_err(|e| TrainerError::ThreadPool(e.to_string()))?;
         let count = networks.parameters().len();
@@ -813,7 +798,7 @@ impl PplTrainer {
                 gathered,
                 workspace,
             } = &mut *worker;
-            let inputs = gathered_inputs(gathered, rows.len());
+            let inputs = MinibatchInputs::from_fields(gathered, rows.len());
             let mut output = lock(&outputs[chunk]);
             let ChunkOutput { gradient, terms } = &mut *output;
             gradient.fill(0.0);
@@ -1086,10 +1071,9 @@ mod tests {
         }
     }
 
-    #[test]
-    fn ppo_learns_to_drive_a_point_mass_to_the_target() {
-        let config = PpoConfig::default();
-        let mut trainer = PplTrainer::new(&small_networks(), &config, 7).expect("trainer");
+    /// Trains on the point mass for 40 iterations and checks that it learnt to steer.
+    fn learn_point_mass(config: &PpoConfig) {
+        let mut trainer = PplTrainer::new(&small_networks(), config, 7).expect("trainer");
         let mut rng = ChaCha8Rng::seed_from_u64(8);
         let mut env = PointMass::new(64, &mut rng);
         let untrained = evaluate(&trainer.to_policy_networks());
@@ -1118,6 +1102,27 @@ mod tests {
             "velocity estimate MSE {:.3}",
             last.velocity_mse
         );
+    }
+
+    #[test]
+    fn ppo_learns_to_drive_a_point_mass_to_the_target() {
+        learn_point_mass(&PpoConfig::default());
+    }
+
+    /// `ppo.precision = "bf16"`: bf16 GEMMs where this CPU has them, the f32 fallback where it
+    /// has not (both must learn).
+    #[test]
+    fn ppo_learns_the_point_mass_with_bf16_gemms() {
+        let kernel = if common::nn::matrix::bf16_native() {
+            "AVX512-BF16"
+        } else {
+            "the f32 fallback (no bf16 instructions here)"
+        };
+        eprintln!("bf16 update on {kernel}");
+        learn_point_mass(&PpoConfig {
+            precision: Precision::Bf16,
+            ..PpoConfig::default()
+        });
     }
 
     #[test]

@@ -193,6 +193,16 @@ pub fn run(options: TrainOptions) -> anyhow::Result<()> {
         batch_env_steps,
         run_dir.display()
     );
+    if config.ppo.precision == common::config::Precision::Bf16 {
+        println!(
+            "ppo.precision = \"bf16\": {}",
+            if common::nn::matrix::bf16_native() {
+                "bf16 GEMM operands on AVX512-BF16, f32 sums"
+            } else {
+                "this CPU has no bf16 instructions; the update runs in f32"
+            }
+        );
+    }
     // A bar towards the run's limit, on a terminal (the iteration lines are the log):
     // iterations when that limit is set, else seconds.
     let start_iteration = progress.iteration;

@@ -15,6 +15,18 @@ pub enum FeatureEncoderTraining {
     DetachTarget,
 }
 
+/// The arithmetic of the update's GEMMs (issue 17). Everything else — weights, gradients,
+/// Adam's moments, losses and every reduction — is f32 in both.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Precision {
+    /// f32 operands and sums (the default).
+    F32,
+    /// bf16 operands with f32 sums, as PyTorch's CPU autocast: on the CPU's bf16 instructions
+    /// (AVX512-BF16) where it has them, f32 elsewhere (the learner logs which).
+    Bf16,
+}
+
 /// PPO hyperparameters and the estimator loss (eq. 7) settings.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
@@ -68,6 +80,10 @@ pub struct PpoConfig {
     /// trajectory ([`crate::symmetry`]), so left and right traversals train as one skill and
     /// each env step gives two samples; the update's cost doubles. Default false.
     pub symmetry_augmentation: bool,
+    /// The update's GEMM arithmetic: `"f32"` or `"bf16"` (bf16 operands, f32 sums). Default
+    /// `"f32"`: the bf16 path is faster per update where the CPU has bf16 instructions, but
+    /// whether it learns to walk sooner in wall time is not yet measured (BENCHMARKS.md).
+    pub precision: Precision,
 }
 
 impl Default for PpoConfig {
@@ -94,6 +110,7 @@ impl Default for PpoConfig {
             feature_encoder_training: FeatureEncoderTraining::Joint,
             observation_normalizer: false,
             symmetry_augmentation: false,
+            precision: Precision::F32,
         }
     }
 }

@@ -5,9 +5,71 @@
 //! helpers make faer views of such slices and run the single-threaded GEMM every layer uses;
 //! callers split the batch across threads themselves (faer's own split loses on the thin
 //! backward shapes).
+//!
+//! Each thread has a [`GemmMode`]: f32 GEMMs (the default, and always for `f64`), or f32
+//! GEMMs with bf16 operands ([`super::bf16`]). The trainer sets it on its pool's threads from
+//! `ppo.precision`; inference in the workers and on the robot stays f32.
 
+use super::bf16::{gemm_bf16, native_kernel, Bf16Kernel};
 use super::Scalar;
+use faer::reborrow::ReborrowMut;
 use faer::{Accum, MatMut, MatRef, Par};
+use std::cell::Cell;
+
+/// How this thread's f32 GEMMs run.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum GemmMode {
+    /// f32 operands and sums (faer).
+    #[default]
+    F32,
+    /// bf16 operands with f32 sums on the CPU's bf16 instructions where it has them, f32
+    /// where it has none ([`bf16_native`] tells which).
+    Bf16,
+    /// bf16 operands with f32 sums in scalar code on any CPU: the numerics of [`Self::Bf16`]
+    /// for tests on machines without bf16 instructions. Slow; never a training setting.
+    Bf16Portable,
+}
+
+thread_local! {
+    static GEMM_MODE: Cell<GemmMode> = const { Cell::new(GemmMode::F32) };
+}
+
+/// Sets how the calling thread's f32 GEMMs run (until changed; threads start at
+/// [`GemmMode::F32`]).
+pub fn set_thread_gemm_mode(mode: GemmMode) {
+    GEMM_MODE.with(|cell| cell.set(mode));
+}
+
+/// How the calling thread's f32 GEMMs run.
+pub fn thread_gemm_mode() -> GemmMode {
+    GEMM_MODE.with(Cell::get)
+}
+
+/// Whether [`GemmMode::Bf16`] runs bf16 products on this CPU (true where it has AVX512-BF16),
+/// rather than falling back to f32.
+pub fn bf16_native() -> bool {
+    native_kernel().is_some()
+}
+
+/// The f32 GEMM of this thread's mode: `Some` when it asks for bf16 products and a kernel
+/// runs them here. Called by [`Scalar::reduced_precision_gemm`] for `f32`.
+pub(crate) fn f32_gemm_reduced(
+    dst: MatMut<'_, f32>,
+    lhs: MatRef<'_, f32>,
+    rhs: MatRef<'_, f32>,
+    accumulate: bool,
+) -> bool {
+    let kernel = match thread_gemm_mode() {
+        GemmMode::F32 => return false,
+        GemmMode::Bf16 => match native_kernel() {
+            Some(kernel) => kernel,
+            None => return false,
+        },
+        GemmMode::Bf16Portable => Bf16Kernel::Portable,
+    };
+    gemm_bf16(dst, lhs, rhs, accumulate, kernel);
+    true
+}
 
 /// A `[rows, cols]` row-major view of `slice` (exactly `rows × cols` long).
 ///
@@ -37,17 +99,21 @@ pub fn row_major_mut<T: Scalar>(slice: &mut [T], rows: usize, cols: usize) -> Ma
     MatMut::from_row_major_slice_mut(slice, rows, cols)
 }
 
-/// `dst = lhs · rhs` (or `dst += lhs · rhs` when `accumulate`), on the calling thread.
+/// `dst = lhs · rhs` (or `dst += lhs · rhs` when `accumulate`), on the calling thread, in
+/// the thread's [`GemmMode`].
 ///
 /// # Panics
 /// If the shapes do not chain (a programming error).
 #[inline]
 pub fn gemm<T: Scalar>(
-    dst: MatMut<'_, T>,
+    mut dst: MatMut<'_, T>,
     lhs: MatRef<'_, T>,
     rhs: MatRef<'_, T>,
     accumulate: bool,
 ) {
+    if T::reduced_precision_gemm(dst.rb_mut(), lhs, rhs, accumulate) {
+        return;
+    }
     let accum = if accumulate {
         Accum::Add
     } else {

@@ -5,6 +5,7 @@
 //! allocation-free once its caller-owned workspace has seen the batch size; the learner adds
 //! back-propagation on top of the same layouts.
 
+pub mod bf16;
 mod gaussian;
 pub mod matrix;
 mod mlp;

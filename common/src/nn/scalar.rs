@@ -79,6 +79,19 @@ pub trait Scalar:
             e / (Self::ONE + e)
         }
     }
+    /// `dst (+)= lhs · rhs` with bf16 operands when the calling thread's
+    /// [`crate::nn::matrix::GemmMode`] asks for them and a kernel runs them; returns false
+    /// (leaving `dst` untouched) when the f32 or f64 GEMM should run instead. Only `f32`
+    /// has a reduced-precision path.
+    fn reduced_precision_gemm(
+        dst: faer::MatMut<'_, Self>,
+        lhs: faer::MatRef<'_, Self>,
+        rhs: faer::MatRef<'_, Self>,
+        accumulate: bool,
+    ) -> bool {
+        let _ = (dst, lhs, rhs, accumulate);
+        false
+    }
     /// min(max(x, low), high).
     fn clamp_to(self, low: Self, high: Self) -> Self {
         if self < low {
@@ -92,7 +105,7 @@ pub trait Scalar:
 }
 
 macro_rules! impl_scalar {
-    ($t:ty $(, $elu:path, $add_bias_elu:path)?) => {
+    ($t:ty $(, $elu:path, $add_bias_elu:path, $reduced_gemm:path)?) => {
         impl Scalar for $t {
             $(
             #[inline(always)]
@@ -101,6 +114,15 @@ macro_rules! impl_scalar {
             }
             fn add_bias_elu(rows: &mut [Self], bias: &[Self]) {
                 $add_bias_elu(rows, bias)
+            }
+            #[inline]
+            fn reduced_precision_gemm(
+                dst: faer::MatMut<'_, Self>,
+                lhs: faer::MatRef<'_, Self>,
+                rhs: faer::MatRef<'_, Self>,
+                accumulate: bool,
+            ) -> bool {
+                $reduced_gemm(dst, lhs, rhs, accumulate)
             }
             )?
             const ZERO: Self = 0.0;
@@ -141,7 +163,12 @@ macro_rules! impl_scalar {
     };
 }
 
-impl_scalar!(f32, elu_f32, add_bias_elu_f32);
+impl_scalar!(
+    f32,
+    elu_f32,
+    add_bias_elu_f32,
+    crate::nn::matrix::f32_gemm_reduced
+);
 impl_scalar!(f64);
 
 /// ELU in f32 without a libm call: eˣ − 1 for x ≤ 0 as 2ⁿ (eʳ − 1) + (2ⁿ − 1), x = n ln 2 + r,
