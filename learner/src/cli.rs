@@ -44,6 +44,11 @@ enum Command {
         /// Where to write the policy.
         #[arg(long)]
         out: std::path::PathBuf,
+        /// `safetensors` (the acting networks, for workers, deploy and PyTorch) or `onnx`
+        /// (the deployed graph: history, proprio and command in; action mean, estimate and
+        /// joint targets out).
+        #[arg(long, value_enum, default_value_t = crate::train::ExportFormat::Safetensors)]
+        format: crate::train::ExportFormat,
     },
     /// Draw PNG training plots from a run's MCAP log (`<run dir>/train.mcap`).
     Plot {
@@ -163,12 +168,13 @@ fn run(cli: Cli) -> anyhow::Result<()> {
             config,
             run_name,
             out,
+            format,
         } => {
             let mut config = config.resolve()?;
             if let Some(name) = run_name {
                 config.apply_override(&format!("run.name=\"{name}\""))?;
             }
-            train::export_policy(&config, &out)
+            train::export_policy(&config, &out, format)
         }
         Command::Diagnose(args) => crate::diagnose::run(args),
         Command::Router {

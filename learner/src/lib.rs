@@ -17,6 +17,7 @@ pub mod link;
 pub mod losses;
 pub mod metrics;
 pub mod nn;
+pub mod onnx;
 pub mod optim;
 pub mod plot;
 pub mod ppo;

@@ -372,16 +372,37 @@ pub fn run(options: TrainOptions) -> anyhow::Result<()> {
     Ok(())
 }
 
-/// Writes the acting networks of the run's checkpoint to `out` (safetensors).
+/// The file format of `learner export`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum ExportFormat {
+    /// The acting networks as safetensors (PyTorch `state_dict` names): what workers and
+    /// deploy load.
+    Safetensors,
+    /// The deployed graph as ONNX ([`crate::onnx`]), with the Go2's default pose for eq. 2.
+    Onnx,
+}
+
+/// Writes the acting networks of the run's checkpoint to `out` in `format`.
 ///
 /// # Errors
 /// When the checkpoint is missing or damaged, or `out` cannot be written.
-pub fn export_policy(config: &RunConfig, out: &Path) -> anyhow::Result<()> {
+pub fn export_policy(config: &RunConfig, out: &Path, format: ExportFormat) -> anyhow::Result<()> {
     let (checkpoint, trainer) = read_trainer(&run_dir(config), &config.ppo)?;
-    std::fs::write(out, trainer.policy_safetensors()?)
-        .with_context(|| format!("writing {}", out.display()))?;
+    let bytes = match format {
+        ExportFormat::Safetensors => trainer.policy_safetensors()?,
+        ExportFormat::Onnx => crate::onnx::policy_to_onnx(
+            &trainer.to_policy_networks(),
+            &crate::onnx::OnnxExportInfo {
+                default_joint_pos_rad: actor_worker::sim::RobotDescription::go2()
+                    .default_joint_pos_rad(),
+                policy_version: checkpoint.policy_version,
+                run_id: format!("{:016x}", checkpoint.run_id),
+            },
+        ),
+    };
+    std::fs::write(out, bytes).with_context(|| format!("writing {}", out.display()))?;
     println!(
-        "wrote the policy of iteration {} (version {}) to {}",
+        "wrote the policy of iteration {} (version {}) to {} ({format:?})",
         checkpoint.iteration,
         checkpoint.policy_version,
         out.display()

@@ -413,6 +413,13 @@ impl PolicyWorkspace {
 }
 
 impl PolicyNetworks {
+    /// The same networks with `normalizer` in place of their own (e.g. to check an export
+    /// path that the shipped policies, trained without one, do not reach).
+    pub fn with_normalizer(mut self, normalizer: Option<ProprioNormalizer>) -> Self {
+        self.normalizer = normalizer;
+        self
+    }
+
     /// The hidden widths these networks were built with.
     pub fn config(&self) -> &NetworkConfig {
         &self.config

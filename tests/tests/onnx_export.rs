@@ -1,0 +1,130 @@
+//! The ONNX export (issue 20) run by onnxruntime against the project's own inference: both
+//! shipped policies, with and without an observation normaliser, on the same random inputs;
+//! action mean, estimate and joint targets equal within 1e-5.
+//!
+//! Needs python3 with `onnxruntime numpy`; without them the test says it skipped, unless
+//! `PPL_REQUIRE_ONNXRUNTIME=1` (set by `.ci/run`, which installs them).
+
+use common::layout::{COMMAND_DIM, HISTORY_DIM, NUM_JOINTS, PROPRIO_DIM};
+use common::nn::{PolicyNetworks, PolicyWorkspace, ProprioNormalizer};
+use common::proprioception::{joint_targets, ACTION_CLIP};
+use learner::onnx::{policy_to_onnx, OnnxExportInfo};
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+use std::path::Path;
+use std::process::Command;
+
+const SCRIPT: &str = concat!(env!("CARGO_MANIFEST_DIR"), "/../ops/check_onnx.py");
+
+fn rows(values: &[f32], width: usize) -> serde_json::Value {
+    values
+        .chunks(width)
+        .map(|row| row.to_vec())
+        .collect::<Vec<_>>()
+        .into()
+}
+
+/// Exports `policy`, runs it in onnxruntime and in the project on one random batch, and
+/// returns the script's report.
+fn compare(policy: &PolicyNetworks, dir: &Path, name: &str) -> serde_json::Value {
+    let robot = actor_worker::sim::RobotDescription::go2();
+    let default_pose = robot.default_joint_pos_rad();
+    let info = OnnxExportInfo {
+        default_joint_pos_rad: default_pose,
+        policy_version: 7,
+        run_id: "00000000000000ab".to_owned(),
+    };
+    let model = dir.join(format!("{name}.onnx"));
+    std::fs::write(&model, policy_to_onnx(policy, &info)).expect("write the model");
+    let batch = 16;
+    let mut rng = ChaCha8Rng::seed_from_u64(3);
+    let mut uniform = |len: usize, scale: f32| -> Vec<f32> {
+        (0..len).map(|_| rng.random_range(-scale..scale)).collect()
+    };
+    let history = uniform(batch * HISTORY_DIM, 1.5);
+    let proprio: Vec<f32> = history
+        .chunks(HISTORY_DIM)
+        .flat_map(|h| h[HISTORY_DIM - PROPRIO_DIM..].to_vec())
+        .collect();
+    let command = uniform(batch * COMMAND_DIM, 1.0);
+    let mut workspace = PolicyWorkspace::new(policy, batch);
+    let output = policy.forward(&history, &proprio, &command, batch, &mut workspace);
+    let action_mean = output.action_mean.to_vec();
+    let estimate = output.estimate.to_vec();
+    let targets: Vec<f32> = action_mean
+        .chunks(NUM_JOINTS)
+        .flat_map(|action| joint_targets(&default_pose, action, ACTION_CLIP).1)
+        .collect();
+    let case = serde_json::json!({
+        "inputs": {
+            "history": rows(&history, HISTORY_DIM),
+            "proprio": rows(&proprio, PROPRIO_DIM),
+            "command": rows(&command, COMMAND_DIM),
+        },
+        "expected": {
+            "action_mean": rows(&action_mean, NUM_JOINTS),
+            "estimate": rows(&estimate, common::layout::ESTIMATE_DIM),
+            "joint_targets": rows(&targets, NUM_JOINTS),
+        },
+        "tolerance": 1e-5,
+    });
+    let case_path = dir.join(format!("{name}.json"));
+    std::fs::write(&case_path, case.to_string()).expect("write the case");
+    let output = Command::new("python3")
+        .arg(SCRIPT)
+        .arg(&model)
+        .arg(&case_path)
+        .output()
+        .expect("python3 runs");
+    let report: serde_json::Value = serde_json::from_slice(&output.stdout).unwrap_or_else(|_| {
+        panic!(
+            "check_onnx.py printed no report:\n{}",
+            String::from_utf8_lossy(&output.stderr)
+        )
+    });
+    assert!(
+        output.status.success(),
+        "{name}: onnxruntime and the project differ by more than 1e-5: {report}"
+    );
+    report
+}
+
+#[test]
+fn onnx_export_runs_in_onnxruntime_as_in_the_project() {
+    if !integration::python_modules_available(
+        "onnxruntime, numpy",
+        "PPL_REQUIRE_ONNXRUNTIME",
+        "pip install onnxruntime numpy",
+    ) {
+        return;
+    }
+    let dir = tempfile_dir();
+    let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("..");
+    for model in ["flat-walker", "crawl-two-core"] {
+        let bytes = std::fs::read(root.join("models").join(model).join("policy.safetensors"))
+            .expect("shipped policy");
+        let policy = PolicyNetworks::from_safetensors(&bytes).expect("policy loads");
+        let report = compare(&policy, &dir, model);
+        eprintln!("{model}: {report}");
+        assert_eq!(report["metadata"]["policy_version"], "7", "{report}");
+        assert_eq!(
+            report["metadata"][learner::onnx::LAYOUT_VERSION_KEY],
+            learner::onnx::LAYOUT_VERSION
+        );
+        // The same networks with an observation normaliser of non-trivial statistics.
+        let mut normalizer = ProprioNormalizer::default();
+        let frames: Vec<f32> = (0..PROPRIO_DIM * 50)
+            .map(|i| ((i * 37) % 101) as f32 * 0.03 - 1.2)
+            .collect();
+        normalizer.update(&frames);
+        let normalized = policy.with_normalizer(Some(normalizer));
+        compare(&normalized, &dir, &format!("{model}-normalized"));
+    }
+    std::fs::remove_dir_all(&dir).ok();
+}
+
+fn tempfile_dir() -> std::path::PathBuf {
+    let dir = std::env::temp_dir().join(format!("ppl-onnx-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).expect("temp dir");
+    dir
+}
