@@ -58,12 +58,12 @@ fn the_shipped_flat_walker_walks_forward_and_backward_through_the_high_tunnel() 
     assert_every_cell_passes(&report);
 }
 
-/// The two-core crawl policy's card claims 100 % backward and left side first through the
+/// The two-core crawl policy's card claims 100 % forward and left side first through the
 /// 0.30 m flat tunnel (relative height 1.5) at 0.5 m/s. A few robots on one seed must still
-/// nearly all pass; forward and right side first, which the card says it cannot do, are not
+/// nearly all pass; backward and right side first, which the card says it cannot do, are not
 /// asked.
 #[test]
-fn the_shipped_crawl_policy_crawls_backward_and_left_through_the_30_cm_tunnel() {
+fn the_shipped_crawl_policy_crawls_forward_and_left_through_the_30_cm_tunnel() {
     let (config, networks, robot) = load_model("crawl-two-core");
     let options = EvalOptions {
         robots: 8,
@@ -72,7 +72,7 @@ fn the_shipped_crawl_policy_crawls_backward_and_left_through_the_30_cm_tunnel() 
         duration_s: 20.0,
         speed_m_s: 0.5,
         terrains: vec![(EvalTerrain::FlatTunnel, vec![1.5])],
-        directions: vec![EvalDirection::Backward, EvalDirection::Left],
+        directions: vec![EvalDirection::Forward, EvalDirection::Left],
     };
     let report = run_eval(&networks, &config, &robot, &options, |_, _| {}).expect("eval");
     assert_eq!(report.cells.len(), 2);
