@@ -609,6 +609,10 @@ fn make_certs(dir: &std::path::Path, clients: &[&str]) -> bool {
     status.success()
 }
 
+/// Iterations of the TLS run: enough that the five forgeries (1 s) arrive while it still
+/// trains on a fast machine (12 finished before them on a Zen 4 core).
+const TLS_RUN_ITERATIONS: u64 = 60;
+
 /// The shipped `ops/router-tls.json5`: mutual TLS and an access-control list by role
 /// (certificate common name). A learner and a worker train through it; a worker whose
 /// certificate comes from another CA cannot connect; and a peer holding a real *worker*
@@ -682,7 +686,7 @@ fn cluster_over_mutual_tls_and_the_acl_refuses_foreign_certificates_and_forged_w
         &[
             "train",
             "--max-iterations",
-            "12",
+            &TLS_RUN_ITERATIONS.to_string(),
             "--set",
             &set_file(&learner_file),
         ],
@@ -773,7 +777,7 @@ fn cluster_over_mutual_tls_and_the_acl_refuses_foreign_certificates_and_forged_w
         std::thread::sleep(Duration::from_millis(200));
     }
     assert!(
-        run.last_iteration() < 12,
+        run.last_iteration() < TLS_RUN_ITERATIONS,
         "the forgeries came while the run was training"
     );
     assert!(
@@ -785,7 +789,7 @@ fn cluster_over_mutual_tls_and_the_acl_refuses_foreign_certificates_and_forged_w
     );
     assert_eq!(
         run.last_iteration(),
-        12,
+        TLS_RUN_ITERATIONS,
         "the forged stop did not end the run"
     );
     let mut real = 0;
