@@ -16,7 +16,9 @@
 //! Threading: each minibatch is cut into chunks that a private rayon pool of `threads`
 //! threads runs with single-threaded GEMMs, each thread into its own gradient buffer, summed
 //! at the end. Chunks outnumber threads, so a core slowed by a neighbour (the local worker)
-//! takes fewer chunks instead of stalling the other.
+//! takes fewer chunks instead of stalling the other. The pool's threads run their GEMMs in
+//! the mode `ppo.precision` names (f32, or bf16 operands with f32 sums:
+//! [`common::nn::matrix::GemmMode`]); everything else the update does is f32.
 
 use crate::buffer::{BatchError, RolloutBatch};
 use crate::gae::{compute_gae, normalize_in_place};
