@@ -107,9 +107,7 @@ pub fn run_bench() -> anyhow::Result<serde_json::Value> {
     // The first update sizes every workspace; the second is the measurement.
     let warm_up = trainer.update(&batch)?;
     progress.set(1);
-    let started = Instant::now();
-    let stats = trainer.update(&batch)?;
-    let update_s = started.elapsed().as_secs_f64();
+    let (update_s, stats) = timed_update(&mut trainer, &batch)?;
     progress.set(2);
     let sample_passes =
         (batch.len() / config.minibatches * config.minibatches * config.epochs) as f64;
@@ -144,9 +142,7 @@ pub fn run_bench() -> anyhow::Result<serde_json::Value> {
     // steps with both scan halves, paper sizes), workspaces already sized; then the same
     // with symmetry augmentation (twice the samples), after its own warm-up.
     let crawl_batch = synthetic_batch(CRAWL_ENVS, BENCH_STEPS, 3);
-    let started = Instant::now();
-    trainer.update(&crawl_batch)?;
-    let crawl_learn_s = started.elapsed().as_secs_f64();
+    let (crawl_learn_s, _) = timed_update(&mut trainer, &crawl_batch)?;
     progress.set(5);
     let symmetric_config = PpoConfig {
         symmetry_augmentation: true,
@@ -154,9 +150,7 @@ pub fn run_bench() -> anyhow::Result<serde_json::Value> {
     };
     let mut symmetric = PplTrainer::with_compute(&network, &symmetric_config, 1, compute)?;
     symmetric.update(&crawl_batch)?;
-    let started = Instant::now();
-    symmetric.update(&crawl_batch)?;
-    let crawl_learn_s_symmetry = started.elapsed().as_secs_f64();
+    let (crawl_learn_s_symmetry, _) = timed_update(&mut symmetric, &crawl_batch)?;
     progress.set(6);
 
     // The same update, crawl update and GEMM with bf16 operands.
@@ -166,12 +160,8 @@ pub fn run_bench() -> anyhow::Result<serde_json::Value> {
     };
     let mut bf16_trainer = PplTrainer::with_compute(&network, &bf16_config, 1, compute)?;
     bf16_trainer.update(&batch)?;
-    let started = Instant::now();
-    bf16_trainer.update(&batch)?;
-    let update_s_bf16 = started.elapsed().as_secs_f64();
-    let started = Instant::now();
-    bf16_trainer.update(&crawl_batch)?;
-    let crawl_learn_s_bf16 = started.elapsed().as_secs_f64();
+    let (update_s_bf16, _) = timed_update(&mut bf16_trainer, &batch)?;
+    let (crawl_learn_s_bf16, _) = timed_update(&mut bf16_trainer, &crawl_batch)?;
     let gemm_gflops_bf16 = gemm_benchmark(compute.threads, GemmMode::Bf16)?;
     let bf16_kernel = if bf16_native() {
         "avx512_bf16"
@@ -204,6 +194,17 @@ pub fn run_bench() -> anyhow::Result<serde_json::Value> {
         "final_total_loss": stats.total_loss,
         "inference_checksum": checksum,
     }))
+}
+
+/// Wall seconds of one update of `batch` (workspaces already sized by an earlier one), and
+/// its statistics.
+fn timed_update(
+    trainer: &mut PplTrainer,
+    batch: &RolloutBatch,
+) -> anyhow::Result<(f64, crate::ppo::UpdateStats)> {
+    let started = Instant::now();
+    let stats = trainer.update(batch)?;
+    Ok((started.elapsed().as_secs_f64(), stats))
 }
 
 /// GFLOP/s of `[4096, 512] · [512, 256]` in `mode`, rows split across `threads` threads.

@@ -452,23 +452,18 @@ pub fn policy_to_onnx(policy: &PolicyNetworks, info: &OnnxExportInfo) -> Vec<u8>
         "collision_probabilities",
         Vec::new(),
     );
-    let concat = NodeProto {
-        input: [
+    graph.node(
+        "Concat",
+        &[
             proprio,
             "command",
             "velocity",
             "collision_probabilities",
             "latent",
-        ]
-        .iter()
-        .map(|s| (*s).to_owned())
-        .collect(),
-        output: vec!["actor_input".to_owned()],
-        name: "Concat_actor_input".to_owned(),
-        op_type: "Concat".to_owned(),
-        attribute: vec![int_attribute("axis", 1)],
-    };
-    graph.nodes.push(concat);
+        ],
+        "actor_input",
+        vec![int_attribute("axis", 1)],
+    );
     let mean_out = graph.mlp("actor", policy.actor(), "actor_input");
     graph.node("Identity", &[&mean_out], "action_mean", Vec::new());
     // Eq. 2: q* = q_default + scale · clip(a).
