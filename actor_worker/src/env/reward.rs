@@ -21,6 +21,9 @@ pub enum RewardTerm {
     TrackingLinVel,
     /// Yaw-rate tracking exp(−(ω_z − ω_cmd)²/σ), Table I.
     TrackingAngVel,
+    /// Progress along the commanded direction, clamp(v_xy·v_cmd/‖v_cmd‖², 0, 1): not in
+    /// Table I, off by default; unlike the exp kernel it pays a standing robot nothing.
+    TrackingProgress,
     /// Leg collision count, eq. 8.
     CollisionLeg,
     /// Body collision force and state penalty, eq. 9.
@@ -55,7 +58,7 @@ pub enum RewardTerm {
 }
 
 /// Number of reward terms.
-pub const NUM_REWARD_TERMS: usize = 17;
+pub const NUM_REWARD_TERMS: usize = 18;
 
 /// Raw or weighted values of all terms, indexed by `RewardTerm as usize`.
 pub type TermValues = [f32; NUM_REWARD_TERMS];
@@ -65,6 +68,7 @@ impl RewardTerm {
     pub const ALL: [RewardTerm; NUM_REWARD_TERMS] = [
         RewardTerm::TrackingLinVel,
         RewardTerm::TrackingAngVel,
+        RewardTerm::TrackingProgress,
         RewardTerm::CollisionLeg,
         RewardTerm::CollisionBody,
         RewardTerm::PostCollisionVelocity,
@@ -87,6 +91,7 @@ impl RewardTerm {
         match self {
             RewardTerm::TrackingLinVel => "tracking_lin_vel",
             RewardTerm::TrackingAngVel => "tracking_ang_vel",
+            RewardTerm::TrackingProgress => "tracking_progress",
             RewardTerm::CollisionLeg => "collision_leg",
             RewardTerm::CollisionBody => "collision_body",
             RewardTerm::PostCollisionVelocity => "post_collision_velocity",
@@ -127,6 +132,7 @@ impl RewardTerm {
         match self {
             RewardTerm::TrackingLinVel => config.tracking_lin_vel,
             RewardTerm::TrackingAngVel => config.tracking_ang_vel,
+            RewardTerm::TrackingProgress => config.tracking_progress,
             RewardTerm::CollisionLeg => config.collision_leg,
             RewardTerm::CollisionBody => config.collision_body,
             RewardTerm::PostCollisionVelocity => config.post_collision_velocity,
@@ -170,6 +176,27 @@ pub fn tracking_lin_vel(base_lin_vel_m_s: [f32; 3], command: &Command, sigma: f3
 pub fn tracking_ang_vel(base_ang_vel_rad_s: [f32; 3], command: &Command, sigma: f32) -> f32 {
     let error = base_ang_vel_rad_s[2] - command.ang_vel_z_rad_s;
     (-(error * error) / sigma).exp()
+}
+
+/// Below this commanded planar speed (m/s) there is no direction to progress along and
+/// [`tracking_progress`] pays nothing.
+pub const PROGRESS_MIN_COMMAND_M_S: f32 = 0.1;
+
+/// Progress along the command: clamp(v_xy·v_cmd / ‖v_cmd‖², 0, 1), the share of the
+/// commanded speed made good in the commanded direction (base frame), 1 at or above it, 0
+/// standing or moving away (the post-collision term pays backing off). Not in Table I: the
+/// exp kernel pays a standing robot exp(−4‖v_cmd‖²), 0.37 at 0.5 m/s, which outweighs the
+/// collision penalties in front of a low tunnel (BENCHMARKS.md, issue 16). The goal-velocity
+/// term of Extreme Parkour (Cheng et al., 2024), min(⟨v, d̂⟩, v_cmd), normalised by the
+/// commanded speed so that slow and fast courses weigh alike.
+pub fn tracking_progress(base_lin_vel_m_s: [f32; 3], command: &Command) -> f32 {
+    let [command_x, command_y] = command.lin_vel_xy_m_s;
+    let speed_squared = command_x * command_x + command_y * command_y;
+    if speed_squared < PROGRESS_MIN_COMMAND_M_S * PROGRESS_MIN_COMMAND_M_S {
+        return 0.0;
+    }
+    let along = base_lin_vel_m_s[0] * command_x + base_lin_vel_m_s[1] * command_y;
+    (along / speed_squared).clamp(0.0, 1.0)
 }
 
 /// Whether a foot contact counts as a *collision* for eq. 8.
@@ -535,6 +562,8 @@ impl RewardTracker {
             inputs.command,
             config.tracking_sigma,
         );
+        raw[RewardTerm::TrackingProgress as usize] =
+            tracking_progress(inputs.base_lin_vel_m_s, inputs.command);
         raw[RewardTerm::CollisionLeg as usize] = collision_leg(
             &state.leg_part_contacts,
             &state.foot_contact_force_world_n,
@@ -659,6 +688,32 @@ mod tests {
         close(
             tracking_lin_vel([0.5, 0.5, 9.0], &command(0.5, 0.5, 0.0), 0.25),
             1.0,
+        );
+    }
+
+    #[test]
+    fn tracking_progress_pays_the_share_of_the_command_made_good() {
+        let backward = command(-0.5, 0.0, 0.0);
+        // Standing earns nothing, however small the command (the exp kernel pays 0.37 here).
+        close(tracking_progress([0.0; 3], &backward), 0.0);
+        // Half the commanded speed, sideways slip ignored, z ignored.
+        close(tracking_progress([-0.25, 0.4, 3.0], &backward), 0.5);
+        // At or past the command: 1; away from it: 0.
+        close(tracking_progress([-0.9, 0.0, 0.0], &backward), 1.0);
+        close(tracking_progress([0.3, 0.0, 0.0], &backward), 0.0);
+        // Diagonal command: v = v_cmd gives 1, v ⟂ v_cmd gives 0.
+        close(
+            tracking_progress([0.3, 0.4, 0.0], &command(0.3, 0.4, 0.0)),
+            1.0,
+        );
+        close(
+            tracking_progress([0.4, -0.3, 0.0], &command(0.3, 0.4, 0.0)),
+            0.0,
+        );
+        // No command, no direction: nothing.
+        close(
+            tracking_progress([1.0, 0.0, 0.0], &command(0.05, 0.0, 0.0)),
+            0.0,
         );
     }
 

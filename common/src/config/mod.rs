@@ -258,17 +258,20 @@ mod tests {
             regularization_initial_scale: 1.0,
             regularization_ramp_iterations: 0,
             termination: 0.0,
+            tracking_progress: 0.0,
             ..crawl.reward.clone()
         };
         assert_eq!(without_curriculum, RewardConfig::paper());
         // Falling at once must never pay (issue 16's probe): the termination penalty.
         assert_eq!(crawl.reward.termination, -200.0);
+        // Standing in front of a tunnel must not pay either (issue 16's probe).
+        assert_eq!(crawl.reward.tracking_progress, 2.5);
         // Each environment keeps one traversal, its level that traversal's own.
         assert!(crawl.sim.curriculum_per_traversal);
         assert_eq!(crawl.sim.terrain, TerrainPreset::CrawlMix);
         assert!(crawl.sim.domain_randomization);
         // Commands that do not pay a standing robot (issue 16's probes).
-        assert_eq!(crawl.sim.course_speed_m_s, Some([0.5, 1.0]));
+        assert_eq!(crawl.sim.course_speed_m_s, Some([0.3, 1.0]));
         // The paper's termination: flipping or falling, not trunk contact (issue 16's probe).
         assert!(!crawl.sim.terminate_on_trunk_contact);
     }

@@ -15,6 +15,12 @@ pub struct RewardConfig {
     pub tracking_ang_vel: f32,
     /// Tracking sharpness: the paper's exp(−4 x²) is σ = 0.25. Default 0.25.
     pub tracking_sigma: f32,
+    /// Progress along the commanded direction, clamp(v_xy·v_cmd/‖v_cmd‖², 0, 1), not in
+    /// Table I: Table I's exp(−4‖v − v_cmd‖²) pays a robot that stands exp(−4‖v_cmd‖²) (0.37
+    /// at 0.5 m/s), enough to make standing in front of a low tunnel beat crawling through it
+    /// once collisions cost (BENCHMARKS.md, issue 16); this term pays standing nothing.
+    /// Default 0 (off).
+    pub tracking_progress: f32,
     /// Leg collision step penalty (eq. 8). Default −2.5.
     pub collision_leg: f32,
     /// A foot contact counts as an eq. 8 collision only when its contact force points more
@@ -115,6 +121,7 @@ impl RewardConfig {
             tracking_lin_vel: 1.0,
             tracking_ang_vel: 0.8,
             tracking_sigma: 0.25,
+            tracking_progress: 0.0,
             collision_leg: -2.5,
             foot_collision_min_angle_rad: std::f32::consts::FRAC_PI_3,
             collision_body: -2.5,
@@ -180,6 +187,12 @@ impl RewardConfig {
         }
         if !(0.0..=std::f32::consts::PI).contains(&self.foot_collision_min_angle_rad) {
             return bad("foot_collision_min_angle_rad", "must lie in [0, π]");
+        }
+        if !(self.tracking_progress.is_finite() && self.tracking_progress >= 0.0) {
+            return bad(
+                "tracking_progress",
+                "must be finite and non-negative (a reward)",
+            );
         }
         if !self.termination.is_finite() || self.termination > 0.0 {
             return bad("termination", "must be finite and not positive (a penalty)");
