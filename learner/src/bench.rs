@@ -10,6 +10,8 @@
 //! - `crawl_learn_s`: one update of a crawl-preset batch (1024 × 24 transitions with both
 //!   scan halves): the learning half of a local-mode crawl iteration;
 //!   `crawl_learn_s_symmetry`: the same with `ppo.symmetry_augmentation` (twice the samples);
+//!   `crawl_learn_s_mirror_loss`: the same with `ppo.mirror_loss_coef = 1` (one more actor
+//!   and estimator pass per minibatch);
 //! - with `ppo.precision = "bf16"` (issue 17): `ppo_update_samples_per_s_bf16`,
 //!   `update_s_bf16`, `crawl_learn_s_bf16` and `gemm_gflops_bf16`, the same measurements with
 //!   bf16 operands; `bf16_kernel` says what ran them (`"avx512_bf16"`, or `"f32_fallback"` on
@@ -101,8 +103,8 @@ pub fn run_bench() -> anyhow::Result<serde_json::Value> {
     let batch = synthetic_batch(BENCH_ENVS, BENCH_STEPS, 2);
     // On stderr, so that the figures and the JSON line on stdout stay as they are.
     let progress = actor_worker::cli::Progress::new(
-        "bench: warm-up, update, inference, GEMM, crawl update, with symmetry, bf16",
-        7,
+        "bench: warm-up, update, inference, GEMM, crawl update, with symmetry, mirror loss, bf16",
+        8,
     );
     // The first update sizes every workspace; the second is the measurement.
     let warm_up = trainer.update(&batch)?;
@@ -152,6 +154,14 @@ pub fn run_bench() -> anyhow::Result<serde_json::Value> {
     symmetric.update(&crawl_batch)?;
     let (crawl_learn_s_symmetry, _) = timed_update(&mut symmetric, &crawl_batch)?;
     progress.set(6);
+    let mirror_config = PpoConfig {
+        mirror_loss_coef: 1.0,
+        ..config.clone()
+    };
+    let mut mirrored = PplTrainer::with_compute(&network, &mirror_config, 1, compute)?;
+    mirrored.update(&crawl_batch)?;
+    let (crawl_learn_s_mirror_loss, _) = timed_update(&mut mirrored, &crawl_batch)?;
+    progress.set(7);
 
     // The same update, crawl update and GEMM with bf16 operands.
     let bf16_config = PpoConfig {
@@ -168,7 +178,7 @@ pub fn run_bench() -> anyhow::Result<serde_json::Value> {
     } else {
         "f32_fallback"
     };
-    progress.set(7);
+    progress.set(8);
     progress.finish();
     Ok(serde_json::json!({
         "ppo_update_samples_per_s": samples_per_s,
@@ -185,6 +195,7 @@ pub fn run_bench() -> anyhow::Result<serde_json::Value> {
         "gemm_gflops": gemm_gflops,
         "crawl_learn_s": crawl_learn_s,
         "crawl_learn_s_symmetry": crawl_learn_s_symmetry,
+        "crawl_learn_s_mirror_loss": crawl_learn_s_mirror_loss,
         "ppo_update_samples_per_s_bf16": sample_passes / update_s_bf16,
         "update_s_bf16": update_s_bf16,
         "crawl_learn_s_bf16": crawl_learn_s_bf16,

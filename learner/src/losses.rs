@@ -9,6 +9,10 @@
 //! L_c = BCE(ĉ, c), L_v = MSE(v̂, v), L_z = MSE(ẑ, z_l), L_o = MSE(ô_{t+1}, o_{t+1})
 //! ```
 //!
+//! With `ppo.mirror_loss_coef` = c_m > 0 the minibatch also pays the mirror loss of
+//! Mittal et al. (2024), [`mirror_loss_and_gradient`]: c_m · MSE(μ(M s), M μ(s)), with
+//! M μ(s) a constant, so that the policy learns one skill for both sides.
+//!
 //! Gradient paths (SPEC §4): the actor's loss reaches the estimator through v̂, sigmoid(ĉ)
 //! and ẑ in its input (not detached, as the paper says); the decoder's loss reaches it too;
 //! the critic's value loss reaches the ground and space encoders through z_g and z_o; L_z
@@ -150,6 +154,8 @@ pub struct LossTerms {
     pub latent_mse: f64,
     /// L_o, MSE of the reconstructed next proprioception.
     pub reconstruction_mse: f64,
+    /// Mirror loss MSE(μ(M s), M μ(s)) (unweighted; 0 when off).
+    pub mirror: f64,
     /// Σ KL(π_old ‖ π) over the samples.
     pub kl_sum: f64,
     /// Samples whose ratio left [1 − ε, 1 + ε].
@@ -174,6 +180,7 @@ impl std::ops::AddAssign for LossTerms {
         self.velocity_mse += o.velocity_mse;
         self.latent_mse += o.latent_mse;
         self.reconstruction_mse += o.reconstruction_mse;
+        self.mirror += o.mirror;
         self.kl_sum += o.kl_sum;
         self.clipped_count += o.clipped_count;
         self.latent_norm_sum += o.latent_norm_sum;
@@ -194,6 +201,7 @@ pub struct LossWorkspace<T> {
     critic_input: Vec<T>,
     estimate_grad: Vec<T>,
     mean_grad: Vec<T>,
+    action_means: Vec<T>,
     decoder_output_grad: Vec<T>,
     value_grad: Vec<T>,
     latent_grad: Vec<T>,
@@ -221,6 +229,7 @@ impl<T: Scalar> LossWorkspace<T> {
             critic_input: Vec::new(),
             estimate_grad: Vec::new(),
             mean_grad: Vec::new(),
+            action_means: Vec::new(),
             decoder_output_grad: Vec::new(),
             value_grad: Vec::new(),
             latent_grad: Vec::new(),
@@ -251,6 +260,7 @@ impl<T: Scalar> LossWorkspace<T> {
         grow(&mut self.critic_input, CRITIC_INPUT_DIM);
         grow(&mut self.estimate_grad, ESTIMATE_DIM);
         grow(&mut self.mean_grad, NUM_JOINTS);
+        grow(&mut self.action_means, NUM_JOINTS);
         grow(&mut self.decoder_output_grad, PROPRIO_DIM);
         grow(&mut self.value_grad, 1);
         grow(&mut self.latent_grad, LATENT_DIM);
@@ -264,6 +274,17 @@ impl<T: Scalar> LossWorkspace<T> {
         grow(&mut self.ground_grad, GROUND_LATENT_DIM);
         grow(&mut self.space_grad, SPACE_LATENT_DIM);
         self.capacity = len;
+    }
+}
+
+impl<T: Copy> LossWorkspace<T> {
+    /// μ(s) of the last [`loss_and_gradient`] call's `len` samples `[len, 12]`: the
+    /// mirror loss's target before mirroring.
+    ///
+    /// # Panics
+    /// If `len` exceeds the workspace's capacity (a programming error).
+    pub fn action_means(&self, len: usize) -> &[T] {
+        &self.action_means[..len * NUM_JOINTS]
     }
 }
 
@@ -419,6 +440,7 @@ pub fn loss_and_gradient<T: Scalar>(
         assemble_decoder_input(e, &mut decoder_input[i * ESTIMATE_DIM..][..ESTIMATE_DIM]);
     }
     let means = shape(Network::Actor).forward(params(Network::Actor), actor_input, n, actor_ws);
+    ws.action_means[..n * NUM_JOINTS].copy_from_slice(means);
     let reconstruction =
         shape(Network::Decoder).forward(params(Network::Decoder), decoder_input, n, dec_ws);
     let ground = shape(Network::GroundEncoder).forward(
@@ -746,6 +768,116 @@ pub fn loss_and_gradient<T: Scalar>(
     terms
 }
 
+/// The mirrored states of one chunk and the mirror loss's target, row-major, `len` samples:
+/// M o_H, M o_p and M c (normalised like the batch), and M μ(s) from the unmirrored pass.
+#[derive(Debug, Clone, Copy)]
+pub struct MirrorInputs<'a, T> {
+    /// Samples.
+    pub len: usize,
+    /// M o_H `[len, 210]`.
+    pub history: &'a [T],
+    /// M o_p `[len, 42]`.
+    pub proprio: &'a [T],
+    /// M command `[len, 3]`.
+    pub command: &'a [T],
+    /// M μ(s) `[len, 12]`, a constant of the loss.
+    pub target_means: &'a [T],
+}
+
+/// The mirror loss of one chunk (Mittal et al., "Symmetry considerations for learning task
+/// symmetric robot policies", ICRA 2024; rsl_rl's `use_mirror_loss`):
+/// `coef · mean_i ‖μ(M s_i) − M μ(s_i)‖² / 12`, back-propagated through the actor and, by
+/// its input, the estimator at the mirrored states (the policy is the composite
+/// history → actions); M μ(s) is a constant. *Adds* its gradient to `gradient` and returns
+/// the chunk's share of the unweighted minibatch MSE. Unlike symmetry augmentation it adds
+/// no samples to PPO's surrogate, value loss or advantages.
+///
+/// # Panics
+/// If a slice length disagrees with `inputs.len` (a programming error).
+pub fn mirror_loss_and_gradient<T: Scalar>(
+    networks: &PplNetworks<T>,
+    inputs: &MirrorInputs<'_, T>,
+    coef: f64,
+    minibatch_size: usize,
+    workspace: &mut LossWorkspace<T>,
+    gradient: &mut [T],
+) -> f64 {
+    let n = inputs.len;
+    workspace.prepare(n);
+    let layout = networks.layout();
+    let ws = workspace;
+    let [est_ws, _, _, _, _, actor_ws, _] = &mut ws.mlps[..] else {
+        unreachable!("seven networks")
+    };
+    let shape = |network: Network| layout.shape(network);
+    let params = |network: Network| networks.network(network);
+    let estimate =
+        shape(Network::Estimator).forward(params(Network::Estimator), inputs.history, n, est_ws);
+    let actor_input = &mut ws.actor_input[..n * ACTOR_INPUT_DIM];
+    for i in 0..n {
+        assemble_actor_input(
+            &inputs.proprio[i * PROPRIO_DIM..][..PROPRIO_DIM],
+            &inputs.command[i * COMMAND_DIM..][..COMMAND_DIM],
+            &estimate[i * ESTIMATE_DIM..][..ESTIMATE_DIM],
+            &mut actor_input[i * ACTOR_INPUT_DIM..][..ACTOR_INPUT_DIM],
+        );
+    }
+    let means = shape(Network::Actor).forward(params(Network::Actor), actor_input, n, actor_ws);
+    let weight = T::from_f64(2.0 * coef / (NUM_JOINTS as f64 * minibatch_size as f64));
+    let mean_grad = &mut ws.mean_grad[..n * NUM_JOINTS];
+    let mut squared_error = T::ZERO;
+    for ((g, &mean), &target) in mean_grad
+        .iter_mut()
+        .zip(means.iter())
+        .zip(inputs.target_means)
+    {
+        let d = mean - target;
+        squared_error += d * d;
+        *g = weight * d;
+    }
+    let mut parts = split_gradient(layout, gradient);
+    let [est_grad, _, _, _, _, actor_grad, _, _] = &mut parts[..] else {
+        unreachable!("eight parameter groups")
+    };
+    let scratch = &mut ws.scratch;
+    let actor_input_grad = &mut ws.actor_input_grad[..n * ACTOR_INPUT_DIM];
+    mlp_backward(
+        shape(Network::Actor),
+        params(Network::Actor),
+        actor_input,
+        actor_ws,
+        mean_grad,
+        actor_grad,
+        Some(actor_input_grad),
+        scratch,
+    );
+    let estimate_grad = &mut ws.estimate_grad[..n * ESTIMATE_DIM];
+    for i in 0..n {
+        let e_grad = &mut estimate_grad[i * ESTIMATE_DIM..][..ESTIMATE_DIM];
+        let from_actor = &actor_input_grad[i * ACTOR_INPUT_DIM..][ACTOR_INPUT_ESTIMATE];
+        let seen = &actor_input[i * ACTOR_INPUT_DIM..][ACTOR_INPUT_ESTIMATE];
+        for k in 0..ESTIMATE_DIM {
+            e_grad[k] = if ESTIMATE_COLLISION_LOGITS.contains(&k) {
+                from_actor[k] * seen[k] * (T::ONE - seen[k])
+            } else {
+                from_actor[k]
+            };
+        }
+    }
+    mlp_backward(
+        shape(Network::Estimator),
+        params(Network::Estimator),
+        inputs.history,
+        est_ws,
+        estimate_grad,
+        est_grad,
+        None,
+        scratch,
+    );
+    debug_assert_eq!(inputs.target_means.len(), n * NUM_JOINTS);
+    squared_error.to_f64() / (NUM_JOINTS as f64 * minibatch_size as f64)
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -902,6 +1034,119 @@ mod tests {
             estimator_coef: 1.0,
             feature_encoder_training,
         }
+    }
+
+    /// The mirror loss's gradient (actor and, through its input, the estimator) against
+    /// central differences; every other network gets none.
+    #[test]
+    fn mirror_loss_gradient_matches_finite_differences() {
+        let mut rng = ChaCha8Rng::seed_from_u64(31);
+        let mut networks: PplNetworks<f64> = PplNetworks::new(&tiny_config(), 0.8, &mut rng);
+        networks.parameters_mut().iter_mut().for_each(|p| *p *= 2.5);
+        let (len, minibatch, coef) = (8, 11, 0.7);
+        // Any states and targets will do: the gradient does not depend on them being mirrors.
+        let data = Data::random(&networks, len, &mut rng);
+        let target: Vec<f64> = (0..len * NUM_JOINTS)
+            .map(|_| rng.random_range(-1.0..1.0))
+            .collect();
+        let inputs = MirrorInputs {
+            len,
+            history: &data.fields[0],
+            proprio: &data.fields[1],
+            command: &data.fields[2],
+            target_means: &target,
+        };
+        let mut workspace = LossWorkspace::new(networks.layout(), len);
+        let mut gradient = vec![0.0; networks.parameters().len()];
+        let loss = mirror_loss_and_gradient(
+            &networks,
+            &inputs,
+            coef,
+            minibatch,
+            &mut workspace,
+            &mut gradient,
+        );
+        assert!(loss > 0.0);
+        let layout = networks.layout().clone();
+        let estimator = layout.range(Network::Estimator);
+        let actor = layout.range(Network::Actor);
+        for (index, g) in gradient.iter().enumerate() {
+            if !estimator.contains(&index) && !actor.contains(&index) {
+                assert_eq!(*g, 0.0, "parameter {index} outside the actor and estimator");
+            }
+        }
+        let mut indices: Vec<usize> = (0..60)
+            .map(|_| rng.random_range(estimator.clone()))
+            .collect();
+        indices.extend((0..60).map(|_| rng.random_range(actor.clone())));
+        let shape = layout.shape(Network::Actor);
+        indices.extend(
+            shape
+                .bias_range(shape.num_layers() - 1)
+                .map(|i| i + actor.start),
+        );
+        let h = 1e-6;
+        let mut scratch = vec![0.0; gradient.len()];
+        for &index in &indices {
+            let saved = networks.parameters()[index];
+            let mut at = |value: f64, networks: &mut PplNetworks<f64>| {
+                networks.parameters_mut()[index] = value;
+                coef * mirror_loss_and_gradient(
+                    networks,
+                    &inputs,
+                    coef,
+                    minibatch,
+                    &mut workspace,
+                    &mut scratch,
+                )
+            };
+            let numeric = (at(saved + h, &mut networks) - at(saved - h, &mut networks)) / (2.0 * h);
+            networks.parameters_mut()[index] = saved;
+            assert!(
+                (numeric - gradient[index]).abs() < 1e-7 + 1e-5 * numeric.abs(),
+                "parameter {index}: numeric {numeric:e}, analytic {:e}",
+                gradient[index]
+            );
+        }
+    }
+
+    /// With the policy's own means as the target and the unmirrored states, the mirror loss
+    /// and its gradient vanish: the target buffer holds μ(s) of the last composite pass.
+    #[test]
+    fn the_mirror_loss_of_a_policy_against_itself_is_zero() {
+        let mut rng = ChaCha8Rng::seed_from_u64(32);
+        let networks: PplNetworks<f64> = PplNetworks::new(&tiny_config(), 0.8, &mut rng);
+        let len = 6;
+        let data = Data::random(&networks, len, &mut rng);
+        let mut workspace = LossWorkspace::new(networks.layout(), len);
+        let mut gradient = vec![0.0; networks.parameters().len()];
+        loss_and_gradient(
+            &networks,
+            &data.inputs(),
+            &settings(FeatureEncoderTraining::Joint, true),
+            len,
+            &mut workspace,
+            &mut gradient,
+        );
+        let target = workspace.action_means(len).to_vec();
+        let inputs = MirrorInputs {
+            len,
+            history: &data.fields[0],
+            proprio: &data.fields[1],
+            command: &data.fields[2],
+            target_means: &target,
+        };
+        let mut mirror_gradient = vec![0.0; gradient.len()];
+        let loss = mirror_loss_and_gradient(
+            &networks,
+            &inputs,
+            1.0,
+            len,
+            &mut workspace,
+            &mut mirror_gradient,
+        );
+        assert_eq!(loss, 0.0);
+        assert!(mirror_gradient.iter().all(|&g| g == 0.0));
     }
 
     /// Checks the analytic gradient of the networks in `checked` against central differences

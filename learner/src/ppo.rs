@@ -11,7 +11,9 @@
 //! 4. statistics ([`UpdateStats`]) and the normaliser update.
 //!
 //! With `ppo.symmetry_augmentation` the batch is first extended by its mirror image
-//! ([`RolloutBatch::with_mirror_image`]); every step above then runs on both.
+//! ([`RolloutBatch::with_mirror_image`]); every step above then runs on both. With
+//! `ppo.mirror_loss_coef` each minibatch chunk also pays the mirror loss
+//! ([`crate::losses::mirror_loss_and_gradient`]) at its rows' mirror images.
 //!
 //! Threading: each minibatch is cut into chunks that a private rayon pool of `threads`
 //! threads runs with single-threaded GEMMs, each thread into its own gradient buffer, summed
@@ -23,7 +25,8 @@
 use crate::buffer::{BatchError, RolloutBatch};
 use crate::gae::{compute_gae, normalize_in_place};
 use crate::losses::{
-    critic_values, loss_and_gradient, LossSettings, LossTerms, LossWorkspace, MinibatchInputs,
+    critic_values, loss_and_gradient, mirror_loss_and_gradient, LossSettings, LossTerms,
+    LossWorkspace, MinibatchInputs, MirrorInputs,
 };
 use crate::optim::{clip_gradient_norm, Adam, AdamState};
 use common::config::{NetworkConfig, PpoConfig, Precision};
@@ -123,6 +126,8 @@ pub struct UpdateStats {
     pub latent_mse: f64,
     /// L_o, reconstruction MSE.
     pub reconstruction_mse: f64,
+    /// Mirror loss MSE(μ(M s), M μ(s)) (unweighted; 0 when `ppo.mirror_loss_coef` is 0).
+    pub mirror_loss: f64,
     /// Mean total loss.
     pub total_loss: f64,
     /// Mean gradient norm before clipping (over the steps taken).
@@ -158,6 +163,7 @@ impl UpdateStats {
             ("losses/explained_variance", self.explained_variance),
             ("losses/total_loss", self.total_loss),
             ("losses/grad_norm", self.grad_norm),
+            ("losses/mirror_loss", self.mirror_loss),
             (
                 "alarms/non_finite_gradient_steps",
                 self.skipped_steps as f64,
@@ -201,6 +207,8 @@ pub fn adapt_learning_rate(learning_rate: f64, kl: f64, config: &PpoConfig) -> f
 /// Buffers of one pool thread: gathered inputs and the loss workspace.
 struct ChunkWorker {
     gathered: Vec<Vec<f32>>,
+    /// M o_H, M o_p, M command of the gathered rows and the target M μ(s) (mirror loss).
+    mirrored: [Vec<f32>; 4],
     workspace: LossWorkspace<f32>,
 }
 
@@ -248,6 +256,7 @@ impl ChunkWorker {
         derived: &Derived<'_>,
         indices: &[usize],
         normalizer: Option<&ProprioNormalizer>,
+        mirror: Option<&Mirror>,
     ) {
         let sources: [&[f32]; 14] = [
             &batch.history,
@@ -271,6 +280,22 @@ impl ChunkWorker {
             buffer.resize(indices.len() * width, 0.0);
             for (row, &index) in buffer.chunks_exact_mut(width).zip(indices) {
                 row.copy_from_slice(&source[index * width..][..width]);
+            }
+        }
+        // Mirrored before normalising: the normaliser's statistics need not be symmetric.
+        if let Some(mirror) = mirror {
+            let [history, proprio, command, _] = &mut self.mirrored;
+            for (out, (permutation, source)) in [history, proprio, command].into_iter().zip([
+                (&mirror.history, &self.gathered[0]),
+                (&mirror.proprio, &self.gathered[1]),
+                (&mirror.command, &self.gathered[2]),
+            ]) {
+                out.resize(source.len(), 0.0);
+                permutation.apply_rows(source, out);
+            }
+            if let Some(normalizer) = normalizer {
+                normalizer.normalize(&mut self.mirrored[0]);
+                normalizer.normalize(&mut self.mirrored[1]);
             }
         }
         if let Some(normalizer) = normalizer {
@@ -434,6 +459,7 @@ impl PplTrainer {
             .map(|_| {
                 Mutex::new(ChunkWorker {
                     gathered: vec![Vec::new(); GATHERED_WIDTHS.len()],
+                    mirrored: Default::default(),
                     workspace: LossWorkspace::new(networks.layout(), 1),
                 })
             })
@@ -761,6 +787,7 @@ impl PplTrainer {
             velocity_mse: sums.velocity_mse * per_step,
             latent_mse: sums.latent_mse * per_step,
             reconstruction_mse: sums.reconstruction_mse * per_step,
+            mirror_loss: sums.mirror * per_step,
             total_loss: sums.total * per_step,
             grad_norm: grad_norm_sum * per_step,
             skipped_steps: skipped,
@@ -793,11 +820,14 @@ impl PplTrainer {
             .min(self.chunk_outputs.len());
         let chunk_size = indices.len().div_ceil(chunks);
         let outputs = &self.chunk_outputs;
+        let mirror_coef = f64::from(self.config.mirror_loss_coef);
+        let mirror = (mirror_coef > 0.0).then_some(&self.mirror);
         self.run_chunks(chunks, |worker, chunk| {
             let rows = &indices[chunk * chunk_size..((chunk + 1) * chunk_size).min(indices.len())];
-            worker.gather(batch, derived, rows, normalizer);
+            worker.gather(batch, derived, rows, normalizer, mirror);
             let ChunkWorker {
                 gathered,
+                mirrored,
                 workspace,
             } = &mut *worker;
             let inputs = MinibatchInputs::from_fields(gathered, rows.len());
@@ -812,6 +842,28 @@ impl PplTrainer {
                 workspace,
                 gradient,
             );
+            if let Some(mirror) = mirror {
+                let [history, proprio, command, target_means] = mirrored;
+                let means = workspace.action_means(rows.len());
+                target_means.resize(means.len(), 0.0);
+                mirror.actions.apply_rows(means, target_means);
+                let mirror_inputs = MirrorInputs {
+                    len: rows.len(),
+                    history,
+                    proprio,
+                    command,
+                    target_means,
+                };
+                terms.mirror = mirror_loss_and_gradient(
+                    networks,
+                    &mirror_inputs,
+                    mirror_coef,
+                    minibatch_size,
+                    workspace,
+                    gradient,
+                );
+                terms.total += mirror_coef * terms.mirror;
+            }
         });
         // Sum in chunk order (deterministic), in parallel over parameter ranges.
         let outputs: Vec<_> = self.chunk_outputs[..chunks].iter().map(lock).collect();
@@ -1198,6 +1250,35 @@ mod tests {
             PplTrainer::warm_started(&other, &config, 9, &source),
             Err(TrainerError::NetworkMismatch { .. })
         ));
+    }
+
+    #[test]
+    fn the_mirror_loss_makes_the_policy_act_as_its_own_mirror_image() {
+        let batch = crate::bench::synthetic_batch(4, 6, 2);
+        // The mirror MSE after 20 updates, trained with weight `coef` (1e-9: measured only).
+        let mirror_mse_after_training = |coef: f32| {
+            let config = PpoConfig {
+                mirror_loss_coef: coef,
+                ..PpoConfig::default()
+            };
+            let mut trainer = PplTrainer::new(&small_networks(), &config, 5).expect("trainer");
+            let mut last = 0.0;
+            for _ in 0..20 {
+                last = trainer.update(&batch).expect("update").mirror_loss;
+            }
+            last
+        };
+        let without = mirror_mse_after_training(1e-9);
+        let with = mirror_mse_after_training(10.0);
+        assert!(without > 0.0, "an untrained policy is not symmetric");
+        assert!(
+            with < 0.5 * without,
+            "mirror MSE {with} with the loss against {without} without"
+        );
+        // Off by default: nothing is computed or reported.
+        let mut plain =
+            PplTrainer::new(&small_networks(), &PpoConfig::default(), 5).expect("trainer");
+        assert_eq!(plain.update(&batch).expect("update").mirror_loss, 0.0);
     }
 
     #[test]

@@ -80,6 +80,13 @@ pub struct PpoConfig {
     /// trajectory ([`crate::symmetry`]), so left and right traversals train as one skill and
     /// each env step gives two samples; the update's cost doubles. Default false.
     pub symmetry_augmentation: bool,
+    /// Weight c_m of the left–right mirror loss (Mittal et al. 2024, rsl_rl's
+    /// `use_mirror_loss`): c_m · MSE(μ(M s), M μ(s)) over each minibatch, M the mirror of
+    /// [`crate::symmetry`], M μ(s) held constant, so that the policy acts on a mirrored
+    /// state as the mirror of its action. Unlike `symmetry_augmentation` it adds no samples
+    /// to PPO's surrogate, value loss or advantages; it costs one more actor and estimator
+    /// pass per minibatch. Default 0 (off).
+    pub mirror_loss_coef: f32,
     /// The update's GEMM arithmetic: `"f32"` or `"bf16"` (bf16 operands, f32 sums). Default
     /// `"f32"`: the bf16 path is faster per update where the CPU has bf16 instructions, but
     /// whether it learns to walk sooner in wall time is not yet measured (BENCHMARKS.md).
@@ -110,6 +117,7 @@ impl Default for PpoConfig {
             feature_encoder_training: FeatureEncoderTraining::Joint,
             observation_normalizer: false,
             symmetry_augmentation: false,
+            mirror_loss_coef: 0.0,
             precision: Precision::F32,
         }
     }
@@ -168,6 +176,7 @@ impl PpoConfig {
             ("value_coef", self.value_coef),
             ("desired_kl", self.desired_kl),
             ("estimator_loss_coef", self.estimator_loss_coef),
+            ("mirror_loss_coef", self.mirror_loss_coef),
         ] {
             if !(value.is_finite() && value >= 0.0) {
                 return bad(key, "must be finite and non-negative");
