@@ -116,6 +116,9 @@ pub struct EvalArgs {
     /// Commanded speed through the tunnel (m/s).
     #[arg(long, default_value_t = 0.5)]
     pub speed_m_s: f32,
+    /// Act with the policy's Gaussian (μ + σ·ε, as in training) instead of its mean.
+    #[arg(long)]
+    pub sample_actions: bool,
     /// Terrains: `flat_tunnel`, `stairs_tunnel_up`, `stairs_tunnel_down` (comma-separated;
     /// `stairs_tunnel` is the stairs tunnel walked up).
     #[arg(
@@ -385,6 +388,7 @@ fn eval(args: EvalArgs) -> anyhow::Result<()> {
         speed_m_s: args.speed_m_s,
         terrains,
         directions,
+        sample_actions: args.sample_actions,
     };
     let mut progress: Option<Progress> = None;
     let report = run_eval(&networks, &config, &robot, &options, |done, total| {

@@ -4,7 +4,9 @@
 //! the Go2's crouch height) and direction (forward, backward, lateral), `robots` Go2s each
 //! get a fresh tunnel of that height (entrance, length and stair width drawn per robot as in
 //! Table III) and a command of `speed_m_s` through it, heading held; the policy acts
-//! deterministically (the action mean). A robot succeeds when its base passes the tunnel
+//! deterministically (the action mean), or with `sample_actions` as it acts in training
+//! (μ + σ·ε, seeded per cell), which tells a policy that only moves with its exploration
+//! noise from one that cannot cross. A robot succeeds when its base passes the tunnel
 //! exit by half a body length ([`crate::terrain::EXIT_MARGIN_M`]) before its episode ends
 //! (a termination or the `duration_s` time-out). This runs for `seeds` seeds; each cell of
 //! the table is the success rate's mean ± std over the seeds.
@@ -23,7 +25,7 @@ use crate::terrain::{
 };
 use common::config::{RunConfig, SimConfig, TerrainPreset};
 use common::layout::{NUM_JOINTS, POLICY_DT_S};
-use common::nn::{PolicyNetworks, PolicyWorkspace};
+use common::nn::{sample_gaussian_actions, PolicyNetworks, PolicyWorkspace};
 use common::plot::{bar_panel, Bar, Canvas, FontVec, PngWriteError, BLACK};
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
@@ -220,6 +222,9 @@ pub struct EvalOptions {
     pub terrains: Vec<(EvalTerrain, Vec<f32>)>,
     /// Directions.
     pub directions: Vec<EvalDirection>,
+    /// Act with the policy's Gaussian (μ + σ·ε, as the rollout workers do) instead of its
+    /// mean (the paper's protocol, `false`).
+    pub sample_actions: bool,
 }
 
 impl Default for EvalOptions {
@@ -237,6 +242,7 @@ impl Default for EvalOptions {
                 .map(|t| (t, t.default_relative_heights()))
                 .collect(),
             directions: EvalDirection::ALL.to_vec(),
+            sample_actions: false,
         }
     }
 }
@@ -271,6 +277,8 @@ pub struct EvalReport {
     pub duration_s: f32,
     /// Commanded speed (m/s).
     pub speed_m_s: f32,
+    /// Whether the actions were sampled (μ + σ·ε) rather than the mean.
+    pub sample_actions: bool,
     /// The cells, terrain by terrain, height by height, direction by direction.
     pub cells: Vec<EvalCell>,
 }
@@ -349,6 +357,10 @@ pub(crate) fn act_deterministically<'w>(
     Ok(forward.estimate)
 }
 
+/// The rng stream of the sampled actions of [`EvalOptions::sample_actions`] (the courses
+/// use streams from 1,000,000 on).
+const ACTION_NOISE_STREAM: u64 = 7;
+
 /// The success rate of one cell and seed.
 fn run_cell(
     networks: &PolicyNetworks,
@@ -358,8 +370,24 @@ fn run_cell(
     cell: CellRun,
 ) -> Result<f64, EvalError> {
     let mut workspace = PolicyWorkspace::new(networks, options.robots);
+    // Its own stream per cell and seed, apart from the courses' streams.
+    let mut rng = ChaCha8Rng::seed_from_u64(cell.seed);
+    rng.set_stream(ACTION_NOISE_STREAM);
+    let mut means = vec![0.0f32; options.robots * NUM_JOINTS];
+    let mut log_probs = vec![0.0f32; options.robots];
     run_cell_with(config, robot, options, cell, |env, actions| {
-        act_deterministically(networks, env, &mut workspace, actions).map(|_| ())
+        act_deterministically(networks, env, &mut workspace, actions)?;
+        if options.sample_actions {
+            means.copy_from_slice(actions);
+            sample_gaussian_actions(
+                &means,
+                networks.log_std(),
+                &mut rng,
+                actions,
+                &mut log_probs,
+            );
+        }
+        Ok(())
     })
 }
 
@@ -475,6 +503,7 @@ pub fn run_eval(
         seeds,
         duration_s: options.duration_s,
         speed_m_s: options.speed_m_s,
+        sample_actions: options.sample_actions,
         cells,
     })
 }
@@ -485,11 +514,16 @@ impl EvalReport {
     pub fn to_markdown(&self) -> String {
         let directions = self.directions();
         let mut text = format!(
-            "Success rate (%), mean ± std over {} seeds of {} robots, {} s, {} m/s\n\n| terrain | relative height | height (m) |",
+            "Success rate (%), mean ± std over {} seeds of {} robots, {} s, {} m/s, {}\n\n| terrain | relative height | height (m) |",
             self.seeds.len(),
             self.robots,
             self.duration_s,
-            self.speed_m_s
+            self.speed_m_s,
+            if self.sample_actions {
+                "actions sampled (μ + σ·ε)"
+            } else {
+                "deterministic actions (the mean)"
+            }
         );
         for direction in &directions {
             text.push_str(&format!(" {} |", direction.name()));
@@ -677,6 +711,7 @@ pub(crate) mod tests {
             speed_m_s: 0.5,
             terrains: vec![(EvalTerrain::FlatTunnel, vec![1.5])],
             directions: vec![EvalDirection::Forward, EvalDirection::Left],
+            sample_actions: false,
         };
         let policy = small_policy();
         let mut calls = 0;
@@ -693,6 +728,16 @@ pub(crate) mod tests {
             table.contains("| flat_tunnel | 1.50 | 0.300 | 0.0 ± 0.0 | 0.0 ± 0.0 |"),
             "{table}"
         );
+        assert!(table.contains("deterministic actions"), "{table}");
+        // Sampled actions are seeded per cell: the same table twice, and it says so.
+        let sampled = EvalOptions {
+            sample_actions: true,
+            ..options.clone()
+        };
+        let first = run_eval(&policy, &config, &robot, &sampled, |_, _| {}).expect("sampled");
+        let second = run_eval(&policy, &config, &robot, &sampled, |_, _| {}).expect("again");
+        assert_eq!(first, second);
+        assert!(first.to_markdown().contains("actions sampled"));
         let empty = EvalOptions {
             directions: Vec::new(),
             ..options
@@ -769,6 +814,7 @@ pub(crate) mod tests {
             seeds: vec![1, 2],
             duration_s: 20.0,
             speed_m_s: 0.5,
+            sample_actions: false,
             cells: vec![
                 cell(EvalTerrain::FlatTunnel, 1.1, EvalDirection::Forward, 0.4),
                 cell(EvalTerrain::FlatTunnel, 1.1, EvalDirection::Left, 0.2),

@@ -451,6 +451,7 @@ pub fn record_scene(
         speed_m_s: options.speed_m_s,
         terrains: vec![(options.terrain, vec![options.relative_height])],
         directions: vec![options.direction],
+        sample_actions: false,
     };
     let (mut env, exits_m) = pinned_tunnel_env(config, robot, &cell, 1, &eval_options)?;
     let real_time = live.is_some();

@@ -53,6 +53,7 @@ fn the_shipped_flat_walker_walks_forward_and_backward_through_the_high_tunnel() 
         speed_m_s: 0.5,
         terrains: vec![(EvalTerrain::FlatTunnel, vec![2.0])],
         directions: vec![EvalDirection::Forward, EvalDirection::Backward],
+        sample_actions: false,
     };
     let report = run_eval(&networks, &config, &robot, &options, |_, _| {}).expect("eval");
     assert_every_cell_passes(&report);
@@ -73,6 +74,7 @@ fn the_shipped_crawl_policy_crawls_forward_and_left_through_the_30_cm_tunnel() {
         speed_m_s: 0.5,
         terrains: vec![(EvalTerrain::FlatTunnel, vec![1.5])],
         directions: vec![EvalDirection::Forward, EvalDirection::Left],
+        sample_actions: false,
     };
     let report = run_eval(&networks, &config, &robot, &options, |_, _| {}).expect("eval");
     assert_eq!(report.cells.len(), 2);
