@@ -22,33 +22,28 @@
 //! are taken with the observations when `sim.scans` or crawl_mix is on; domain randomization
 //! (`sim.domain_randomization`) draws Table III at every reset and pushes the robot.
 
-use super::command::{Command, CommandSampler};
-use super::curriculum::{level_change, next_level, LevelChange};
-use super::episode::{CourseOutcome, EpisodeEnd, EpisodeSummary, FinishedEpisode};
+use super::command::{hold_heading, sample_command, Command, CommandSampler};
+use super::curriculum::{curriculum_key, update_curriculum};
+use super::episode::{finish_episode, CourseOutcome, EpisodeEnd, EpisodeSummary, FinishedEpisode};
 use super::observe::{write_privileged, write_proprioception, BaseFrameMotion};
 use super::randomize::{delay_observation, PushSchedule, RobotRandomization};
-use super::reward::{RewardInputs, RewardTracker, TermValues, NUM_REWARD_TERMS};
-use super::scan::{view_dims, write_view, ScanPattern};
+use super::reset::{reset_slot, write_first_observation, write_scans};
+use super::reward::{RewardInputs, RewardTracker, NUM_REWARD_TERMS};
+use super::scan::{view_dims, ScanPattern};
+use super::slot::{ground_height_m, EnvSlot, EpisodeAccumulator, PinnedCourse, Shared};
+use super::termination::{all_finite, episode_end};
 use super::EnvError;
-use crate::sim::{Go2World, RobotDescription, RobotState};
+use crate::sim::{Go2World, RobotDescription};
 use crate::terrain::{LevelScale, TerrainCourse, TerrainKind, Traversal};
-use common::config::{PrivilegedView, RewardConfig, SimConfig, TerrainPreset};
+use common::config::{RewardConfig, SimConfig, TerrainPreset};
 use common::layout::{
     COMMAND_DIM, HISTORY_DIM, NUM_JOINTS, POLICY_DT_S, PRIVILEGED_DIM, PROPRIO_DIM,
 };
 use common::proprioception::{joint_targets, ProprioHistory, ACTION_CLIP};
 use common::wire::CurriculumLevels;
-use nalgebra::{Isometry3, Translation3, Unit, UnitQuaternion, Vector3};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use rayon::prelude::*;
-
-/// At reset the robot is placed this high above the point where its lowest foot would touch
-/// the ground (m), then drops onto its feet.
-pub const RESET_DROP_HEIGHT_M: f32 = 0.02;
-
-/// Gain of the heading control on crawl courses: ω_z command = gain × yaw error (legged_gym).
-pub const HEADING_GAIN: f32 = 0.5;
 
 /// Everything one step writes, as row-major slices over the N environments.
 #[derive(Debug, Clone, Copy)]
@@ -134,13 +129,13 @@ impl StepBuffers {
 }
 
 /// One environment's observation for the next action.
-struct ObservationOut<'a> {
-    history: &'a mut [f32; HISTORY_DIM],
-    proprio: &'a mut [f32; PROPRIO_DIM],
-    command: &'a mut [f32; COMMAND_DIM],
-    privileged: &'a mut [f32; PRIVILEGED_DIM],
-    ground_scan: &'a mut [f32],
-    space_scan: &'a mut [f32],
+pub(super) struct ObservationOut<'a> {
+    pub(super) history: &'a mut [f32; HISTORY_DIM],
+    pub(super) proprio: &'a mut [f32; PROPRIO_DIM],
+    pub(super) command: &'a mut [f32; COMMAND_DIM],
+    pub(super) privileged: &'a mut [f32; PRIVILEGED_DIM],
+    pub(super) ground_scan: &'a mut [f32],
+    pub(super) space_scan: &'a mut [f32],
 }
 
 /// One environment's outputs for one step.
@@ -173,84 +168,6 @@ impl StepBuffers {
     }
 }
 
-/// Settings shared by all environments of a batch.
-#[derive(Debug, Clone)]
-struct Shared {
-    sim: SimConfig,
-    /// Crawl-mix courses with the curriculum (else flat ground).
-    crawl: bool,
-    /// The privileged view taken with the observations, if scans are on.
-    view: Option<PrivilegedView>,
-    pattern: ScanPattern,
-    domain_randomization: bool,
-    reward: RewardConfig,
-    /// The regularization curriculum's current scale ([`RewardConfig::regularization_scale`]).
-    regularization_scale: f32,
-    sampler: CommandSampler,
-    robot: RobotDescription,
-    default_joint_pos_rad: [f32; NUM_JOINTS],
-    joint_ranges_rad: [[f32; 2]; NUM_JOINTS],
-    reset_joint_noise_rad: f32,
-    max_episode_steps: u32,
-    command_resample_steps: u32,
-    terminate_tilt_rad: f32,
-    terminate_on_trunk_contact: bool,
-    terminate_base_height_m: f32,
-}
-
-/// Per-episode accumulators.
-#[derive(Debug, Clone, Copy, Default)]
-struct EpisodeAccumulator {
-    steps: u32,
-    term_sums: TermValues,
-    return_sum: f32,
-    tracking_metric_sum: f32,
-}
-
-/// How a pinned course is run: the traversal and the commanded speed along the course.
-#[derive(Debug, Clone, Copy, PartialEq)]
-struct PinnedCourse {
-    traversal: Traversal,
-    speed_m_s: f32,
-}
-
-/// One environment: a world and everything an episode remembers.
-struct EnvSlot {
-    world: Go2World,
-    /// The course the world was built on.
-    course: TerrainCourse,
-    /// The terrain kind this environment trains on (fixed) and the curriculum level of its
-    /// current course.
-    kind: TerrainKind,
-    level: usize,
-    /// With `sim.curriculum_per_traversal`, the one traversal this environment runs (its
-    /// level is then that traversal's); otherwise each episode draws one.
-    fixed_traversal: Option<Traversal>,
-    /// How the robot is turned to the course (crawl mix only).
-    traversal: Option<Traversal>,
-    /// Commanded speed along the course (m/s), for the curriculum's commanded distance.
-    course_speed_m_s: f32,
-    /// A course fixed by [`BatchedEnv::pin_course`] (evaluation): kept across resets, with
-    /// its traversal and speed, and no curriculum.
-    pinned: Option<PinnedCourse>,
-    randomization: RobotRandomization,
-    push: PushSchedule,
-    /// Undelayed o_p of the previous step (the observation delay interpolates from it).
-    previous_proprio: [f32; PROPRIO_DIM],
-    rng: ChaCha8Rng,
-    command: Command,
-    tracker: RewardTracker,
-    history: ProprioHistory,
-    episode: EpisodeAccumulator,
-    /// The policy steps this episode is given before it times out: the episode length, or
-    /// less for a first episode shortened by [`BatchedEnv::stagger_episode_ends`].
-    episode_limit_steps: u32,
-    /// Steps left during which ended episodes move no level: one episode length from
-    /// [`BatchedEnv::start_at_levels`], 0 otherwise.
-    curriculum_paused_steps: u32,
-    finished: Option<FinishedEpisode>,
-}
-
 /// N independent environments (SPEC §2, issue 3): one [`Go2World`] each, seeded ChaCha streams
 /// per env, auto-reset, commands, observations and rewards.
 pub struct BatchedEnv {
@@ -261,49 +178,6 @@ pub struct BatchedEnv {
     summary: EpisodeSummary,
     /// Every finished episode since the last take, when asked for (off in training).
     finished_log: Option<Vec<FinishedEpisode>>,
-}
-
-/// Height of the ground under the base (m), from the course's exact profile.
-fn ground_height_m(course: &TerrainCourse, state: &RobotState) -> f32 {
-    let [x, y, _] = state.base_position_m;
-    course.ground.height_m(x, y)
-}
-
-/// The key of a terrain kind's curriculum counts: its name, or `"<kind>/<traversal>"` with
-/// `sim.curriculum_per_traversal`.
-pub fn curriculum_key(kind: TerrainKind, traversal: Option<Traversal>) -> String {
-    match traversal {
-        Some(traversal) => format!("{}/{}", kind.name(), traversal.name()),
-        None => kind.name().to_owned(),
-    }
-}
-
-/// Base height above the ground at which the lowest foot sphere of a level robot with joint
-/// positions `joint_pos_rad` touches the ground (forward kinematics of the description).
-pub fn standing_base_height_m(robot: &RobotDescription, joint_pos_rad: &[f32; NUM_JOINTS]) -> f32 {
-    let mut lowest_m = f32::INFINITY;
-    for (leg_index, leg) in robot.legs.iter().enumerate() {
-        let mut pose = Isometry3::identity();
-        for (joint_index, joint) in leg.joints().into_iter().enumerate() {
-            let [roll, pitch, yaw] = joint.origin_rpy_rad;
-            let origin = Isometry3::from_parts(
-                Translation3::from(Vector3::from(joint.origin_m)),
-                UnitQuaternion::from_euler_angles(roll, pitch, yaw),
-            );
-            let axis = Unit::new_normalize(Vector3::from(joint.axis));
-            let angle = joint_pos_rad[leg_index * 3 + joint_index];
-            pose = pose * origin * UnitQuaternion::from_axis_angle(&axis, angle);
-        }
-        if let Some((centre_m, radius_m)) = leg.foot_sphere() {
-            let foot = pose.transform_point(&nalgebra::Point3::from(centre_m));
-            lowest_m = lowest_m.min(foot.z - radius_m);
-        }
-    }
-    if lowest_m.is_finite() {
-        -lowest_m
-    } else {
-        robot.home_pose.base_height_m
-    }
 }
 
 impl BatchedEnv {
@@ -722,252 +596,6 @@ fn shared_view_dims(shared: &Shared) -> (usize, usize) {
     shared.view.map_or((0, 0), view_dims)
 }
 
-/// A command for a crawl course: with probability `zero_command_fraction` none, else a speed
-/// along the traversal axis pointing through the course: from `course_speed_m_s` where set,
-/// else from the |v_x| range forward/backward and the |v_y| range sideways, at least
-/// `command_min_lin_vel_m_s`. ω_z comes from the heading control.
-fn course_command(traversal: Traversal, sim: &SimConfig, rng: &mut ChaCha8Rng) -> (Command, f32) {
-    if rng.random::<f32>() < sim.zero_command_fraction {
-        return (Command::default(), 0.0);
-    }
-    let [slowest, fastest] = sim.course_speed_m_s.unwrap_or_else(|| {
-        let range = match traversal {
-            Traversal::Forward | Traversal::Backward => sim.command_lin_vel_x_m_s,
-            Traversal::LeftSideFirst | Traversal::RightSideFirst => sim.command_lin_vel_y_m_s,
-        };
-        let fastest = range[0].abs().max(range[1].abs());
-        [sim.command_min_lin_vel_m_s.min(fastest), fastest]
-    });
-    let speed = if fastest > slowest {
-        rng.random_range(slowest..=fastest)
-    } else {
-        fastest
-    };
-    let [dx, dy] = traversal.command_direction_base();
-    let command = Command {
-        lin_vel_xy_m_s: [speed * dx, speed * dy],
-        ang_vel_z_rad_s: 0.0,
-    };
-    (command, speed)
-}
-
-/// A new command for `slot` (course-directed on crawl and pinned courses).
-fn sample_command(slot: &mut EnvSlot, shared: &Shared) {
-    if let Some(pinned) = slot.pinned {
-        let [dx, dy] = pinned.traversal.command_direction_base();
-        slot.command = Command {
-            lin_vel_xy_m_s: [pinned.speed_m_s * dx, pinned.speed_m_s * dy],
-            ang_vel_z_rad_s: 0.0,
-        };
-        slot.course_speed_m_s = pinned.speed_m_s;
-        return;
-    }
-    match slot.traversal {
-        Some(traversal) => {
-            let (command, speed) = course_command(traversal, &shared.sim, &mut slot.rng);
-            slot.command = command;
-            slot.course_speed_m_s = speed;
-        }
-        None => slot.command = shared.sampler.sample(&mut slot.rng),
-    }
-}
-
-/// `angle_rad` wrapped to [−π, π).
-fn wrapped_rad(angle_rad: f32) -> f32 {
-    (angle_rad + std::f32::consts::PI).rem_euclid(std::f32::consts::TAU) - std::f32::consts::PI
-}
-
-/// legged_gym's heading command on crawl courses: ω_z = 0.5 × (target yaw − yaw), wrapped
-/// and clipped to the ω_z range.
-fn hold_heading(slot: &mut EnvSlot, shared: &Shared, yaw_rad: f32) {
-    let Some(traversal) = slot.traversal else {
-        return;
-    };
-    let error = wrapped_rad(traversal.yaw_rad() - yaw_rad);
-    let [low, high] = shared.sim.command_ang_vel_z_rad_s;
-    slot.command.ang_vel_z_rad_s = (HEADING_GAIN * error).clamp(low.min(0.0), high.max(0.0));
-}
-
-/// How far from its traversal's heading a robot spawns on a crawl course: uniform in
-/// ±`course_spawn_yaw_offset_rad`, none on pinned (evaluation) courses. The heading control
-/// then asks for a turn, so ω_z tracking is earned, not paid for standing.
-fn spawn_yaw_offset_rad(
-    pinned: Option<PinnedCourse>,
-    sim: &SimConfig,
-    rng: &mut ChaCha8Rng,
-) -> f32 {
-    let limit = sim.course_spawn_yaw_offset_rad;
-    if pinned.is_some() || limit <= 0.0 {
-        return 0.0;
-    }
-    rng.random_range(-limit..=limit)
-}
-
-/// The curriculum step at the end of an episode (crawl mix only) in which the base moved
-/// `walked_m` along the course: the level the next course is built at; returns the verdict.
-/// The commanded distance is the commanded speed × the time the episode was given. No
-/// verdict (`None`) off the crawl mix, on pinned courses and while the curriculum is paused.
-fn update_curriculum(slot: &mut EnvSlot, shared: &Shared, walked_m: f32) -> Option<LevelChange> {
-    if !shared.crawl || slot.pinned.is_some() || slot.curriculum_paused_steps > 0 {
-        return None;
-    }
-    let given_s = slot.episode_limit_steps as f32 * POLICY_DT_S;
-    let commanded_m = slot.course_speed_m_s * given_s;
-    let change = level_change(walked_m, slot.course.length_m, commanded_m);
-    slot.level = next_level(
-        slot.level,
-        shared.sim.total_curriculum_levels(),
-        change,
-        &mut slot.rng,
-    );
-    Some(change)
-}
-
-/// New episode: on crawl courses a fresh course at the env's level, the robot turned to one
-/// of the four traversals and a course-directed command; on flat ground a random yaw and a
-/// free command. Joints at the default pose plus uniform noise (within range), dropped from
-/// just above the ground; Table III drawn and applied with domain randomization; reward
-/// memory cleared.
-fn reset_slot(slot: &mut EnvSlot, shared: &Shared) {
-    slot.traversal = match (slot.pinned, slot.fixed_traversal) {
-        (Some(pinned), _) => Some(pinned.traversal),
-        (None, Some(fixed)) => Some(fixed),
-        (None, None) => shared.crawl.then(|| Traversal::sample(&mut slot.rng)),
-    };
-    if shared.crawl && slot.pinned.is_none() {
-        let course = TerrainCourse::generate(
-            slot.kind,
-            slot.level,
-            LevelScale::from_config(&shared.sim),
-            &mut slot.rng,
-        );
-        // The generators' colliders are valid by construction (tested); should a world still
-        // fail to build, the env keeps its last course.
-        if let Ok(world) = Go2World::new(&shared.robot, &shared.sim, &course.colliders) {
-            slot.world = world;
-            slot.course = course;
-        }
-    }
-    let rng = &mut slot.rng;
-    let noise = shared.reset_joint_noise_rad;
-    let mut joint_pos_rad = shared.default_joint_pos_rad;
-    for (q, range) in joint_pos_rad.iter_mut().zip(&shared.joint_ranges_rad) {
-        if noise > 0.0 {
-            *q += rng.random_range(-noise..noise);
-        }
-        *q = q.clamp(range[0], range[1]);
-    }
-    let yaw_rad = match slot.traversal {
-        Some(traversal) => {
-            traversal.yaw_rad() + spawn_yaw_offset_rad(slot.pinned, &shared.sim, rng)
-        }
-        None => rng.random_range(-std::f32::consts::PI..std::f32::consts::PI),
-    };
-    if shared.domain_randomization {
-        slot.randomization = RobotRandomization::sample(rng);
-        slot.randomization
-            .apply(&mut slot.world, &shared.robot, &shared.sim);
-        slot.push.reset(rng);
-    }
-    let height_m = slot.course.ground.height_m(0.0, 0.0)
-        + standing_base_height_m(&shared.robot, &joint_pos_rad)
-        + RESET_DROP_HEIGHT_M;
-    slot.world
-        .reset([0.0, 0.0, height_m], yaw_rad, &joint_pos_rad);
-    sample_command(slot, shared);
-    slot.tracker.reset(&slot.world.state().joint_vel_rad_s);
-    slot.episode = EpisodeAccumulator::default();
-    slot.episode_limit_steps = shared.max_episode_steps;
-}
-
-/// Writes the privileged view of `slot`'s current state, if scans are on.
-fn write_scans(slot: &EnvSlot, shared: &Shared, ground_out: &mut [f32], space_out: &mut [f32]) {
-    if let Some(view) = shared.view {
-        write_view(
-            view,
-            &shared.pattern,
-            &slot.world,
-            &slot.course.ground,
-            ground_out,
-            space_out,
-        );
-    }
-}
-
-/// Writes the observation of a freshly reset env (history filled with its first frame) and
-/// returns that first o_p.
-fn write_first_observation(
-    slot: &mut EnvSlot,
-    shared: &Shared,
-    out: ObservationOut<'_>,
-) -> [f32; PROPRIO_DIM] {
-    let state = slot.world.state();
-    let motion = BaseFrameMotion::from_state(state);
-    let last_action = slot.tracker.last_action();
-    write_proprioception(
-        state,
-        &motion,
-        &shared.default_joint_pos_rad,
-        last_action,
-        out.proprio,
-    );
-    slot.previous_proprio = *out.proprio;
-    slot.history.fill(out.proprio);
-    out.history.copy_from_slice(slot.history.as_slice());
-    let yaw_rad = state.yaw_rad();
-    hold_heading(slot, shared, yaw_rad);
-    slot.command.write_observation(out.command);
-    let state = slot.world.state();
-    let base_height_m = state.base_position_m[2] - ground_height_m(&slot.course, state);
-    write_privileged(state, &motion, base_height_m, out.privileged);
-    write_scans(slot, shared, out.ground_scan, out.space_scan);
-    *out.proprio
-}
-
-fn all_finite(state: &RobotState) -> bool {
-    let finite = |values: &[f32]| values.iter().all(|v| v.is_finite());
-    finite(&state.base_position_m)
-        && finite(&state.base_orientation_xyzw)
-        && finite(&state.base_lin_vel_world_m_s)
-        && finite(&state.base_ang_vel_world_rad_s)
-        && finite(&state.joint_pos_rad)
-        && finite(&state.joint_vel_rad_s)
-}
-
-/// Why the episode must end now, if it must (terminations before time-outs).
-fn episode_end(
-    state: &RobotState,
-    motion: &BaseFrameMotion,
-    base_height_m: f32,
-    steps: u32,
-    limit_steps: u32,
-    shared: &Shared,
-) -> Option<EpisodeEnd> {
-    if motion.roll_rad.abs() > shared.terminate_tilt_rad
-        || motion.pitch_rad.abs() > shared.terminate_tilt_rad
-    {
-        return Some(EpisodeEnd::Tilt);
-    }
-    // Head (0) and base (1) lying on the ground: a contact force pointing more up than
-    // sideways. A ceiling pushes down and a tunnel's entrance face sideways; their friction
-    // can tilt the sum a little upward, which must not end the episode (the robot is meant
-    // to bump into the tunnel and duck, eq. 9–10).
-    let trunk_on_ground = (0..2).any(|part| {
-        let [x, y, z] = state.body_contact_force_world_n[part];
-        state.body_collisions[part] && z > x.hypot(y)
-    });
-    if shared.terminate_on_trunk_contact && trunk_on_ground {
-        return Some(EpisodeEnd::TrunkContact);
-    }
-    if base_height_m < shared.terminate_base_height_m {
-        return Some(EpisodeEnd::BaseTooLow);
-    }
-    if steps >= limit_steps {
-        return Some(EpisodeEnd::TimeOut);
-    }
-    None
-}
-
 /// One policy step of one environment (see the module docs for the order).
 fn step_slot<F>(slot: &mut EnvSlot, action: &[f32], shared: &Shared, physics: &F, row: RowOut<'_>)
 where
@@ -1105,27 +733,6 @@ where
     slot.curriculum_paused_steps = slot.curriculum_paused_steps.saturating_sub(1);
 }
 
-/// The statistics of an episode that just ended.
-fn finish_episode(
-    episode: &EpisodeAccumulator,
-    end: EpisodeEnd,
-    terrain: &TerrainCourse,
-    course: Option<CourseOutcome>,
-) -> FinishedEpisode {
-    let steps = episode.steps.max(1);
-    let duration_s = steps as f32 * POLICY_DT_S;
-    FinishedEpisode {
-        course,
-        end,
-        length_steps: episode.steps,
-        return_sum: episode.return_sum,
-        term_rates_per_s: episode.term_sums.map(|sum| sum / duration_s),
-        mean_tracking_lin_vel: episode.tracking_metric_sum / steps as f32,
-        terrain: terrain.kind,
-        terrain_level: terrain.level,
-    }
-}
-
 /// A counting global allocator for the unit tests: counts the allocations made on a thread
 /// while that thread has counting switched on (the no-allocation-per-step test).
 #[cfg(test)]
@@ -1190,7 +797,11 @@ mod counting_allocator {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::env::command::{course_command, wrapped_rad, HEADING_GAIN};
+    use crate::env::curriculum::LevelChange;
+    use crate::env::reset::{standing_base_height_m, RESET_DROP_HEIGHT_M};
     use crate::env::reward::RewardTerm;
+    use common::config::PrivilegedView;
     use common::layout::{PRIVILEGED_COLLISION, PRIVILEGED_SEGMENTS, PROPRIO_SEGMENTS};
 
     fn batch(num_envs: usize, sim: SimConfig, seed: u64) -> BatchedEnv {

@@ -1,8 +1,13 @@
-//! Velocity commands (v_x, v_y, ω_z in the base frame) and how they are sampled (SPEC §2, §9).
+//! Velocity commands (v_x, v_y, ω_z in the base frame) and how they are sampled (SPEC §2, §9):
+//! free commands on flat ground, commands along the course on crawl and pinned courses, and
+//! legged_gym's heading control that holds the yaw there.
 
+use super::slot::{EnvSlot, Shared};
+use crate::terrain::Traversal;
 use common::config::SimConfig;
 use common::layout::{COMMAND_DIM, COMMAND_SEGMENTS};
 use rand::Rng;
+use rand_chacha::ChaCha8Rng;
 
 /// A velocity command in the base frame.
 #[derive(Debug, Clone, Copy, PartialEq, Default)]
@@ -85,6 +90,81 @@ impl CommandSampler {
         }
         command
     }
+}
+
+// ---- Course commands and heading control (crawl and pinned courses).
+
+/// Gain of the heading control on crawl courses: ω_z command = gain × yaw error (legged_gym).
+pub const HEADING_GAIN: f32 = 0.5;
+
+/// A command for a crawl course: with probability `zero_command_fraction` none, else a speed
+/// along the traversal axis pointing through the course: from `course_speed_m_s` where set,
+/// else from the |v_x| range forward/backward and the |v_y| range sideways, at least
+/// `command_min_lin_vel_m_s`. ω_z comes from the heading control.
+pub(super) fn course_command(
+    traversal: Traversal,
+    sim: &SimConfig,
+    rng: &mut ChaCha8Rng,
+) -> (Command, f32) {
+    if rng.random::<f32>() < sim.zero_command_fraction {
+        return (Command::default(), 0.0);
+    }
+    let [slowest, fastest] = sim.course_speed_m_s.unwrap_or_else(|| {
+        let range = match traversal {
+            Traversal::Forward | Traversal::Backward => sim.command_lin_vel_x_m_s,
+            Traversal::LeftSideFirst | Traversal::RightSideFirst => sim.command_lin_vel_y_m_s,
+        };
+        let fastest = range[0].abs().max(range[1].abs());
+        [sim.command_min_lin_vel_m_s.min(fastest), fastest]
+    });
+    let speed = if fastest > slowest {
+        rng.random_range(slowest..=fastest)
+    } else {
+        fastest
+    };
+    let [dx, dy] = traversal.command_direction_base();
+    let command = Command {
+        lin_vel_xy_m_s: [speed * dx, speed * dy],
+        ang_vel_z_rad_s: 0.0,
+    };
+    (command, speed)
+}
+
+/// A new command for `slot` (course-directed on crawl and pinned courses).
+pub(super) fn sample_command(slot: &mut EnvSlot, shared: &Shared) {
+    if let Some(pinned) = slot.pinned {
+        let [dx, dy] = pinned.traversal.command_direction_base();
+        slot.command = Command {
+            lin_vel_xy_m_s: [pinned.speed_m_s * dx, pinned.speed_m_s * dy],
+            ang_vel_z_rad_s: 0.0,
+        };
+        slot.course_speed_m_s = pinned.speed_m_s;
+        return;
+    }
+    match slot.traversal {
+        Some(traversal) => {
+            let (command, speed) = course_command(traversal, &shared.sim, &mut slot.rng);
+            slot.command = command;
+            slot.course_speed_m_s = speed;
+        }
+        None => slot.command = shared.sampler.sample(&mut slot.rng),
+    }
+}
+
+/// `angle_rad` wrapped to [−π, π).
+pub(super) fn wrapped_rad(angle_rad: f32) -> f32 {
+    (angle_rad + std::f32::consts::PI).rem_euclid(std::f32::consts::TAU) - std::f32::consts::PI
+}
+
+/// legged_gym's heading command on crawl courses: ω_z = 0.5 × (target yaw − yaw), wrapped
+/// and clipped to the ω_z range.
+pub(super) fn hold_heading(slot: &mut EnvSlot, shared: &Shared, yaw_rad: f32) {
+    let Some(traversal) = slot.traversal else {
+        return;
+    };
+    let error = wrapped_rad(traversal.yaw_rad() - yaw_rad);
+    let [low, high] = shared.sim.command_ang_vel_z_rad_s;
+    slot.command.ang_vel_z_rad_s = (HEADING_GAIN * error).clamp(low.min(0.0), high.max(0.0));
 }
 
 #[cfg(test)]

@@ -2,6 +2,9 @@
 //! environment keeps a level on its terrain kind; at the end of each episode it moves up when
 //! the robot crossed its course and down when it walked less than half of what it was asked.
 
+use super::slot::{EnvSlot, Shared};
+use crate::terrain::{TerrainKind, Traversal};
+use common::layout::POLICY_DT_S;
 use rand::Rng;
 
 /// What an episode's walk did to its level.
@@ -49,6 +52,39 @@ pub fn next_level(
         LevelChange::Demoted => level.saturating_sub(1),
         LevelChange::Kept => level,
     }
+}
+
+/// The key of a terrain kind's curriculum counts: its name, or `"<kind>/<traversal>"` with
+/// `sim.curriculum_per_traversal`.
+pub fn curriculum_key(kind: TerrainKind, traversal: Option<Traversal>) -> String {
+    match traversal {
+        Some(traversal) => format!("{}/{}", kind.name(), traversal.name()),
+        None => kind.name().to_owned(),
+    }
+}
+
+/// The curriculum step at the end of an episode (crawl mix only) in which the base moved
+/// `walked_m` along the course: the level the next course is built at; returns the verdict.
+/// The commanded distance is the commanded speed × the time the episode was given. No
+/// verdict (`None`) off the crawl mix, on pinned courses and while the curriculum is paused.
+pub(super) fn update_curriculum(
+    slot: &mut EnvSlot,
+    shared: &Shared,
+    walked_m: f32,
+) -> Option<LevelChange> {
+    if !shared.crawl || slot.pinned.is_some() || slot.curriculum_paused_steps > 0 {
+        return None;
+    }
+    let given_s = slot.episode_limit_steps as f32 * POLICY_DT_S;
+    let commanded_m = slot.course_speed_m_s * given_s;
+    let change = level_change(walked_m, slot.course.length_m, commanded_m);
+    slot.level = next_level(
+        slot.level,
+        shared.sim.total_curriculum_levels(),
+        change,
+        &mut slot.rng,
+    );
+    Some(change)
 }
 
 #[cfg(test)]

@@ -3,8 +3,10 @@
 
 use super::curriculum::LevelChange;
 use super::reward::{RewardTerm, TermValues, NUM_REWARD_TERMS};
-use crate::terrain::{TerrainKind, Traversal};
+use super::slot::EpisodeAccumulator;
+use crate::terrain::{TerrainCourse, TerrainKind, Traversal};
 use common::config::MAX_CURRICULUM_LEVELS;
+use common::layout::POLICY_DT_S;
 
 /// Why an episode ended.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -265,6 +267,27 @@ impl EpisodeSummary {
     /// Share of episodes that ended by time-out; `None` without episodes.
     pub fn timeout_fraction(&self) -> Option<f64> {
         self.mean(f64::from(self.ended_by(EpisodeEnd::TimeOut)))
+    }
+}
+
+/// The statistics of an episode that just ended.
+pub(super) fn finish_episode(
+    episode: &EpisodeAccumulator,
+    end: EpisodeEnd,
+    terrain: &TerrainCourse,
+    course: Option<CourseOutcome>,
+) -> FinishedEpisode {
+    let steps = episode.steps.max(1);
+    let duration_s = steps as f32 * POLICY_DT_S;
+    FinishedEpisode {
+        course,
+        end,
+        length_steps: episode.steps,
+        return_sum: episode.return_sum,
+        term_rates_per_s: episode.term_sums.map(|sum| sum / duration_s),
+        mean_tracking_lin_vel: episode.tracking_metric_sum / steps as f32,
+        terrain: terrain.kind,
+        terrain_level: terrain.level,
     }
 }
 

@@ -19,19 +19,22 @@ pub mod curriculum;
 mod episode;
 mod observe;
 pub mod randomize;
+mod reset;
 pub mod reward;
 pub mod scan;
+mod slot;
 #[cfg(test)]
 mod symmetry_tests;
+mod termination;
 
-pub use batch::{
-    standing_base_height_m, BatchedEnv, StepOutput, HEADING_GAIN, RESET_DROP_HEIGHT_M,
-};
+pub use batch::{BatchedEnv, StepOutput};
 pub use bench::{env_steps_per_s, env_steps_per_s_crawl, scan_us};
+pub use command::HEADING_GAIN;
 pub use command::{Command, CommandSampler};
 pub use common::proprioception::{ProprioHistory, ACTION_CLIP};
 pub use episode::{CourseOutcome, EpisodeEnd, EpisodeSummary, FinishedEpisode};
 pub use observe::{write_privileged, write_proprioception, BaseFrameMotion};
+pub use reset::{standing_base_height_m, RESET_DROP_HEIGHT_M};
 pub use reward::{RewardInputs, RewardTerm, RewardTracker, TermValues, NUM_REWARD_TERMS};
 
 use crate::sim::SimError;
