@@ -1,0 +1,88 @@
+//! The shipped policies loaded into PyTorch with `load_state_dict(strict=True)` into modules
+//! built from the names `common::nn::weights` documents (issue 20), run there and in the
+//! project on the same random inputs: action mean and estimate equal within 1e-5.
+//!
+//! Needs python3 with `torch safetensors`; without them the test says it skipped, unless
+//! `PPL_REQUIRE_TORCH=1`. `.ci/run` does not install torch (a 3 GB download with its CUDA
+//! libraries), so in CI this check skips and says so; run it where torch is installed.
+
+use common::layout::{COMMAND_DIM, HISTORY_DIM, NUM_JOINTS, PROPRIO_DIM};
+use common::nn::{PolicyNetworks, PolicyWorkspace};
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+use std::path::Path;
+use std::process::Command;
+
+const SCRIPT: &str = concat!(env!("CARGO_MANIFEST_DIR"), "/../ops/check_torch_load.py");
+
+fn rows(values: &[f32], width: usize) -> serde_json::Value {
+    values
+        .chunks(width)
+        .map(|row| row.to_vec())
+        .collect::<Vec<_>>()
+        .into()
+}
+
+#[test]
+fn shipped_policies_load_into_pytorch_by_their_documented_names() {
+    if !integration::python_modules_available(
+        "torch, safetensors",
+        "PPL_REQUIRE_TORCH",
+        "pip install torch safetensors",
+    ) {
+        return;
+    }
+    let dir = std::env::temp_dir().join(format!("ppl-torch-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).expect("temp dir");
+    let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("..");
+    for model in ["flat-walker", "crawl-two-core"] {
+        let path = root.join("models").join(model).join("policy.safetensors");
+        let bytes = std::fs::read(&path).expect("shipped policy");
+        let policy = PolicyNetworks::from_safetensors(&bytes).expect("policy loads");
+        let batch = 16;
+        let mut rng = ChaCha8Rng::seed_from_u64(5);
+        let mut uniform = |len: usize, scale: f32| -> Vec<f32> {
+            (0..len).map(|_| rng.random_range(-scale..scale)).collect()
+        };
+        let history = uniform(batch * HISTORY_DIM, 1.5);
+        let proprio: Vec<f32> = history
+            .chunks(HISTORY_DIM)
+            .flat_map(|h| h[HISTORY_DIM - PROPRIO_DIM..].to_vec())
+            .collect();
+        let command = uniform(batch * COMMAND_DIM, 1.0);
+        let mut workspace = PolicyWorkspace::new(&policy, batch);
+        let output = policy.forward(&history, &proprio, &command, batch, &mut workspace);
+        let case = serde_json::json!({
+            "inputs": {
+                "history": rows(&history, HISTORY_DIM),
+                "proprio": rows(&proprio, PROPRIO_DIM),
+                "command": rows(&command, COMMAND_DIM),
+            },
+            "expected": {
+                "action_mean": rows(output.action_mean, NUM_JOINTS),
+                "estimate": rows(output.estimate, common::layout::ESTIMATE_DIM),
+            },
+            "tolerance": 1e-5,
+        });
+        let case_path = dir.join(format!("{model}.json"));
+        std::fs::write(&case_path, case.to_string()).expect("write the case");
+        let run = Command::new("python3")
+            .arg(SCRIPT)
+            .arg(&path)
+            .arg(&case_path)
+            .output()
+            .expect("python3 runs");
+        let report: serde_json::Value = serde_json::from_slice(&run.stdout).unwrap_or_else(|_| {
+            panic!(
+                "{model}: check_torch_load.py printed no report:\n{}",
+                String::from_utf8_lossy(&run.stderr)
+            )
+        });
+        eprintln!("{model}: {report}");
+        assert!(
+            run.status.success(),
+            "{model}: PyTorch and the project differ by more than 1e-5: {report}"
+        );
+    }
+    std::fs::remove_dir_all(&dir).ok();
+}
