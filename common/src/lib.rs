@@ -18,6 +18,7 @@ pub mod nn;
 #[cfg(feature = "plot")]
 pub mod plot;
 pub mod proprioception;
+pub mod robot;
 pub mod symmetry;
 pub mod tracking;
 pub mod unitree;

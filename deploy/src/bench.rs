@@ -103,7 +103,11 @@ fn bench_envelope(networks: &PolicyNetworks) -> anyhow::Result<Vec<u8>> {
 /// The bench policy, verified as deploy verifies any weights.
 fn bench_policy(layout: &NetworkConfig) -> anyhow::Result<Arc<VerifiedPolicy>> {
     let envelope = bench_envelope(&standing_policy_networks(layout, 1))?;
-    let store = PolicyStore::new(vec![bench_signing_key().verifying_key()], layout.clone(), 2);
+    let store = PolicyStore::new(
+        vec![bench_signing_key().verifying_key()],
+        Some(layout.clone()),
+        2,
+    );
     Ok(Arc::new(
         store
             .verify(&envelope)
@@ -211,7 +215,7 @@ pub fn bench_control_loop(
     let robot = format!("bench-{}", std::process::id());
     let mut config = DeployRunConfig {
         bus: BusConfig::peer(vec![format!("tcp/127.0.0.1:{port}")], Vec::new()),
-        network: layout.clone(),
+        network: Some(layout.clone()),
         ..DeployRunConfig::default()
     };
     config.robot.name.clone_from(&robot);

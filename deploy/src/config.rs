@@ -2,6 +2,8 @@
 //! weights keys.
 
 use common::layout::NUM_JOINTS;
+use common::nn::PolicyContract;
+use common::robot::JointContract;
 use serde::{Deserialize, Serialize};
 
 /// Deployment settings. Every default is stated on its field; joint arrays are in the
@@ -9,24 +11,27 @@ use serde::{Deserialize, Serialize};
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct DeployConfig {
-    /// Position gain of the policy's PD targets (N·m/rad). Default 20 (SPEC §7, as trained).
+    /// Position gain of the policy's PD targets (N·m/rad). Default 20, the simulator's
+    /// `sim.kp_n_m_per_rad` default (SPEC §7, as trained).
     pub kp_n_m_per_rad: f32,
-    /// Velocity gain (N·m·s/rad). Default 0.5.
+    /// Velocity gain (N·m·s/rad). Default 0.5, the simulator's `sim.kd_n_m_s_per_rad`.
     pub kd_n_m_s_per_rad: f32,
-    /// Default joint pose q₀ of eq. 2, target = q₀ + 0.25·a (rad). Default the legged_gym Go2
-    /// pose: hips ∓0.1 (right −0.1, left +0.1), thighs 0.8 front / 1.0 rear, calves −1.5.
+    /// Default joint pose q₀ of eq. 2, target = q₀ + 0.25·a (rad). Default the robot
+    /// description's (`common/robots/go2.toml`, which the simulator trains with: the legged_gym
+    /// Go2 pose, hips ∓0.1 (right −0.1, left +0.1), thighs 0.8 front / 1.0 rear, calves −1.5).
     pub default_joint_pos_rad: [f32; NUM_JOINTS],
     /// Actions are clipped to ±this before they become targets and the next o_p's last
     /// action. Default [`common::proprioception::ACTION_CLIP`] (100, the rollout workers'
     /// clip).
     pub action_clip: f32,
-    /// Joint position range [lower, upper] targets are clamped to (rad). Default the Go2
-    /// MJCF ranges: hip ±1.0472, front thigh −1.5708…3.4907, rear thigh −0.5236…4.5379,
-    /// calf −2.7227…−0.83776.
+    /// Joint position range [lower, upper] targets are clamped to (rad). Default the robot
+    /// description's ranges (the Go2 MJCF's: hip ±1.0472, front thigh −1.5708…3.4907, rear
+    /// thigh −0.5236…4.5379, calf −2.7227…−0.83776); a config may narrow them, never widen
+    /// them.
     pub joint_pos_limits_rad: [[f32; 2]; NUM_JOINTS],
     /// Torque bound the PD estimate τ = kp(q* − q) − kd·q̇ must respect; targets are pulled
-    /// in until it does (N·m). Default the MJCF actuator limits: hip and thigh 23.7, calf
-    /// 45.43.
+    /// in until it does (N·m). Default the robot description's motor limits (hip and thigh
+    /// 23.7, calf 45.43); a config may lower them, never raise them.
     pub torque_limits_n_m: [f32; NUM_JOINTS],
     /// No fresh state for longer than this → damping (s). Default 0.05 (SPEC §7).
     pub watchdog_timeout_s: f64,
@@ -56,42 +61,6 @@ pub struct DeployConfig {
     pub retained_policy_versions: usize,
 }
 
-// The MJCF's rounded values, kept verbatim so they equal the file (not exactly π/3, π/2, π/6).
-/// Go2 hip range (MJCF class `abduction`).
-#[allow(clippy::approx_constant)]
-const HIP_RAD: [f32; 2] = [-1.0472, 1.0472];
-/// Go2 front thigh range (MJCF class `front_hip`).
-#[allow(clippy::approx_constant)]
-const FRONT_THIGH_RAD: [f32; 2] = [-1.5708, 3.4907];
-/// Go2 rear thigh range (MJCF class `back_hip`).
-#[allow(clippy::approx_constant)]
-const REAR_THIGH_RAD: [f32; 2] = [-0.5236, 4.5379];
-/// Go2 calf range (MJCF class `knee`).
-const CALF_RAD: [f32; 2] = [-2.7227, -0.83776];
-
-/// The Go2's joint ranges in the project's joint order (the MJCF's): the widest
-/// `joint_pos_limits_rad` may be; a config may narrow them, never widen them.
-const GO2_JOINT_RANGES_RAD: [[f32; 2]; NUM_JOINTS] = [
-    HIP_RAD,
-    FRONT_THIGH_RAD,
-    CALF_RAD,
-    HIP_RAD,
-    FRONT_THIGH_RAD,
-    CALF_RAD,
-    HIP_RAD,
-    REAR_THIGH_RAD,
-    CALF_RAD,
-    HIP_RAD,
-    REAR_THIGH_RAD,
-    CALF_RAD,
-];
-
-/// The Go2 motors' torque limits (N·m, the MJCF's actuator ranges): hip and thigh 23.7,
-/// calf 45.43. `torque_limits_n_m` may lower them, never raise them.
-const GO2_TORQUE_LIMITS_N_M: [f32; NUM_JOINTS] = [
-    23.7, 23.7, 45.43, 23.7, 23.7, 45.43, 23.7, 23.7, 45.43, 23.7, 23.7, 45.43,
-];
-
 /// Largest accepted `watchdog_timeout_s` (s): beyond half a second without state the robot
 /// would run 25 policy ticks blind before damping; the default is 0.05.
 pub const MAX_WATCHDOG_TIMEOUT_S: f64 = 0.5;
@@ -105,16 +74,18 @@ pub const MAX_KP_N_M_PER_RAD: f32 = 100.0;
 pub const MAX_KD_N_M_S_PER_RAD: f32 = 10.0;
 
 impl Default for DeployConfig {
+    /// Gains as trained (`common::config::SimConfig`'s defaults), pose and limits from the
+    /// robot description the simulator reads (`common::robot`).
     fn default() -> Self {
+        let go2 = JointContract::go2();
+        let trained = common::config::SimConfig::default();
         Self {
-            kp_n_m_per_rad: 20.0,
-            kd_n_m_s_per_rad: 0.5,
-            default_joint_pos_rad: [
-                -0.1, 0.8, -1.5, 0.1, 0.8, -1.5, -0.1, 1.0, -1.5, 0.1, 1.0, -1.5,
-            ],
+            kp_n_m_per_rad: trained.kp_n_m_per_rad,
+            kd_n_m_s_per_rad: trained.kd_n_m_s_per_rad,
+            default_joint_pos_rad: go2.default_joint_pos_rad,
             action_clip: common::proprioception::ACTION_CLIP,
-            joint_pos_limits_rad: GO2_JOINT_RANGES_RAD,
-            torque_limits_n_m: GO2_TORQUE_LIMITS_N_M,
+            joint_pos_limits_rad: go2.joint_ranges_rad,
+            torque_limits_n_m: go2.torque_limits_n_m,
             watchdog_timeout_s: 0.05,
             damping_kd_n_m_s_per_rad: 1.0,
             soft_start_duration_s: 2.0,
@@ -125,6 +96,22 @@ impl Default for DeployConfig {
             max_ang_vel_z_rad_s: 1.0,
             trusted_weights_public_keys: Vec::new(),
             retained_policy_versions: 4,
+        }
+    }
+}
+
+impl DeployConfig {
+    /// The settings this robot runs a policy under, to compare with the contract a policy
+    /// file carries ([`PolicyContract`]): the controller's observation layout and action
+    /// scale, and this config's clip, default pose and gains.
+    pub fn policy_contract(&self) -> PolicyContract {
+        PolicyContract {
+            observation_layout: common::nn::OBSERVATION_LAYOUT_VERSION.to_owned(),
+            action_scale: common::layout::ACTION_SCALE,
+            action_clip: self.action_clip,
+            default_joint_pos_rad: self.default_joint_pos_rad,
+            kp_n_m_per_rad: self.kp_n_m_per_rad,
+            kd_n_m_s_per_rad: self.kd_n_m_s_per_rad,
         }
     }
 }
@@ -231,6 +218,7 @@ impl DeployConfig {
                 format!("must be in [0, 0.01), is {tolerance}"),
             ));
         }
+        let go2 = JointContract::go2();
         for joint in 0..NUM_JOINTS {
             let name = common::layout::JOINT_NAMES[joint];
             let [lower, upper] = self.joint_pos_limits_rad[joint];
@@ -240,7 +228,7 @@ impl DeployConfig {
                     format!("must be finite with lower < upper, is [{lower}, {upper}]"),
                 ));
             }
-            let [hardware_lower, hardware_upper] = GO2_JOINT_RANGES_RAD[joint];
+            let [hardware_lower, hardware_upper] = go2.joint_ranges_rad[joint];
             if lower < hardware_lower || upper > hardware_upper {
                 return Err(problem(
                     format!("joint_pos_limits_rad[{joint}] ({name})"),
@@ -258,7 +246,7 @@ impl DeployConfig {
                 ));
             }
             let torque = self.torque_limits_n_m[joint];
-            let motor_limit = GO2_TORQUE_LIMITS_N_M[joint];
+            let motor_limit = go2.torque_limits_n_m[joint];
             if !(torque.is_finite() && torque > 0.0 && torque <= motor_limit) {
                 return Err(problem(
                     format!("torque_limits_n_m[{joint}] ({name})"),

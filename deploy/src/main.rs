@@ -42,9 +42,10 @@ enum Command {
         /// The 32-byte signing seed, 64 hex digits (keep it secret).
         #[arg(long)]
         key_seed_hex: String,
-        /// Policy version to sign as (must grow from one release to the next).
+        /// Policy version to sign as (must grow from one release to the next); default the
+        /// version the file carries (`learner export` writes it).
         #[arg(long)]
-        version: u64,
+        version: Option<u64>,
         /// The policy networks (safetensors).
         #[arg(long = "in")]
         input: PathBuf,
@@ -203,6 +204,35 @@ fn main() -> anyhow::Result<()> {
             // Refuse to sign something deploy would not load.
             common::nn::PolicyNetworks::from_safetensors(&safetensors)
                 .with_context(|| format!("{} is not a policy safetensors file", input.display()))?;
+            let metadata = common::nn::TensorFile::from_bytes(&safetensors)?.metadata;
+            let provenance = common::nn::PolicyProvenance::from_metadata(&metadata)
+                .with_context(|| format!("the provenance in {}", input.display()))?;
+            let contract = common::nn::PolicyContract::from_metadata(&metadata)
+                .with_context(|| format!("the deployment contract in {}", input.display()))?;
+            let version = match (version, &provenance) {
+                (Some(version), _) => version,
+                (None, Some(provenance)) => provenance.policy_version,
+                (None, None) => anyhow::bail!(
+                    "{} carries no policy version: pass --version",
+                    input.display()
+                ),
+            };
+            match (&contract, &provenance) {
+                (Some(contract), Some(provenance)) => println!(
+                    "policy version {} of run {} (config crc32 {}): trained with kp {} N·m/rad, kd {} N·m·s/rad, action scale {}, layout {}",
+                    provenance.policy_version,
+                    provenance.run_id,
+                    provenance.config_crc32,
+                    contract.kp_n_m_per_rad,
+                    contract.kd_n_m_s_per_rad,
+                    contract.action_scale,
+                    contract.observation_layout
+                ),
+                _ => println!(
+                    "{} carries no deployment contract: deploy runs it under its own [deploy] settings",
+                    input.display()
+                ),
+            }
             let envelope = key.sign(version, safetensors).to_bytes();
             std::fs::write(&output, envelope)
                 .with_context(|| format!("writing {}", output.display()))?;

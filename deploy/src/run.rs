@@ -99,8 +99,8 @@ impl Default for RobotLinkConfig {
     }
 }
 
-/// `deploy.toml`: the bus, the robot link, the network layout the weights must have, and
-/// the controller's settings.
+/// `deploy.toml`: the bus, the robot link, optionally the network layout the weights must
+/// have, and the controller's settings.
 #[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct DeployRunConfig {
@@ -108,8 +108,11 @@ pub struct DeployRunConfig {
     pub bus: BusConfig,
     /// Robot keys and loop timing.
     pub robot: RobotLinkConfig,
-    /// Hidden widths the accepted weights must have.
-    pub network: NetworkConfig,
+    /// Hidden widths the accepted weights must have. Absent (the default): the widths the
+    /// signed file itself declares (its `network` metadata), so that no section needs
+    /// copying from the training run.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub network: Option<NetworkConfig>,
     /// Gains, pose, safety limits, trusted keys.
     pub deploy: DeployConfig,
 }

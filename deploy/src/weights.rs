@@ -23,7 +23,7 @@
 
 use crate::config::DeployConfig;
 use common::config::NetworkConfig;
-use common::nn::{PolicyNetworks, WeightsError};
+use common::nn::{PolicyContract, PolicyNetworks, TensorFile, WeightsError};
 use ed25519_dalek::{Signature, Signer, SigningKey, VerifyingKey};
 use std::fmt;
 use std::sync::Arc;
@@ -74,6 +74,10 @@ pub enum WeightsRefused {
     /// Signed and readable, but not the network layout this deploy runs.
     #[error("signed weights have the wrong network layout: {0}")]
     WrongLayout(#[source] WeightsError),
+    /// The policy file says it was trained under settings this robot does not run (PD
+    /// gains, default pose, action scale or clip, observation layout).
+    #[error("the policy was trained under other settings than this robot runs: {0}")]
+    ContractMismatch(String),
     /// A parameter (or normaliser statistic) is NaN or infinite.
     #[error("signed weights hold a non-finite value in {part}")]
     NonFinite {
@@ -317,7 +321,8 @@ pub enum VersionError {
 #[derive(Debug, Clone)]
 pub struct PolicyStore {
     trusted_keys: Vec<WeightsVerifyingKey>,
-    expected_layout: NetworkConfig,
+    expected_layout: Option<NetworkConfig>,
+    robot_contract: Option<PolicyContract>,
     capacity: usize,
     retained: Vec<Arc<VerifiedPolicy>>,
     active: Option<Arc<VerifiedPolicy>>,
@@ -328,15 +333,17 @@ pub struct PolicyStore {
 
 impl PolicyStore {
     /// A store trusting `trusted_keys`, accepting networks with `expected_layout` hidden
-    /// widths, keeping up to `capacity` (at least 2) versions.
+    /// widths (any the file declares when `None`), keeping up to `capacity` (at least 2)
+    /// versions. It checks no policy contract; [`PolicyStore::from_config`] does.
     pub fn new(
         trusted_keys: Vec<WeightsVerifyingKey>,
-        expected_layout: NetworkConfig,
+        expected_layout: Option<NetworkConfig>,
         capacity: usize,
     ) -> Self {
         Self {
             trusted_keys,
             expected_layout,
+            robot_contract: None,
             capacity: capacity.max(2),
             retained: Vec::new(),
             active: None,
@@ -352,7 +359,7 @@ impl PolicyStore {
     /// [`WeightsRefused::NoTrustedKeys`] or [`WeightsRefused::InvalidKey`].
     pub fn from_config(
         config: &DeployConfig,
-        expected_layout: NetworkConfig,
+        expected_layout: Option<NetworkConfig>,
     ) -> Result<Self, WeightsRefused> {
         if config.trusted_weights_public_keys.is_empty() {
             return Err(WeightsRefused::NoTrustedKeys);
@@ -362,11 +369,10 @@ impl PolicyStore {
             .iter()
             .map(|key| WeightsVerifyingKey::from_hex(key))
             .collect::<Result<Vec<_>, _>>()?;
-        Ok(Self::new(
-            keys,
-            expected_layout,
-            config.retained_policy_versions,
-        ))
+        Ok(Self {
+            robot_contract: Some(config.policy_contract()),
+            ..Self::new(keys, expected_layout, config.retained_policy_versions)
+        })
     }
 
     /// Checks an envelope without changing the store: signature, readability, layout,
@@ -402,9 +408,26 @@ impl PolicyStore {
         }
         let networks = PolicyNetworks::from_safetensors(&envelope.safetensors)
             .map_err(WeightsRefused::Unreadable)?;
-        networks
-            .ensure_layout(&self.expected_layout)
-            .map_err(WeightsRefused::WrongLayout)?;
+        if let Some(expected) = &self.expected_layout {
+            networks
+                .ensure_layout(expected)
+                .map_err(WeightsRefused::WrongLayout)?;
+        }
+        if let Some(robot) = &self.robot_contract {
+            let metadata = TensorFile::from_bytes(&envelope.safetensors)
+                .map_err(WeightsRefused::Unreadable)?
+                .metadata;
+            // Files without a contract (the learner's weights messages, older exports) run
+            // under the deploy config's settings as before.
+            if let Some(policy) =
+                PolicyContract::from_metadata(&metadata).map_err(WeightsRefused::Unreadable)?
+            {
+                let disagreements = policy.disagreements(robot);
+                if !disagreements.is_empty() {
+                    return Err(WeightsRefused::ContractMismatch(disagreements.join("; ")));
+                }
+            }
+        }
         let finite = |values: &[f32]| values.iter().all(|v| v.is_finite());
         if !finite(networks.estimator().parameters()) {
             return Err(WeightsRefused::NonFinite { part: "estimator" });
@@ -597,7 +620,7 @@ pub(crate) mod testing {
     pub fn store() -> PolicyStore {
         PolicyStore::new(
             vec![signing_key().verifying_key()],
-            NetworkConfig::small(),
+            Some(NetworkConfig::small()),
             4,
         )
     }
@@ -708,7 +731,7 @@ mod tests {
         // Wrong shape: default (large) hidden widths, properly signed.
         let mut wide = NetworkConfig::small();
         wide.actor_hidden = vec![64, 16];
-        let other = PolicyStore::new(vec![signing_key().verifying_key()], wide, 4);
+        let other = PolicyStore::new(vec![signing_key().verifying_key()], Some(wide), 4);
         let err = other.verify(&envelope(&networks, 1)).expect_err("layout");
         assert!(
             matches!(
@@ -731,7 +754,7 @@ mod tests {
             "{err}"
         );
         // No keys.
-        let keyless = PolicyStore::new(Vec::new(), NetworkConfig::small(), 4);
+        let keyless = PolicyStore::new(Vec::new(), Some(NetworkConfig::small()), 4);
         assert!(matches!(
             keyless.verify(&envelope(&networks, 1)),
             Err(WeightsRefused::NoTrustedKeys)
@@ -741,12 +764,63 @@ mod tests {
             ..DeployConfig::default()
         };
         assert!(matches!(
-            PolicyStore::from_config(&config, NetworkConfig::small()),
+            PolicyStore::from_config(&config, Some(NetworkConfig::small())),
             Err(WeightsRefused::InvalidKey { .. })
         ));
         assert!(matches!(
-            PolicyStore::from_config(&DeployConfig::default(), NetworkConfig::small()),
+            PolicyStore::from_config(&DeployConfig::default(), Some(NetworkConfig::small())),
             Err(WeightsRefused::NoTrustedKeys)
+        ));
+    }
+
+    /// A policy file that carries its contract (as `learner export` writes it) runs only
+    /// where the deploy config agrees; the refusal names each setting with both values. A
+    /// store without a `[network]` section takes the widths the signed file declares.
+    #[test]
+    fn a_policy_trained_under_other_gains_or_pose_is_refused_by_name() {
+        let networks = policy_networks(3, 1.0);
+        let config = DeployConfig {
+            trusted_weights_public_keys: vec![signing_key().verifying_key().to_hex()],
+            ..DeployConfig::default()
+        };
+        let signed_with = |contract: &PolicyContract, version: u64| {
+            let mut metadata = std::collections::BTreeMap::new();
+            contract.write_metadata(&mut metadata);
+            let bytes = networks
+                .to_safetensors_with_metadata(metadata)
+                .expect("serialise");
+            signing_key().sign(version, bytes).to_bytes()
+        };
+        let store = PolicyStore::from_config(&config, None).expect("store");
+        let agreeing = config.policy_contract();
+        store
+            .verify(&signed_with(&agreeing, 1))
+            .expect("the same settings verify, the layout taken from the file");
+        let other = PolicyContract {
+            kp_n_m_per_rad: 40.0,
+            default_joint_pos_rad: [0.0; common::layout::NUM_JOINTS],
+            ..agreeing.clone()
+        };
+        let Err(WeightsRefused::ContractMismatch(message)) = store.verify(&signed_with(&other, 2))
+        else {
+            panic!("a policy of other gains must be refused");
+        };
+        assert!(
+            message.contains("kp_n_m_per_rad: policy 40, robot 20"),
+            "{message}"
+        );
+        assert!(message.contains("default_joint_pos_rad"), "{message}");
+        // A file without a contract (the learner's weights messages) runs as before.
+        store.verify(&envelope(&networks, 3)).expect("no contract");
+        // A store that names a layout still refuses another one.
+        let wide = NetworkConfig {
+            actor_hidden: vec![64, 64],
+            ..NetworkConfig::small()
+        };
+        let strict = PolicyStore::from_config(&config, Some(wide)).expect("store");
+        assert!(matches!(
+            strict.verify(&signed_with(&agreeing, 4)),
+            Err(WeightsRefused::WrongLayout(_))
         ));
     }
 

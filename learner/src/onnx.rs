@@ -28,11 +28,11 @@ pub const IR_VERSION: i64 = 8;
 /// The default-domain operator set the graph uses.
 pub const OPSET_VERSION: i64 = 17;
 /// `metadata_props` key of the observation layout's version: a consumer refuses a model whose
-/// inputs it does not lay out the same way.
-pub const LAYOUT_VERSION_KEY: &str = "ppl_observation_layout";
+/// inputs it does not lay out the same way (the safetensors export's key too).
+pub use common::nn::OBSERVATION_LAYOUT_KEY as LAYOUT_VERSION_KEY;
 /// The observation layout this export's inputs follow (SPEC §3: o_p 42, five frames oldest
-/// first, command 3).
-pub const LAYOUT_VERSION: &str = "ppl-go2-v1";
+/// first, command 3), as the safetensors export declares it.
+pub use common::nn::OBSERVATION_LAYOUT_VERSION as LAYOUT_VERSION;
 
 /// `onnx.ModelProto` (the fields written).
 #[derive(Clone, PartialEq, Message)]

@@ -389,12 +389,24 @@ pub enum ExportFormat {
 pub fn export_policy(config: &RunConfig, out: &Path, format: ExportFormat) -> anyhow::Result<()> {
     let (checkpoint, trainer) = read_trainer(&run_dir(config), &config.ppo)?;
     let bytes = match format {
-        ExportFormat::Safetensors => trainer.policy_safetensors()?,
+        ExportFormat::Safetensors => {
+            let mut metadata = std::collections::BTreeMap::new();
+            policy_contract(config)?.write_metadata(&mut metadata);
+            let config_toml = toml::to_string(config).context("serialising the run config")?;
+            common::nn::PolicyProvenance {
+                policy_version: checkpoint.policy_version,
+                run_id: format!("{:016x}", checkpoint.run_id),
+                config_crc32: common::nn::PolicyProvenance::config_checksum(&config_toml),
+            }
+            .write_metadata(&mut metadata);
+            trainer
+                .to_policy_networks()
+                .to_safetensors_with_metadata(metadata)?
+        }
         ExportFormat::Onnx => crate::onnx::policy_to_onnx(
             &trainer.to_policy_networks(),
             &crate::onnx::OnnxExportInfo {
-                default_joint_pos_rad: actor_worker::sim::RobotDescription::go2()
-                    .default_joint_pos_rad(),
+                default_joint_pos_rad: policy_contract(config)?.default_joint_pos_rad,
                 policy_version: checkpoint.policy_version,
                 run_id: format!("{:016x}", checkpoint.run_id),
             },
@@ -408,6 +420,24 @@ pub fn export_policy(config: &RunConfig, out: &Path, format: ExportFormat) -> an
         out.display()
     );
     Ok(())
+}
+
+/// What the run's policy must run under: this observation layout, eq. 2's scale, clip and
+/// default pose (the robot description's), and the PD gains the simulator trained it with.
+///
+/// # Errors
+/// When the run's `sim.robot_file` cannot be read.
+pub fn policy_contract(config: &RunConfig) -> anyhow::Result<common::nn::PolicyContract> {
+    let robot = actor_worker::sim::RobotDescription::from_config(&config.sim)
+        .context("reading the run's robot description")?;
+    Ok(common::nn::PolicyContract {
+        observation_layout: common::nn::OBSERVATION_LAYOUT_VERSION.to_owned(),
+        action_scale: common::layout::ACTION_SCALE,
+        action_clip: common::proprioception::ACTION_CLIP,
+        default_joint_pos_rad: robot.default_joint_pos_rad(),
+        kp_n_m_per_rad: config.sim.kp_n_m_per_rad,
+        kd_n_m_s_per_rad: config.sim.kd_n_m_s_per_rad,
+    })
 }
 
 /// The folder of the run `config` names: `<output_dir>/<name>`.
@@ -795,6 +825,59 @@ mod tests {
         let message = format!("{:#}", with_older_generations(error, &dir));
         assert!(message.contains("checkpoint.1.bin"), "{message}");
         assert!(message.contains("unusable"), "the cause stays: {message}");
+        std::fs::remove_dir_all(&dir).ok();
+    }
+
+    /// `learner export` writes a policy that describes itself: its widths, the contract it
+    /// must run under (the run's PD gains, the description's default pose) and where it came
+    /// from (policy version, run id, the config's checksum).
+    #[test]
+    fn an_exported_policy_carries_its_contract_and_provenance() {
+        let dir = std::env::temp_dir().join(format!("ppl-export-{}", std::process::id()));
+        let mut config = RunConfig {
+            network: NetworkConfig::small(),
+            ..RunConfig::default()
+        };
+        config.run.output_dir = dir.display().to_string();
+        config.run.name = "exported".to_owned();
+        config.sim.kp_n_m_per_rad = 22.5;
+        let trainer = PplTrainer::new(&config.network, &config.ppo, 3).expect("trainer");
+        let checkpoint = RunCheckpoint {
+            run_id: 0xab,
+            iteration: 7,
+            policy_version: 7,
+            env_steps: 1000,
+            wall_s: 1.0,
+            trainer_state: trainer.checkpoint_bytes().expect("state"),
+            training_state: TrainingState::default(),
+        };
+        std::fs::create_dir_all(run_dir(&config)).expect("run dir");
+        checkpoint
+            .write_atomically(&RunCheckpoint::latest_path(&run_dir(&config)))
+            .expect("checkpoint");
+        let out = dir.join("policy.safetensors");
+        export_policy(&config, &out, ExportFormat::Safetensors).expect("export");
+        let bytes = std::fs::read(&out).expect("exported");
+        let policy = common::nn::PolicyNetworks::from_safetensors(&bytes).expect("loads");
+        assert_eq!(policy.config(), &config.network);
+        let metadata = common::nn::TensorFile::from_bytes(&bytes)
+            .expect("file")
+            .metadata;
+        let contract = common::nn::PolicyContract::from_metadata(&metadata)
+            .expect("valid")
+            .expect("a contract");
+        assert_eq!(contract, policy_contract(&config).expect("contract"));
+        assert_eq!(contract.kp_n_m_per_rad, 22.5);
+        let provenance = common::nn::PolicyProvenance::from_metadata(&metadata)
+            .expect("valid")
+            .expect("provenance");
+        assert_eq!(provenance.policy_version, 7);
+        assert_eq!(provenance.run_id, "00000000000000ab");
+        let config_toml = toml::to_string(&config).expect("toml");
+        assert_eq!(
+            provenance.config_crc32,
+            common::nn::PolicyProvenance::config_checksum(&config_toml)
+        );
         std::fs::remove_dir_all(&dir).ok();
     }
 

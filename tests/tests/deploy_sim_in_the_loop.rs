@@ -72,7 +72,7 @@ fn deploy_config(keys: &RobotKeys, endpoint: &str, key: &WeightsSigningKey) -> D
             vec!["tcp/127.0.0.1:0".to_owned()],
             vec![endpoint.to_owned()],
         ),
-        network: NetworkConfig::small(),
+        network: Some(NetworkConfig::small()),
         ..DeployRunConfig::default()
     };
     config.robot.name = keys.robot().to_owned();

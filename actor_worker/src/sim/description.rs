@@ -1,5 +1,5 @@
 //! The robot description: links, joints, inertias and collision shapes of a quadruped, read
-//! from the project's own TOML file (`actor_worker/robots/go2.toml`) or built from a URDF
+//! from the project's own TOML file (`common/robots/go2.toml`) or built from a URDF
 //! ([`crate::sim::urdf`]).
 //!
 //! The shape of the description is that of a 12-joint quadruped: a base link and four legs in
@@ -13,8 +13,9 @@ use rapier3d::math::{Pose, Rotation, Vector};
 use serde::{Deserialize, Serialize};
 use std::path::Path;
 
-/// The Go2 description shipped with the project, embedded so a worker needs no files.
-pub const GO2_DESCRIPTION_TOML: &str = include_str!("../../robots/go2.toml");
+/// The Go2 description shipped with the project (`common/robots/go2.toml`, shared with deploy
+/// through [`common::robot`]), embedded so a worker needs no files.
+pub use common::robot::GO2_DESCRIPTION_TOML;
 
 /// What a collider's contacts count as (SPEC §3 collision states, eq. 8 leg contacts, eq. 9).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
@@ -188,7 +189,7 @@ pub struct RobotDescription {
 }
 
 impl RobotDescription {
-    /// The embedded Go2 (`actor_worker/robots/go2.toml`).
+    /// The embedded Go2 (`common/robots/go2.toml`).
     ///
     /// # Panics
     /// Never: the embedded file is parsed and validated by a unit test.
@@ -454,6 +455,25 @@ fn validate_link(link: &LinkDescription) -> Result<(), SimError> {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// Deploy reads the joint contract from the same file through `common::robot`: it must
+    /// be what the simulator's full description says.
+    #[test]
+    fn commons_joint_contract_is_the_descriptions() {
+        let description = RobotDescription::go2();
+        let contract = common::robot::JointContract::go2();
+        assert_eq!(
+            contract.default_joint_pos_rad,
+            description.default_joint_pos_rad()
+        );
+        assert_eq!(contract.joint_ranges_rad, description.joint_ranges_rad());
+        assert_eq!(contract.torque_limits_n_m, description.torque_limits_n_m());
+        let velocity: Vec<f32> = description
+            .joints()
+            .map(|j| j.velocity_limit_rad_s)
+            .collect();
+        assert_eq!(contract.velocity_limits_rad_s.to_vec(), velocity);
+    }
     use common::layout::JOINT_NAMES;
 
     #[test]

@@ -1,6 +1,6 @@
 //! The Go2 simulator on rapier: robot description, actuators, one world per environment.
 //!
-//! - [`RobotDescription`]: the robot as data (`actor_worker/robots/go2.toml`, or a URDF via
+//! - [`RobotDescription`]: the robot as data (`common/robots/go2.toml`, or a URDF via
 //!   [`description_from_urdf`]).
 //! - [`Go2World`]: one robot on static [`TerrainCollider`]s, a multibody articulation stepped
 //!   at 200 Hz with the joint PD loop ([`pd_torques`], [`ActuatorModel`]) every substep.

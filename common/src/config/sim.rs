@@ -44,7 +44,7 @@ pub enum ActuatorModel {
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct SimConfig {
-    /// Robot description file (TOML, see `actor_worker/robots/go2.toml`); empty means the
+    /// Robot description file (TOML, see `common/robots/go2.toml`); empty means the
     /// embedded Go2. Default empty.
     pub robot_file: String,
     /// Terrain. Default `flat`.

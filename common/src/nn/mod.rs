@@ -6,6 +6,7 @@
 //! back-propagation on top of the same layouts.
 
 pub mod bf16;
+mod contract;
 mod gaussian;
 pub mod matrix;
 mod mlp;
@@ -14,6 +15,9 @@ mod normalizer;
 mod scalar;
 mod weights;
 
+pub use contract::{
+    PolicyContract, PolicyProvenance, OBSERVATION_LAYOUT_KEY, OBSERVATION_LAYOUT_VERSION,
+};
 pub use gaussian::{gaussian_entropy, gaussian_log_prob, sample_gaussian_actions, HALF_LN_TWO_PI};
 pub use mlp::{dense_forward, elu, elu_derivative_from_output, Mlp, MlpShape, MlpWorkspace};
 pub use networks::{

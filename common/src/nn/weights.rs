@@ -42,8 +42,11 @@
 //! # A full `ppl_networks` file also holds decoder [29 → 42], ground_encoder [720 → 187],
 //! # space_encoder [720 → 90], feature_encoder [277 → 20] and critic [350 → 1].
 //! state = {k: v for k, v in load_file(path).items() if not k.startswith("proprio_normalizer")}
-//! policy.load_state_dict(state, strict=False)
+//! policy.load_state_dict(state, strict=True)  # a `policy` file; a full file needs all seven
 //! ```
+//!
+//! `tests/tests/torch_load.rs` runs this (`ops/check_torch_load.py`) on the shipped policies
+//! where torch is installed and compares PyTorch's outputs with the project's.
 //!
 //! Writing from PyTorch works the same way in reverse (`safetensors.torch.save_file(state,
 //! path, metadata)`), with the checksum computed as [`tensor_checksum`] does.
@@ -573,16 +576,31 @@ impl PolicyNetworks {
         curriculum: Option<&CurriculumLevels>,
         learner_incarnation: Option<u64>,
     ) -> Result<Vec<u8>, WeightsError> {
-        let mut file = TensorFile::default();
+        let mut metadata = BTreeMap::new();
         if let Some(curriculum) = curriculum {
             let json = serde_json::to_string(curriculum)
                 .map_err(|e| WeightsError::Serialize(e.to_string()))?;
-            file.metadata.insert(CURRICULUM_METADATA_KEY.into(), json);
+            metadata.insert(CURRICULUM_METADATA_KEY.into(), json);
         }
         if let Some(incarnation) = learner_incarnation {
-            file.metadata
-                .insert(INCARNATION_METADATA_KEY.into(), incarnation.to_string());
+            metadata.insert(INCARNATION_METADATA_KEY.into(), incarnation.to_string());
         }
+        self.to_safetensors_with_metadata(metadata)
+    }
+
+    /// As [`PolicyNetworks::to_safetensors`], with `metadata` added (an exported policy's
+    /// [`super::PolicyContract`] and [`super::PolicyProvenance`], for one).
+    ///
+    /// # Errors
+    /// Never for a consistent layout; see [`TensorFile::to_bytes`].
+    pub fn to_safetensors_with_metadata(
+        &self,
+        metadata: BTreeMap<String, String>,
+    ) -> Result<Vec<u8>, WeightsError> {
+        let mut file = TensorFile {
+            metadata,
+            ..TensorFile::default()
+        };
         file.put_mlp(
             Network::Estimator.name(),
             self.estimator.shape(),
