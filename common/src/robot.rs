@@ -131,7 +131,7 @@ mod tests {
     #[test]
     fn a_file_without_the_joint_keys_is_refused_with_its_name() {
         let text = GO2_DESCRIPTION_TOML.replacen("torque_limit_n_m", "torque_limit", 1);
-        let error = JointContract::from_description_toml(&text, "my.toml").unwrap_err();
+        let error = JointContract::from_description_toml(&text, "my.toml").expect_err("refused");
         assert!(error.to_string().contains("my.toml"), "{error}");
         assert!(error.to_string().contains("torque_limit_n_m"), "{error}");
     }

@@ -234,3 +234,33 @@ pub fn python_modules_available(modules: &str, require_env: &str, install_hint: 
     }
     available
 }
+
+/// `values` as a JSON array of `width`-wide rows: the input format of the Python checkers in
+/// `ops/` (`check_onnx.py`, `check_torch_load.py`).
+pub fn json_rows(values: &[f32], width: usize) -> serde_json::Value {
+    values
+        .chunks(width)
+        .map(|row| row.to_vec())
+        .collect::<Vec<_>>()
+        .into()
+}
+
+/// Runs `python3 script args…` and returns the JSON object it printed on stdout and whether
+/// it exited 0.
+///
+/// # Panics
+/// When python3 cannot start or prints no JSON (its stderr is in the message).
+pub fn run_python_check(script: &str, args: &[&std::path::Path]) -> (serde_json::Value, bool) {
+    let output = Command::new("python3")
+        .arg(script)
+        .args(args)
+        .output()
+        .expect("python3 runs");
+    let report: serde_json::Value = serde_json::from_slice(&output.stdout).unwrap_or_else(|_| {
+        panic!(
+            "{script} printed no report:\n{}",
+            String::from_utf8_lossy(&output.stderr)
+        )
+    });
+    (report, output.status.success())
+}

@@ -12,17 +12,8 @@ use learner::onnx::{policy_to_onnx, OnnxExportInfo};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use std::path::Path;
-use std::process::Command;
 
 const SCRIPT: &str = concat!(env!("CARGO_MANIFEST_DIR"), "/../ops/check_onnx.py");
-
-fn rows(values: &[f32], width: usize) -> serde_json::Value {
-    values
-        .chunks(width)
-        .map(|row| row.to_vec())
-        .collect::<Vec<_>>()
-        .into()
-}
 
 /// Exports `policy`, runs it in onnxruntime and in the project on one random batch, and
 /// returns the script's report.
@@ -57,33 +48,22 @@ fn compare(policy: &PolicyNetworks, dir: &Path, name: &str) -> serde_json::Value
         .collect();
     let case = serde_json::json!({
         "inputs": {
-            "history": rows(&history, HISTORY_DIM),
-            "proprio": rows(&proprio, PROPRIO_DIM),
-            "command": rows(&command, COMMAND_DIM),
+            "history": integration::json_rows(&history, HISTORY_DIM),
+            "proprio": integration::json_rows(&proprio, PROPRIO_DIM),
+            "command": integration::json_rows(&command, COMMAND_DIM),
         },
         "expected": {
-            "action_mean": rows(&action_mean, NUM_JOINTS),
-            "estimate": rows(&estimate, common::layout::ESTIMATE_DIM),
-            "joint_targets": rows(&targets, NUM_JOINTS),
+            "action_mean": integration::json_rows(&action_mean, NUM_JOINTS),
+            "estimate": integration::json_rows(&estimate, common::layout::ESTIMATE_DIM),
+            "joint_targets": integration::json_rows(&targets, NUM_JOINTS),
         },
         "tolerance": 1e-5,
     });
     let case_path = dir.join(format!("{name}.json"));
     std::fs::write(&case_path, case.to_string()).expect("write the case");
-    let output = Command::new("python3")
-        .arg(SCRIPT)
-        .arg(&model)
-        .arg(&case_path)
-        .output()
-        .expect("python3 runs");
-    let report: serde_json::Value = serde_json::from_slice(&output.stdout).unwrap_or_else(|_| {
-        panic!(
-            "check_onnx.py printed no report:\n{}",
-            String::from_utf8_lossy(&output.stderr)
-        )
-    });
+    let (report, success) = integration::run_python_check(SCRIPT, &[&model, &case_path]);
     assert!(
-        output.status.success(),
+        success,
         "{name}: onnxruntime and the project differ by more than 1e-5: {report}"
     );
     report

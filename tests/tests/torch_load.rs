@@ -11,17 +11,8 @@ use common::nn::{PolicyNetworks, PolicyWorkspace};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use std::path::Path;
-use std::process::Command;
 
 const SCRIPT: &str = concat!(env!("CARGO_MANIFEST_DIR"), "/../ops/check_torch_load.py");
-
-fn rows(values: &[f32], width: usize) -> serde_json::Value {
-    values
-        .chunks(width)
-        .map(|row| row.to_vec())
-        .collect::<Vec<_>>()
-        .into()
-}
 
 #[test]
 fn shipped_policies_load_into_pytorch_by_their_documented_names() {
@@ -54,33 +45,22 @@ fn shipped_policies_load_into_pytorch_by_their_documented_names() {
         let output = policy.forward(&history, &proprio, &command, batch, &mut workspace);
         let case = serde_json::json!({
             "inputs": {
-                "history": rows(&history, HISTORY_DIM),
-                "proprio": rows(&proprio, PROPRIO_DIM),
-                "command": rows(&command, COMMAND_DIM),
+                "history": integration::json_rows(&history, HISTORY_DIM),
+                "proprio": integration::json_rows(&proprio, PROPRIO_DIM),
+                "command": integration::json_rows(&command, COMMAND_DIM),
             },
             "expected": {
-                "action_mean": rows(output.action_mean, NUM_JOINTS),
-                "estimate": rows(output.estimate, common::layout::ESTIMATE_DIM),
+                "action_mean": integration::json_rows(output.action_mean, NUM_JOINTS),
+                "estimate": integration::json_rows(output.estimate, common::layout::ESTIMATE_DIM),
             },
             "tolerance": 1e-5,
         });
         let case_path = dir.join(format!("{model}.json"));
         std::fs::write(&case_path, case.to_string()).expect("write the case");
-        let run = Command::new("python3")
-            .arg(SCRIPT)
-            .arg(&path)
-            .arg(&case_path)
-            .output()
-            .expect("python3 runs");
-        let report: serde_json::Value = serde_json::from_slice(&run.stdout).unwrap_or_else(|_| {
-            panic!(
-                "{model}: check_torch_load.py printed no report:\n{}",
-                String::from_utf8_lossy(&run.stderr)
-            )
-        });
+        let (report, success) = integration::run_python_check(SCRIPT, &[&path, &case_path]);
         eprintln!("{model}: {report}");
         assert!(
-            run.status.success(),
+            success,
             "{model}: PyTorch and the project differ by more than 1e-5: {report}"
         );
     }
