@@ -59,12 +59,11 @@ fn the_shipped_flat_walker_walks_forward_and_backward_through_the_high_tunnel() 
     assert_every_cell_passes(&report);
 }
 
-/// The two-core crawl policy's card claims 100 % forward and left side first through the
-/// 0.30 m flat tunnel (relative height 1.5) at 0.5 m/s. A few robots on one seed must still
-/// nearly all pass; backward and right side first, which the card says it cannot do, are not
-/// asked.
+/// The two-core crawl policy's card claims 97–100 % in all four directions through the 0.30 m
+/// flat tunnel (relative height 1.5) at 0.5 m/s. A few robots on one seed must still nearly
+/// all pass, forward, backward and both sides first.
 #[test]
-fn the_shipped_crawl_policy_crawls_forward_and_left_through_the_30_cm_tunnel() {
+fn the_shipped_crawl_policy_crawls_through_the_30_cm_tunnel_in_all_four_directions() {
     let (config, networks, robot) = load_model("crawl-two-core");
     let options = EvalOptions {
         robots: 8,
@@ -73,10 +72,10 @@ fn the_shipped_crawl_policy_crawls_forward_and_left_through_the_30_cm_tunnel() {
         duration_s: 20.0,
         speed_m_s: 0.5,
         terrains: vec![(EvalTerrain::FlatTunnel, vec![1.5])],
-        directions: vec![EvalDirection::Forward, EvalDirection::Left],
+        directions: EvalDirection::ALL.to_vec(),
         sample_actions: false,
     };
     let report = run_eval(&networks, &config, &robot, &options, |_, _| {}).expect("eval");
-    assert_eq!(report.cells.len(), 2);
+    assert_eq!(report.cells.len(), 4);
     assert_every_cell_passes(&report);
 }
