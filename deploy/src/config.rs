@@ -105,14 +105,12 @@ impl DeployConfig {
     /// file carries ([`PolicyContract`]): the controller's observation layout and action
     /// scale, and this config's clip, default pose and gains.
     pub fn policy_contract(&self) -> PolicyContract {
-        PolicyContract {
-            observation_layout: common::nn::OBSERVATION_LAYOUT_VERSION.to_owned(),
-            action_scale: common::layout::ACTION_SCALE,
-            action_clip: self.action_clip,
-            default_joint_pos_rad: self.default_joint_pos_rad,
-            kp_n_m_per_rad: self.kp_n_m_per_rad,
-            kd_n_m_s_per_rad: self.kd_n_m_s_per_rad,
-        }
+        PolicyContract::with_this_layout(
+            self.action_clip,
+            self.default_joint_pos_rad,
+            self.kp_n_m_per_rad,
+            self.kd_n_m_s_per_rad,
+        )
     }
 }
 

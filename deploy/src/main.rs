@@ -202,9 +202,11 @@ fn main() -> anyhow::Result<()> {
             let safetensors =
                 std::fs::read(&input).with_context(|| format!("reading {}", input.display()))?;
             // Refuse to sign something deploy would not load.
-            common::nn::PolicyNetworks::from_safetensors(&safetensors)
-                .with_context(|| format!("{} is not a policy safetensors file", input.display()))?;
-            let metadata = common::nn::TensorFile::from_bytes(&safetensors)?.metadata;
+            let (_, metadata) =
+                common::nn::PolicyNetworks::from_safetensors_with_metadata(&safetensors)
+                    .with_context(|| {
+                        format!("{} is not a policy safetensors file", input.display())
+                    })?;
             let provenance = common::nn::PolicyProvenance::from_metadata(&metadata)
                 .with_context(|| format!("the provenance in {}", input.display()))?;
             let contract = common::nn::PolicyContract::from_metadata(&metadata)

@@ -23,7 +23,7 @@
 
 use crate::config::DeployConfig;
 use common::config::NetworkConfig;
-use common::nn::{PolicyContract, PolicyNetworks, TensorFile, WeightsError};
+use common::nn::{PolicyContract, PolicyNetworks, WeightsError};
 use ed25519_dalek::{Signature, Signer, SigningKey, VerifyingKey};
 use std::fmt;
 use std::sync::Arc;
@@ -406,17 +406,15 @@ impl PolicyStore {
                 });
             }
         }
-        let networks = PolicyNetworks::from_safetensors(&envelope.safetensors)
-            .map_err(WeightsRefused::Unreadable)?;
+        let (networks, metadata) =
+            PolicyNetworks::from_safetensors_with_metadata(&envelope.safetensors)
+                .map_err(WeightsRefused::Unreadable)?;
         if let Some(expected) = &self.expected_layout {
             networks
                 .ensure_layout(expected)
                 .map_err(WeightsRefused::WrongLayout)?;
         }
         if let Some(robot) = &self.robot_contract {
-            let metadata = TensorFile::from_bytes(&envelope.safetensors)
-                .map_err(WeightsRefused::Unreadable)?
-                .metadata;
             // Files without a contract (the learner's weights messages, older exports) run
             // under the deploy config's settings as before.
             if let Some(policy) =

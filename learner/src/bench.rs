@@ -146,20 +146,22 @@ pub fn run_bench() -> anyhow::Result<serde_json::Value> {
     let crawl_batch = synthetic_batch(CRAWL_ENVS, BENCH_STEPS, 3);
     let (crawl_learn_s, _) = timed_update(&mut trainer, &crawl_batch)?;
     progress.set(5);
-    let symmetric_config = PpoConfig {
+    // A variant of the PPO settings: its own trainer, warmed up on the crawl batch.
+    let warmed_up = |variant: PpoConfig| -> anyhow::Result<PplTrainer> {
+        let mut trainer = PplTrainer::with_compute(&network, &variant, 1, compute)?;
+        trainer.update(&crawl_batch)?;
+        Ok(trainer)
+    };
+    let mut symmetric = warmed_up(PpoConfig {
         symmetry_augmentation: true,
         ..config.clone()
-    };
-    let mut symmetric = PplTrainer::with_compute(&network, &symmetric_config, 1, compute)?;
-    symmetric.update(&crawl_batch)?;
+    })?;
     let (crawl_learn_s_symmetry, _) = timed_update(&mut symmetric, &crawl_batch)?;
     progress.set(6);
-    let mirror_config = PpoConfig {
+    let mut mirrored = warmed_up(PpoConfig {
         mirror_loss_coef: 1.0,
         ..config.clone()
-    };
-    let mut mirrored = PplTrainer::with_compute(&network, &mirror_config, 1, compute)?;
-    mirrored.update(&crawl_batch)?;
+    })?;
     let (crawl_learn_s_mirror_loss, _) = timed_update(&mut mirrored, &crawl_batch)?;
     progress.set(7);
 

@@ -35,8 +35,8 @@ use common::layout::{
     PROPRIO_DIM, SCAN_HALF_DIM, SPACE_LATENT_DIM,
 };
 use common::nn::{
-    assemble_actor_input, assemble_critic_input, assemble_decoder_input, critic_input,
-    MlpWorkspace, Network, PplLayout, PplNetworks, Scalar, ACTOR_INPUT_ESTIMATE,
+    assemble_actor_input, assemble_critic_input, critic_input, MlpWorkspace, Network, PplLayout,
+    PplNetworks, Scalar, ACTOR_INPUT_ESTIMATE,
 };
 
 /// Loss coefficients and switches (from [`common::config::PpoConfig`]).
@@ -201,7 +201,6 @@ pub struct LossWorkspace<T> {
     critic_input: Vec<T>,
     estimate_grad: Vec<T>,
     mean_grad: Vec<T>,
-    action_means: Vec<T>,
     decoder_output_grad: Vec<T>,
     value_grad: Vec<T>,
     latent_grad: Vec<T>,
@@ -212,6 +211,8 @@ pub struct LossWorkspace<T> {
     ground_grad: Vec<T>,
     space_grad: Vec<T>,
     scratch: BackwardScratch<T>,
+    /// Dense layers of the actor: where its output is in its cache.
+    actor_layers: usize,
     capacity: usize,
 }
 
@@ -229,7 +230,6 @@ impl<T: Scalar> LossWorkspace<T> {
             critic_input: Vec::new(),
             estimate_grad: Vec::new(),
             mean_grad: Vec::new(),
-            action_means: Vec::new(),
             decoder_output_grad: Vec::new(),
             value_grad: Vec::new(),
             latent_grad: Vec::new(),
@@ -240,6 +240,7 @@ impl<T: Scalar> LossWorkspace<T> {
             ground_grad: Vec::new(),
             space_grad: Vec::new(),
             scratch: BackwardScratch::new(capacity, max_width(layout)),
+            actor_layers: layout.shape(Network::Actor).num_layers(),
             capacity: 0,
         };
         workspace.prepare(capacity);
@@ -260,7 +261,6 @@ impl<T: Scalar> LossWorkspace<T> {
         grow(&mut self.critic_input, CRITIC_INPUT_DIM);
         grow(&mut self.estimate_grad, ESTIMATE_DIM);
         grow(&mut self.mean_grad, NUM_JOINTS);
-        grow(&mut self.action_means, NUM_JOINTS);
         grow(&mut self.decoder_output_grad, PROPRIO_DIM);
         grow(&mut self.value_grad, 1);
         grow(&mut self.latent_grad, LATENT_DIM);
@@ -277,14 +277,17 @@ impl<T: Scalar> LossWorkspace<T> {
     }
 }
 
-impl<T: Copy> LossWorkspace<T> {
-    /// μ(s) of the last [`loss_and_gradient`] call's `len` samples `[len, 12]`: the
-    /// mirror loss's target before mirroring.
+impl<T: Scalar> LossWorkspace<T> {
+    /// μ(s) of the last [`loss_and_gradient`] call's samples `[len, 12]`, as its actor pass
+    /// left them (the backward pass reads, never writes, the forward caches): the mirror
+    /// loss's target before mirroring.
     ///
     /// # Panics
-    /// If `len` exceeds the workspace's capacity (a programming error).
+    /// If `len` exceeds that call's samples (a programming error).
     pub fn action_means(&self, len: usize) -> &[T] {
-        &self.action_means[..len * NUM_JOINTS]
+        // The caches follow `Network::ALL`, the enum's order.
+        let actor = &self.mlps[Network::Actor as usize];
+        &actor.layer_output(self.actor_layers - 1, NUM_JOINTS)[..len * NUM_JOINTS]
     }
 }
 
@@ -398,6 +401,104 @@ pub fn critic_values<T: Scalar>(
     values[..len].copy_from_slice(output);
 }
 
+/// The acting policy's forward pass over `history`, `proprio`, `command` (`n` rows): the
+/// estimator, the actor input `[o_p, command, v̂, sigmoid(ĉ), ẑ]` into `actor_input`, the
+/// actor; returns (estimate `[n, 29]`, μ `[n, 12]`), held in the workspaces.
+#[allow(clippy::too_many_arguments)]
+fn policy_forward<'w, T: Scalar>(
+    networks: &PplNetworks<T>,
+    history: &[T],
+    proprio: &[T],
+    command: &[T],
+    est_ws: &'w mut MlpWorkspace<T>,
+    actor_ws: &'w mut MlpWorkspace<T>,
+    actor_input: &mut [T],
+) -> (&'w [T], &'w [T]) {
+    let layout = networks.layout();
+    let n = actor_input.len() / ACTOR_INPUT_DIM;
+    let estimate = layout.shape(Network::Estimator).forward(
+        networks.network(Network::Estimator),
+        history,
+        n,
+        est_ws,
+    );
+    for i in 0..n {
+        assemble_actor_input(
+            &proprio[i * PROPRIO_DIM..][..PROPRIO_DIM],
+            &command[i * COMMAND_DIM..][..COMMAND_DIM],
+            &estimate[i * ESTIMATE_DIM..][..ESTIMATE_DIM],
+            &mut actor_input[i * ACTOR_INPUT_DIM..][..ACTOR_INPUT_DIM],
+        );
+    }
+    let means = layout.shape(Network::Actor).forward(
+        networks.network(Network::Actor),
+        actor_input,
+        n,
+        actor_ws,
+    );
+    (estimate, means)
+}
+
+/// What [`policy_backward`] back-propagates: the forward's inputs and the gradients at μ and,
+/// where the decoder reads the estimate too, at its input.
+struct PolicyBackward<'a, T> {
+    history: &'a [T],
+    actor_input: &'a [T],
+    mean_grad: &'a [T],
+    decoder_input_grad: Option<&'a [T]>,
+}
+
+/// Back-propagates the gradient at μ through the actor and, by the actor's input (plus the
+/// decoder's, when given), through sigmoid(ĉ) into the estimator; `estimate_grad` holds the
+/// estimate's own loss gradient on entry (zeros for none). Adds the parameter gradients to
+/// `(estimator, actor)`.
+fn policy_backward<T: Scalar>(
+    networks: &PplNetworks<T>,
+    pass: PolicyBackward<'_, T>,
+    (est_ws, actor_ws): (&MlpWorkspace<T>, &MlpWorkspace<T>),
+    actor_input_grad: &mut [T],
+    estimate_grad: &mut [T],
+    (est_grad, actor_grad): (&mut [T], &mut [T]),
+    scratch: &mut BackwardScratch<T>,
+) {
+    let layout = networks.layout();
+    mlp_backward(
+        layout.shape(Network::Actor),
+        networks.network(Network::Actor),
+        pass.actor_input,
+        actor_ws,
+        pass.mean_grad,
+        actor_grad,
+        Some(actor_input_grad),
+        scratch,
+    );
+    for (i, e_grad) in estimate_grad.chunks_exact_mut(ESTIMATE_DIM).enumerate() {
+        let actor_row = &actor_input_grad[i * ACTOR_INPUT_DIM..][..ACTOR_INPUT_DIM];
+        let from_actor = &actor_row[ACTOR_INPUT_ESTIMATE];
+        let seen = &pass.actor_input[i * ACTOR_INPUT_DIM..][ACTOR_INPUT_ESTIMATE];
+        let from_decoder = pass
+            .decoder_input_grad
+            .map(|grad| &grad[i * ESTIMATE_DIM..][..ESTIMATE_DIM]);
+        for k in 0..ESTIMATE_DIM {
+            let mut g = from_actor[k] + from_decoder.map_or(T::ZERO, |d| d[k]);
+            if ESTIMATE_COLLISION_LOGITS.contains(&k) {
+                g *= seen[k] * (T::ONE - seen[k]);
+            }
+            e_grad[k] += g;
+        }
+    }
+    mlp_backward(
+        layout.shape(Network::Estimator),
+        networks.network(Network::Estimator),
+        pass.history,
+        est_ws,
+        estimate_grad,
+        est_grad,
+        None,
+        scratch,
+    );
+}
+
 /// Forward, loss and backward of one chunk: returns the chunk's loss terms and *adds* its
 /// parameter gradient to `gradient` (flat, laid out as the networks' parameters).
 ///
@@ -425,22 +526,24 @@ pub fn loss_and_gradient<T: Scalar>(
     let params = |network: Network| networks.network(network);
 
     // ---- Forward: estimator → actor and decoder; encoders → feature encoder and critic.
-    let estimate =
-        shape(Network::Estimator).forward(params(Network::Estimator), inputs.history, n, est_ws);
     let actor_input = &mut ws.actor_input[..n * ACTOR_INPUT_DIM];
+    let (estimate, means) = policy_forward(
+        networks,
+        inputs.history,
+        inputs.proprio,
+        inputs.command,
+        est_ws,
+        actor_ws,
+        actor_input,
+    );
+    // The decoder sees the estimate as the actor does, [v̂, sigmoid(ĉ), ẑ].
     let decoder_input = &mut ws.decoder_input[..n * ESTIMATE_DIM];
-    for i in 0..n {
-        let e = &estimate[i * ESTIMATE_DIM..][..ESTIMATE_DIM];
-        assemble_actor_input(
-            &inputs.proprio[i * PROPRIO_DIM..][..PROPRIO_DIM],
-            &inputs.command[i * COMMAND_DIM..][..COMMAND_DIM],
-            e,
-            &mut actor_input[i * ACTOR_INPUT_DIM..][..ACTOR_INPUT_DIM],
-        );
-        assemble_decoder_input(e, &mut decoder_input[i * ESTIMATE_DIM..][..ESTIMATE_DIM]);
+    for (row, seen) in decoder_input
+        .chunks_exact_mut(ESTIMATE_DIM)
+        .zip(actor_input.chunks_exact(ACTOR_INPUT_DIM))
+    {
+        row.copy_from_slice(&seen[ACTOR_INPUT_ESTIMATE]);
     }
-    let means = shape(Network::Actor).forward(params(Network::Actor), actor_input, n, actor_ws);
-    ws.action_means[..n * NUM_JOINTS].copy_from_slice(means);
     let reconstruction =
         shape(Network::Decoder).forward(params(Network::Decoder), decoder_input, n, dec_ws);
     let ground = shape(Network::GroundEncoder).forward(
@@ -647,17 +750,6 @@ pub fn loss_and_gradient<T: Scalar>(
         unreachable!("eight parameter groups")
     };
     let scratch = &mut ws.scratch;
-    let actor_input_grad = &mut ws.actor_input_grad[..n * ACTOR_INPUT_DIM];
-    mlp_backward(
-        shape(Network::Actor),
-        params(Network::Actor),
-        actor_input,
-        actor_ws,
-        mean_grad,
-        actor_grad,
-        Some(actor_input_grad),
-        scratch,
-    );
     let decoder_input_grad = &mut ws.decoder_input_grad[..n * ESTIMATE_DIM];
     mlp_backward(
         shape(Network::Decoder),
@@ -669,28 +761,18 @@ pub fn loss_and_gradient<T: Scalar>(
         Some(decoder_input_grad),
         scratch,
     );
-    for i in 0..n {
-        let e_grad = &mut estimate_grad[i * ESTIMATE_DIM..][..ESTIMATE_DIM];
-        let from_actor = &actor_input_grad[i * ACTOR_INPUT_DIM..][ACTOR_INPUT_ESTIMATE];
-        let from_decoder = &decoder_input_grad[i * ESTIMATE_DIM..][..ESTIMATE_DIM];
-        let seen = &decoder_input[i * ESTIMATE_DIM..][..ESTIMATE_DIM];
-        for k in 0..ESTIMATE_DIM {
-            let mut g = from_actor[k] + from_decoder[k];
-            if ESTIMATE_COLLISION_LOGITS.contains(&k) {
-                let s = seen[k];
-                g *= s * (T::ONE - s);
-            }
-            e_grad[k] += g;
-        }
-    }
-    mlp_backward(
-        shape(Network::Estimator),
-        params(Network::Estimator),
-        inputs.history,
-        est_ws,
+    policy_backward(
+        networks,
+        PolicyBackward {
+            history: inputs.history,
+            actor_input,
+            mean_grad,
+            decoder_input_grad: Some(decoder_input_grad),
+        },
+        (est_ws, actor_ws),
+        &mut ws.actor_input_grad[..n * ACTOR_INPUT_DIM],
         estimate_grad,
-        est_grad,
-        None,
+        (est_grad, actor_grad),
         scratch,
     );
 
@@ -809,20 +891,16 @@ pub fn mirror_loss_and_gradient<T: Scalar>(
     let [est_ws, _, _, _, _, actor_ws, _] = &mut ws.mlps[..] else {
         unreachable!("seven networks")
     };
-    let shape = |network: Network| layout.shape(network);
-    let params = |network: Network| networks.network(network);
-    let estimate =
-        shape(Network::Estimator).forward(params(Network::Estimator), inputs.history, n, est_ws);
     let actor_input = &mut ws.actor_input[..n * ACTOR_INPUT_DIM];
-    for i in 0..n {
-        assemble_actor_input(
-            &inputs.proprio[i * PROPRIO_DIM..][..PROPRIO_DIM],
-            &inputs.command[i * COMMAND_DIM..][..COMMAND_DIM],
-            &estimate[i * ESTIMATE_DIM..][..ESTIMATE_DIM],
-            &mut actor_input[i * ACTOR_INPUT_DIM..][..ACTOR_INPUT_DIM],
-        );
-    }
-    let means = shape(Network::Actor).forward(params(Network::Actor), actor_input, n, actor_ws);
+    let (_, means) = policy_forward(
+        networks,
+        inputs.history,
+        inputs.proprio,
+        inputs.command,
+        est_ws,
+        actor_ws,
+        actor_input,
+    );
     let weight = T::from_f64(2.0 * coef / (NUM_JOINTS as f64 * minibatch_size as f64));
     let mean_grad = &mut ws.mean_grad[..n * NUM_JOINTS];
     let mut squared_error = T::ZERO;
@@ -839,40 +917,21 @@ pub fn mirror_loss_and_gradient<T: Scalar>(
     let [est_grad, _, _, _, _, actor_grad, _, _] = &mut parts[..] else {
         unreachable!("eight parameter groups")
     };
-    let scratch = &mut ws.scratch;
-    let actor_input_grad = &mut ws.actor_input_grad[..n * ACTOR_INPUT_DIM];
-    mlp_backward(
-        shape(Network::Actor),
-        params(Network::Actor),
-        actor_input,
-        actor_ws,
-        mean_grad,
-        actor_grad,
-        Some(actor_input_grad),
-        scratch,
-    );
     let estimate_grad = &mut ws.estimate_grad[..n * ESTIMATE_DIM];
-    for i in 0..n {
-        let e_grad = &mut estimate_grad[i * ESTIMATE_DIM..][..ESTIMATE_DIM];
-        let from_actor = &actor_input_grad[i * ACTOR_INPUT_DIM..][ACTOR_INPUT_ESTIMATE];
-        let seen = &actor_input[i * ACTOR_INPUT_DIM..][ACTOR_INPUT_ESTIMATE];
-        for k in 0..ESTIMATE_DIM {
-            e_grad[k] = if ESTIMATE_COLLISION_LOGITS.contains(&k) {
-                from_actor[k] * seen[k] * (T::ONE - seen[k])
-            } else {
-                from_actor[k]
-            };
-        }
-    }
-    mlp_backward(
-        shape(Network::Estimator),
-        params(Network::Estimator),
-        inputs.history,
-        est_ws,
+    estimate_grad.fill(T::ZERO);
+    policy_backward(
+        networks,
+        PolicyBackward {
+            history: inputs.history,
+            actor_input,
+            mean_grad,
+            decoder_input_grad: None,
+        },
+        (est_ws, actor_ws),
+        &mut ws.actor_input_grad[..n * ACTOR_INPUT_DIM],
         estimate_grad,
-        est_grad,
-        None,
-        scratch,
+        (est_grad, actor_grad),
+        &mut ws.scratch,
     );
     debug_assert_eq!(inputs.target_means.len(), n * NUM_JOINTS);
     squared_error.to_f64() / (NUM_JOINTS as f64 * minibatch_size as f64)

@@ -430,14 +430,12 @@ pub fn export_policy(config: &RunConfig, out: &Path, format: ExportFormat) -> an
 pub fn policy_contract(config: &RunConfig) -> anyhow::Result<common::nn::PolicyContract> {
     let robot = actor_worker::sim::RobotDescription::from_config(&config.sim)
         .context("reading the run's robot description")?;
-    Ok(common::nn::PolicyContract {
-        observation_layout: common::nn::OBSERVATION_LAYOUT_VERSION.to_owned(),
-        action_scale: common::layout::ACTION_SCALE,
-        action_clip: common::proprioception::ACTION_CLIP,
-        default_joint_pos_rad: robot.default_joint_pos_rad(),
-        kp_n_m_per_rad: config.sim.kp_n_m_per_rad,
-        kd_n_m_s_per_rad: config.sim.kd_n_m_s_per_rad,
-    })
+    Ok(common::nn::PolicyContract::with_this_layout(
+        common::proprioception::ACTION_CLIP,
+        robot.default_joint_pos_rad(),
+        config.sim.kp_n_m_per_rad,
+        config.sim.kd_n_m_s_per_rad,
+    ))
 }
 
 /// The folder of the run `config` names: `<output_dir>/<name>`.

@@ -264,3 +264,50 @@ pub fn run_python_check(script: &str, args: &[&std::path::Path]) -> (serde_json:
     });
     (report, output.status.success())
 }
+
+/// One batch of inputs of the acting policy: o_H uniform in ±1.5 (o_p its newest frame) and
+/// commands uniform in ±1, seeded; what the Python checkers run both implementations on.
+pub struct PolicyInputs {
+    /// Rows.
+    pub batch: usize,
+    /// o_H `[batch, 210]`.
+    pub history: Vec<f32>,
+    /// o_p `[batch, 42]`.
+    pub proprio: Vec<f32>,
+    /// Command `[batch, 3]`.
+    pub command: Vec<f32>,
+}
+
+impl PolicyInputs {
+    /// `batch` random rows from `seed`.
+    pub fn random(batch: usize, seed: u64) -> Self {
+        use common::layout::{COMMAND_DIM, HISTORY_DIM, PROPRIO_DIM};
+        use rand::{Rng, SeedableRng};
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
+        let mut uniform = |len: usize, scale: f32| -> Vec<f32> {
+            (0..len).map(|_| rng.random_range(-scale..scale)).collect()
+        };
+        let history = uniform(batch * HISTORY_DIM, 1.5);
+        let proprio = history
+            .chunks(HISTORY_DIM)
+            .flat_map(|h| h[HISTORY_DIM - PROPRIO_DIM..].to_vec())
+            .collect();
+        let command = uniform(batch * COMMAND_DIM, 1.0);
+        Self {
+            batch,
+            history,
+            proprio,
+            command,
+        }
+    }
+
+    /// The `inputs` object of a checker's case file.
+    pub fn to_json(&self) -> serde_json::Value {
+        use common::layout::{COMMAND_DIM, HISTORY_DIM, PROPRIO_DIM};
+        serde_json::json!({
+            "history": json_rows(&self.history, HISTORY_DIM),
+            "proprio": json_rows(&self.proprio, PROPRIO_DIM),
+            "command": json_rows(&self.command, COMMAND_DIM),
+        })
+    }
+}

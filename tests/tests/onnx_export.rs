@@ -5,12 +5,10 @@
 //! Needs python3 with `onnxruntime numpy`; without them the test says it skipped, unless
 //! `PPL_REQUIRE_ONNXRUNTIME=1` (set by `.ci/run`, which installs them).
 
-use common::layout::{COMMAND_DIM, HISTORY_DIM, NUM_JOINTS, PROPRIO_DIM};
+use common::layout::{NUM_JOINTS, PROPRIO_DIM};
 use common::nn::{PolicyNetworks, PolicyWorkspace, ProprioNormalizer};
 use common::proprioception::{joint_targets, ACTION_CLIP};
 use learner::onnx::{policy_to_onnx, OnnxExportInfo};
-use rand::{Rng, SeedableRng};
-use rand_chacha::ChaCha8Rng;
 use std::path::Path;
 
 const SCRIPT: &str = concat!(env!("CARGO_MANIFEST_DIR"), "/../ops/check_onnx.py");
@@ -27,19 +25,16 @@ fn compare(policy: &PolicyNetworks, dir: &Path, name: &str) -> serde_json::Value
     };
     let model = dir.join(format!("{name}.onnx"));
     std::fs::write(&model, policy_to_onnx(policy, &info)).expect("write the model");
-    let batch = 16;
-    let mut rng = ChaCha8Rng::seed_from_u64(3);
-    let mut uniform = |len: usize, scale: f32| -> Vec<f32> {
-        (0..len).map(|_| rng.random_range(-scale..scale)).collect()
-    };
-    let history = uniform(batch * HISTORY_DIM, 1.5);
-    let proprio: Vec<f32> = history
-        .chunks(HISTORY_DIM)
-        .flat_map(|h| h[HISTORY_DIM - PROPRIO_DIM..].to_vec())
-        .collect();
-    let command = uniform(batch * COMMAND_DIM, 1.0);
+    let inputs = integration::PolicyInputs::random(16, 3);
+    let batch = inputs.batch;
     let mut workspace = PolicyWorkspace::new(policy, batch);
-    let output = policy.forward(&history, &proprio, &command, batch, &mut workspace);
+    let output = policy.forward(
+        &inputs.history,
+        &inputs.proprio,
+        &inputs.command,
+        batch,
+        &mut workspace,
+    );
     let action_mean = output.action_mean.to_vec();
     let estimate = output.estimate.to_vec();
     let targets: Vec<f32> = action_mean
@@ -47,11 +42,7 @@ fn compare(policy: &PolicyNetworks, dir: &Path, name: &str) -> serde_json::Value
         .flat_map(|action| joint_targets(&default_pose, action, ACTION_CLIP).1)
         .collect();
     let case = serde_json::json!({
-        "inputs": {
-            "history": integration::json_rows(&history, HISTORY_DIM),
-            "proprio": integration::json_rows(&proprio, PROPRIO_DIM),
-            "command": integration::json_rows(&command, COMMAND_DIM),
-        },
+        "inputs": inputs.to_json(),
         "expected": {
             "action_mean": integration::json_rows(&action_mean, NUM_JOINTS),
             "estimate": integration::json_rows(&estimate, common::layout::ESTIMATE_DIM),

@@ -6,10 +6,8 @@
 //! `PPL_REQUIRE_TORCH=1`. `.ci/run` does not install torch (a 3 GB download with its CUDA
 //! libraries), so in CI this check skips and says so; run it where torch is installed.
 
-use common::layout::{COMMAND_DIM, HISTORY_DIM, NUM_JOINTS, PROPRIO_DIM};
+use common::layout::NUM_JOINTS;
 use common::nn::{PolicyNetworks, PolicyWorkspace};
-use rand::{Rng, SeedableRng};
-use rand_chacha::ChaCha8Rng;
 use std::path::Path;
 
 const SCRIPT: &str = concat!(env!("CARGO_MANIFEST_DIR"), "/../ops/check_torch_load.py");
@@ -30,25 +28,18 @@ fn shipped_policies_load_into_pytorch_by_their_documented_names() {
         let path = root.join("models").join(model).join("policy.safetensors");
         let bytes = std::fs::read(&path).expect("shipped policy");
         let policy = PolicyNetworks::from_safetensors(&bytes).expect("policy loads");
-        let batch = 16;
-        let mut rng = ChaCha8Rng::seed_from_u64(5);
-        let mut uniform = |len: usize, scale: f32| -> Vec<f32> {
-            (0..len).map(|_| rng.random_range(-scale..scale)).collect()
-        };
-        let history = uniform(batch * HISTORY_DIM, 1.5);
-        let proprio: Vec<f32> = history
-            .chunks(HISTORY_DIM)
-            .flat_map(|h| h[HISTORY_DIM - PROPRIO_DIM..].to_vec())
-            .collect();
-        let command = uniform(batch * COMMAND_DIM, 1.0);
+        let inputs = integration::PolicyInputs::random(16, 5);
+        let batch = inputs.batch;
         let mut workspace = PolicyWorkspace::new(&policy, batch);
-        let output = policy.forward(&history, &proprio, &command, batch, &mut workspace);
+        let output = policy.forward(
+            &inputs.history,
+            &inputs.proprio,
+            &inputs.command,
+            batch,
+            &mut workspace,
+        );
         let case = serde_json::json!({
-            "inputs": {
-                "history": integration::json_rows(&history, HISTORY_DIM),
-                "proprio": integration::json_rows(&proprio, PROPRIO_DIM),
-                "command": integration::json_rows(&command, COMMAND_DIM),
-            },
+            "inputs": inputs.to_json(),
             "expected": {
                 "action_mean": integration::json_rows(output.action_mean, NUM_JOINTS),
                 "estimate": integration::json_rows(output.estimate, common::layout::ESTIMATE_DIM),

@@ -18,7 +18,7 @@
 //! and refuses a policy that disagrees, naming each key with both values.
 
 use super::weights::WeightsError;
-use crate::layout::NUM_JOINTS;
+use crate::layout::{ACTION_SCALE, NUM_JOINTS};
 use std::collections::BTreeMap;
 
 /// The observation layout a policy file (and the ONNX export) declares:
@@ -93,6 +93,25 @@ fn parse_f32(metadata: &BTreeMap<String, String>, key: &'static str) -> Result<f
 }
 
 impl PolicyContract {
+    /// The contract of a policy that runs with this build's observation layout
+    /// ([`OBSERVATION_LAYOUT_VERSION`]) and eq. 2's [`ACTION_SCALE`], under the given clip,
+    /// default pose and PD gains.
+    pub fn with_this_layout(
+        action_clip: f32,
+        default_joint_pos_rad: [f32; NUM_JOINTS],
+        kp_n_m_per_rad: f32,
+        kd_n_m_s_per_rad: f32,
+    ) -> Self {
+        Self {
+            observation_layout: OBSERVATION_LAYOUT_VERSION.to_owned(),
+            action_scale: ACTION_SCALE,
+            action_clip,
+            default_joint_pos_rad,
+            kp_n_m_per_rad,
+            kd_n_m_s_per_rad,
+        }
+    }
+
     /// Writes the contract's keys into `metadata`.
     pub fn write_metadata(&self, metadata: &mut BTreeMap<String, String>) {
         metadata.insert(
@@ -219,14 +238,12 @@ mod tests {
     use super::*;
 
     fn go2_contract() -> PolicyContract {
-        PolicyContract {
-            observation_layout: OBSERVATION_LAYOUT_VERSION.to_owned(),
-            action_scale: 0.25,
-            action_clip: 100.0,
-            default_joint_pos_rad: crate::robot::JointContract::go2().default_joint_pos_rad,
-            kp_n_m_per_rad: 20.0,
-            kd_n_m_s_per_rad: 0.5,
-        }
+        PolicyContract::with_this_layout(
+            100.0,
+            crate::robot::JointContract::go2().default_joint_pos_rad,
+            20.0,
+            0.5,
+        )
     }
 
     #[test]

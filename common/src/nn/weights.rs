@@ -625,6 +625,18 @@ impl PolicyNetworks {
     /// # Errors
     /// As [`TensorFile::from_bytes`]; a missing or misshapen tensor; missing metadata.
     pub fn from_safetensors(bytes: &[u8]) -> Result<Self, WeightsError> {
+        Self::from_safetensors_with_metadata(bytes).map(|(networks, _)| networks)
+    }
+
+    /// As [`PolicyNetworks::from_safetensors`], with the file's metadata (an exported
+    /// policy's [`super::PolicyContract`] and [`super::PolicyProvenance`] are in it), from
+    /// one parse of the file.
+    ///
+    /// # Errors
+    /// As [`PolicyNetworks::from_safetensors`].
+    pub fn from_safetensors_with_metadata(
+        bytes: &[u8],
+    ) -> Result<(Self, BTreeMap<String, String>), WeightsError> {
         let mut file = TensorFile::from_bytes(bytes)?;
         let config = file.network_config()?;
         let mut mlp = |network: Network| -> Result<_, WeightsError> {
@@ -639,13 +651,16 @@ impl PolicyNetworks {
         let actor = mlp(Network::Actor)?;
         let log_std = file.take(LOG_STD_TENSOR, &[NUM_JOINTS])?;
         let normalizer = file.take_normalizer()?;
-        Ok(Self {
-            config,
-            estimator,
-            actor,
-            log_std,
-            normalizer,
-        })
+        Ok((
+            Self {
+                config,
+                estimator,
+                actor,
+                log_std,
+                normalizer,
+            },
+            file.metadata,
+        ))
     }
 
     /// Checks that these networks have the `expected` hidden widths.
