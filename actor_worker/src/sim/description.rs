@@ -7,11 +7,9 @@
 //! foot sphere on the calf. Link frames are joint frames (URDF convention), SI units, z up.
 
 use super::SimError;
-use common::config::SimConfig;
 use common::layout::{NUM_JOINTS, NUM_LEGS};
 use rapier3d::math::{Pose, Rotation, Vector};
 use serde::{Deserialize, Serialize};
-use std::path::Path;
 
 /// The Go2 description shipped with the project (`common/robots/go2.toml`, shared with deploy
 /// through [`common::robot`]), embedded so a worker needs no files.
@@ -213,38 +211,6 @@ impl RobotDescription {
         })?;
         description.validate()?;
         Ok(description)
-    }
-
-    /// Reads a description file: TOML, or URDF when the extension is `.urdf` (mapped with
-    /// [`crate::sim::urdf::UrdfMapping::default`], Unitree joint names).
-    ///
-    /// # Errors
-    /// [`SimError::Io`] when the file cannot be read, else as the parsers.
-    pub fn load(path: &Path) -> Result<Self, SimError> {
-        let text = std::fs::read_to_string(path).map_err(|source| SimError::Io {
-            path: path.display().to_string(),
-            source,
-        })?;
-        let is_urdf = path
-            .extension()
-            .is_some_and(|ext| ext.eq_ignore_ascii_case("urdf"));
-        if is_urdf {
-            super::urdf::description_from_urdf(&text, &super::urdf::UrdfMapping::default())
-        } else {
-            Self::from_toml_str(&text, &path.display().to_string())
-        }
-    }
-
-    /// The description a run uses: [`SimConfig::robot_file`] if set, else the embedded Go2.
-    ///
-    /// # Errors
-    /// As [`RobotDescription::load`].
-    pub fn from_config(config: &SimConfig) -> Result<Self, SimError> {
-        if config.robot_file.is_empty() {
-            Ok(Self::go2())
-        } else {
-            Self::load(Path::new(&config.robot_file))
-        }
     }
 
     /// The 12 joints in Unitree order (FR, FL, RR, RL × hip, thigh, calf).
@@ -534,7 +500,8 @@ mod tests {
 
     #[test]
     fn missing_file_names_the_path() {
-        let err = RobotDescription::load(Path::new("/nonexistent/robot.toml")).expect_err("io");
+        let err = RobotDescription::load(std::path::Path::new("/nonexistent/robot.toml"))
+            .expect_err("io");
         assert!(err.to_string().contains("/nonexistent/robot.toml"), "{err}");
     }
 }

@@ -6,11 +6,12 @@
 //! [`SUBSTEPS_PER_POLICY_STEP`] substeps with the PD loop evaluated every substep.
 
 use super::actuator::{pd_torques, ActuatorModel, PdGains};
-use super::description::{
-    rotation_from_rpy, BodyPart, JointDescription, LinkDescription, RobotDescription,
-    ShapeDescription,
+use super::articulation::{
+    insert_robot, insert_terrain, mass_properties, robot_groups, Articulation, JointSlot,
 };
-use super::state::{RobotState, BODY_PARTS, LEG_PARTS};
+use super::contacts::{ContactSlot, ContactSums};
+use super::description::{JointDescription, RobotDescription};
+use super::state::RobotState;
 use super::terrain::TerrainCollider;
 use super::SimError;
 use common::config::SimConfig;
@@ -20,88 +21,17 @@ use rapier3d::prelude::*;
 /// Standard gravity (m/s²), along −z.
 pub const GRAVITY_M_S2: f32 = 9.81;
 
-/// A contact whose force exceeds this (N) sets its part's contact flag (legged_gym uses 0.1 N
-/// on net contact forces). Speculative contacts that carry no force never count.
-pub const CONTACT_FORCE_THRESHOLD_N: f32 = 0.1;
-
 /// Natural frequency of robot–terrain contacts (rapier's default is 60 Hz, damping ratio 10).
 /// 100 Hz halves the penetration of a 0.3 m drop (2.8 mm instead of 5.3 mm at the feet) and
 /// leaves 1.5 mm under the standing load; it stays well below the 200 Hz step rate.
 pub const TERRAIN_CONTACT_FREQUENCY_HZ: f32 = 100.0;
-
-/// Collision group of the robot's colliders.
-const ROBOT_GROUP: Group = Group::GROUP_1;
-/// Collision group of the terrain.
-const TERRAIN_GROUP: Group = Group::GROUP_2;
-
-/// Where a contact on a robot collider is booked (encoded in the collider's `user_data`).
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-enum ContactSlot {
-    Head,
-    Trunk,
-    Hip(usize),
-    Thigh(usize),
-    Calf(usize),
-    Foot(usize),
-}
-
-impl ContactSlot {
-    /// Number of slots: head, trunk, then 4 × hip, thigh, calf, foot.
-    const COUNT: usize = 2 + 4 * NUM_LEGS;
-
-    fn index(self) -> usize {
-        match self {
-            ContactSlot::Head => 0,
-            ContactSlot::Trunk => 1,
-            ContactSlot::Hip(leg) => 2 + leg,
-            ContactSlot::Thigh(leg) => 2 + NUM_LEGS + leg,
-            ContactSlot::Calf(leg) => 2 + 2 * NUM_LEGS + leg,
-            ContactSlot::Foot(leg) => 2 + 3 * NUM_LEGS + leg,
-        }
-    }
-
-    fn new(part: BodyPart, leg: Option<usize>) -> Self {
-        match (part, leg) {
-            (BodyPart::Head, _) => ContactSlot::Head,
-            (BodyPart::Trunk, _) | (_, None) => ContactSlot::Trunk,
-            (BodyPart::Hip, Some(leg)) => ContactSlot::Hip(leg),
-            (BodyPart::Thigh, Some(leg)) => ContactSlot::Thigh(leg),
-            (BodyPart::Calf, Some(leg)) => ContactSlot::Calf(leg),
-            (BodyPart::Foot, Some(leg)) => ContactSlot::Foot(leg),
-        }
-    }
-
-    /// `user_data` of a robot collider: slot index + 1 (terrain colliders keep 0).
-    fn user_data(self) -> u128 {
-        self.index() as u128 + 1
-    }
-}
-
-/// The joint-space handles of one actuated joint.
-#[derive(Debug, Clone, Copy)]
-struct JointSlot {
-    /// Multibody handle of the joint (for motor settings).
-    handle: MultibodyJointHandle,
-    /// Link index of the child body inside the multibody.
-    link_id: usize,
-    /// Index of the joint's degree of freedom in the generalized coordinates.
-    dof: usize,
-    /// The child link's rigid body.
-    child: RigidBodyHandle,
-    /// The parent link's rigid body.
-    parent: RigidBodyHandle,
-    /// Rotation axis in the child frame.
-    axis_child: Vector,
-    /// Position range [lower, upper] (rad).
-    range_rad: [f32; 2],
-}
 
 /// A Go2 (or any [`RobotDescription`] quadruped) on static terrain, stepped at 200 Hz.
 ///
 /// Contact quantities in [`RobotState`] cover the whole policy step: forces are the contact
 /// impulses summed over its 4 substeps divided by the policy dt (the mean force, world frame,
 /// on the robot part), and a part's contact flag is set when its force exceeded
-/// [`CONTACT_FORCE_THRESHOLD_N`] in any substep. The robot's links never collide with each
+/// [`super::CONTACT_FORCE_THRESHOLD_N`] in any substep. The robot's links never collide with each
 /// other (collision groups: robot colliders only meet terrain), as in legged_gym.
 pub struct Go2World {
     physics: PhysicsWorld,
@@ -120,10 +50,8 @@ pub struct Go2World {
     limit_active: [bool; NUM_JOINTS],
     external_force_world: Vector,
     external_point_base: Vector,
-    /// Contact impulses summed over the current policy step, per slot (N·s, world frame).
-    slot_impulse: [Vector; ContactSlot::COUNT],
-    /// Whether a slot's contact force exceeded the threshold in any substep of the step.
-    slot_touched: [bool; ContactSlot::COUNT],
+    /// Contact impulses and touch flags over the current policy step.
+    contacts: ContactSums,
     state: RobotState,
     time_s: f64,
 }
@@ -152,101 +80,15 @@ impl Go2World {
         // contact forces and flags the rewards read. Measured cost of fresh contacts: none.
         params.contact_recycling = false;
 
-        let terrain_groups =
-            InteractionGroups::new(TERRAIN_GROUP, ROBOT_GROUP, InteractionTestMode::And);
-        let ground = physics.insert_body(RigidBodyBuilder::fixed());
-        for (index, piece) in terrain.iter().enumerate() {
-            let collider = piece
-                .to_collider_builder(index)?
-                .collision_groups(terrain_groups)
-                .friction(1.0)
-                .friction_combine_rule(CoefficientCombineRule::Multiply)
-                .restitution(0.0);
-            physics
-                .colliders
-                .insert_with_parent(collider, ground, &mut physics.bodies);
-        }
-
+        insert_terrain(&mut physics, terrain)?;
         let home = robot.home_pose;
         let base_pose = Pose::from_translation(Vector::new(0.0, 0.0, home.base_height_m));
-        let friction = config.contact_friction;
-        let base = insert_link(&mut physics, &robot.base, base_pose, None, friction);
-        let mut robot_bodies = [base; NUM_JOINTS + 1];
-        let mut pending = Vec::with_capacity(NUM_JOINTS);
-        for (leg_index, leg) in robot.legs.iter().enumerate() {
-            let mut parent = base;
-            let mut parent_pose = base_pose;
-            for (joint_index, joint) in leg.joints().into_iter().enumerate() {
-                let origin = joint_origin(joint);
-                let child_pose = parent_pose * origin;
-                let child = insert_link(
-                    &mut physics,
-                    &joint.link,
-                    child_pose,
-                    Some(leg_index),
-                    friction,
-                );
-                let axis_child = Vector::from_array(joint.axis).normalize();
-                let frame_rotation = GenericJoint::complete_ang_frame(axis_child);
-                let data = GenericJointBuilder::new(JointAxesMask::LOCKED_REVOLUTE_AXES)
-                    .local_frame1(origin * Pose::from_rotation(frame_rotation))
-                    .local_frame2(Pose::from_rotation(frame_rotation))
-                    .limits(JointAxis::AngX, joint.range_rad)
-                    .contacts_enabled(false)
-                    .build();
-                let handle = physics
-                    .multibody_joints
-                    .insert(parent, child, data, true)
-                    .ok_or_else(|| {
-                        SimError::InvalidDescription(format!("joint {} closes a loop", joint.name))
-                    })?;
-                let slot = leg_index * 3 + joint_index;
-                robot_bodies[slot + 1] = child;
-                pending.push((handle, child, parent, axis_child, joint.range_rad));
-                parent = child;
-                parent_pose = child_pose;
-            }
-        }
-
-        let mut joints = Vec::with_capacity(NUM_JOINTS);
-        let mut multibody = None;
-        for (handle, child, parent, axis_child, range_rad) in pending {
-            let link = physics
-                .multibody_joints
-                .rigid_body_link(child)
-                .copied()
-                .ok_or_else(|| {
-                    SimError::InvalidDescription(
-                        "a leg link is not part of the articulation".to_owned(),
-                    )
-                })?;
-            multibody = Some(link.multibody);
-            let dof = physics
-                .multibody_joints
-                .get_multibody(link.multibody)
-                .and_then(|mb| mb.link(link.id))
-                .map(|l| l.assembly_id())
-                .ok_or_else(|| {
-                    SimError::InvalidDescription("articulation link missing".to_owned())
-                })?;
-            joints.push(JointSlot {
-                handle,
-                link_id: link.id,
-                dof,
-                child,
-                parent,
-                axis_child,
-                range_rad,
-            });
-        }
-        let multibody = multibody
-            .ok_or_else(|| SimError::InvalidDescription("robot without joints".to_owned()))?;
-        let joints: [JointSlot; NUM_JOINTS] = joints
-            .try_into()
-            .map_err(|_| SimError::InvalidDescription("expected 12 joints".to_owned()))?;
-        if let Some(mb) = physics.multibody_joints.get_multibody_mut(multibody) {
-            mb.set_self_contacts_enabled(false);
-        }
+        let Articulation {
+            multibody,
+            base,
+            bodies: robot_bodies,
+            joints,
+        } = insert_robot(&mut physics, robot, base_pose, config.contact_friction)?;
 
         let foot_offsets = robot.foot_positions_in_calf_m().map(Vector::from_array);
         let mut world = Self {
@@ -263,8 +105,7 @@ impl Go2World {
             limit_active: [true; NUM_JOINTS],
             external_force_world: Vector::ZERO,
             external_point_base: Vector::ZERO,
-            slot_impulse: [Vector::ZERO; ContactSlot::COUNT],
-            slot_touched: [false; ContactSlot::COUNT],
+            contacts: ContactSums::new(),
             state: RobotState::default(),
             time_s: 0.0,
         };
@@ -322,8 +163,7 @@ impl Go2World {
         self.targets_rad = *joint_pos_rad;
         self.external_force_world = Vector::ZERO;
         self.external_point_base = Vector::ZERO;
-        self.slot_impulse = [Vector::ZERO; ContactSlot::COUNT];
-        self.slot_touched = [false; ContactSlot::COUNT];
+        self.contacts.clear();
         self.configure_motors();
         self.refresh_state(&[0.0; NUM_JOINTS]);
     }
@@ -335,8 +175,7 @@ impl Go2World {
         if self.actuator == ActuatorModel::ImplicitMotor {
             self.configure_motors();
         }
-        self.slot_impulse = [Vector::ZERO; ContactSlot::COUNT];
-        self.slot_touched = [false; ContactSlot::COUNT];
+        self.contacts.clear();
         let mut torques = [0.0; NUM_JOINTS];
         for _ in 0..SUBSTEPS_PER_POLICY_STEP {
             torques = self.substep();
@@ -387,8 +226,7 @@ impl Go2World {
                 0.0
             }
         });
-        self.slot_impulse = [Vector::ZERO; ContactSlot::COUNT];
-        self.slot_touched = [false; ContactSlot::COUNT];
+        self.contacts.clear();
         self.apply_forces_and_step(Some(&torques));
         self.refresh_state(&torques);
         // refresh_state divides the impulses by the policy dt; they span one substep here.
@@ -461,7 +299,10 @@ impl Go2World {
             };
             for &handle in calf.colliders() {
                 if let Some(collider) = colliders.get_mut(handle) {
-                    if matches!(slot_of(collider.user_data), Some(ContactSlot::Foot(_))) {
+                    if matches!(
+                        ContactSlot::of_collider(collider.user_data),
+                        Some(ContactSlot::Foot(_))
+                    ) {
                         collider.set_friction(friction);
                     }
                 }
@@ -487,14 +328,7 @@ impl Go2World {
         if !(mass_kg > 0.0 && mass_kg.is_finite()) {
             return;
         }
-        let [ixx, iyy, izz, ixy, ixz, iyz] = inertia_kg_m2;
-        let inertia = Matrix::from_cols(
-            Vector::new(ixx, ixy, ixz),
-            Vector::new(ixy, iyy, iyz),
-            Vector::new(ixz, iyz, izz),
-        );
-        let properties =
-            MassProperties::with_inertia_matrix(Vector::from_array(com_m), mass_kg, inertia);
+        let properties = mass_properties(mass_kg, com_m, inertia_kg_m2);
         let physics = &mut self.physics;
         if let Some(rigid_body) = physics.bodies.get_mut(handle) {
             rigid_body.set_additional_mass_properties(properties, true);
@@ -548,8 +382,7 @@ impl Go2World {
             Vector::from_array(origin_world_m),
             Vector::from_array(direction_world),
         );
-        let groups = InteractionGroups::new(ROBOT_GROUP, TERRAIN_GROUP, InteractionTestMode::And);
-        let filter = QueryFilter::default().groups(groups);
+        let filter = QueryFilter::default().groups(robot_groups());
         self.physics
             .cast_ray(&ray, max_range_m, true, filter)
             .map(|(_, distance)| distance)
@@ -689,7 +522,7 @@ impl Go2World {
         }
         self.physics.step();
         self.time_s += f64::from(PHYSICS_DT_S);
-        self.accumulate_contacts();
+        self.contacts.accumulate(&self.physics);
     }
 
     /// Hands a joint's limit constraint to the solver only while the joint is past its limit.
@@ -719,45 +552,6 @@ impl Go2World {
         }
     }
 
-    /// Adds this substep's contact impulses on robot colliders to the per-slot sums.
-    fn accumulate_contacts(&mut self) {
-        let threshold_impulse = CONTACT_FORCE_THRESHOLD_N * PHYSICS_DT_S;
-        let colliders = &self.physics.colliders;
-        for pair in self.physics.narrow_phase.contact_pairs() {
-            let (Some(c1), Some(c2)) =
-                (colliders.get(pair.collider1), colliders.get(pair.collider2))
-            else {
-                continue;
-            };
-            // Impulse on collider 1 (sign convention checked by the standing-weight test).
-            let mut impulse_on_1 = Vector::ZERO;
-            for manifold in pair.solver_manifolds() {
-                for point in &manifold.points {
-                    let data = &point.data;
-                    let last = data.warmstart_tangent_impulse;
-                    let total = data.tangent_impulse;
-                    let last_norm = last.norm();
-                    let friction = if last_norm > 0.0 {
-                        data.warmstart_tangent_world * (total.norm() / last_norm)
-                    } else {
-                        Vector::ZERO
-                    };
-                    impulse_on_1 += friction - manifold.data.normal * data.impulse;
-                }
-            }
-            if impulse_on_1 == Vector::ZERO {
-                continue;
-            }
-            let touched = impulse_on_1.length() > threshold_impulse;
-            for (collider, impulse) in [(c1, impulse_on_1), (c2, -impulse_on_1)] {
-                if let Some(slot) = slot_of(collider.user_data) {
-                    self.slot_impulse[slot.index()] += impulse;
-                    self.slot_touched[slot.index()] |= touched;
-                }
-            }
-        }
-    }
-
     /// Recomputes [`RobotState`] from the bodies, joints and contact sums.
     fn refresh_state(&mut self, torques: &[f32; NUM_JOINTS]) {
         let (pos, vel) = self.joint_positions_and_velocities();
@@ -782,119 +576,10 @@ impl Go2World {
                 state.foot_velocity_world_m_s[leg] = body.velocity_at_point(foot).to_array();
             }
         }
-        let force = |slot: ContactSlot| (self.slot_impulse[slot.index()] / POLICY_DT_S).to_array();
-        let touched = |slot: ContactSlot| self.slot_touched[slot.index()];
-        for leg in 0..NUM_LEGS {
-            state.foot_contact_force_world_n[leg] = force(ContactSlot::Foot(leg));
-            let parts = [
-                ContactSlot::Foot(leg),
-                ContactSlot::Thigh(leg),
-                ContactSlot::Calf(leg),
-            ];
-            let flags: [bool; LEG_PARTS] = parts.map(touched);
-            state.leg_part_contacts[leg] = flags;
-        }
-        let body_slots: [ContactSlot; BODY_PARTS] = [
-            ContactSlot::Head,
-            ContactSlot::Trunk,
-            ContactSlot::Hip(0),
-            ContactSlot::Hip(1),
-            ContactSlot::Hip(2),
-            ContactSlot::Hip(3),
-        ];
-        state.body_contact_force_world_n = body_slots.map(force);
-        state.body_collisions = body_slots.map(touched);
+        self.contacts.write_into(state);
         state.external_force_world_n = self.external_force_world.to_array();
         state.external_force_point_base_m = self.external_point_base.to_array();
     }
-}
-
-/// Decodes a collider's `user_data` into its contact slot (terrain colliders have none).
-fn slot_of(user_data: u128) -> Option<ContactSlot> {
-    let index = usize::try_from(user_data).ok()?.checked_sub(1)?;
-    let slot = match index {
-        0 => ContactSlot::Head,
-        1 => ContactSlot::Trunk,
-        i if i < 2 + NUM_LEGS => ContactSlot::Hip(i - 2),
-        i if i < 2 + 2 * NUM_LEGS => ContactSlot::Thigh(i - 2 - NUM_LEGS),
-        i if i < 2 + 3 * NUM_LEGS => ContactSlot::Calf(i - 2 - 2 * NUM_LEGS),
-        i if i < ContactSlot::COUNT => ContactSlot::Foot(i - 2 - 3 * NUM_LEGS),
-        _ => return None,
-    };
-    Some(slot)
-}
-
-/// The joint frame in the parent link frame.
-fn joint_origin(joint: &JointDescription) -> Pose {
-    Pose::from_parts(
-        Vector::from_array(joint.origin_m),
-        rotation_from_rpy(joint.origin_rpy_rad),
-    )
-}
-
-/// Inserts one link body with its mass properties and colliders.
-fn insert_link(
-    physics: &mut PhysicsWorld,
-    link: &LinkDescription,
-    pose: Pose,
-    leg: Option<usize>,
-    friction: f32,
-) -> RigidBodyHandle {
-    let [ixx, iyy, izz, ixy, ixz, iyz] = link.inertia_kg_m2;
-    let inertia = Matrix::from_cols(
-        Vector::new(ixx, ixy, ixz),
-        Vector::new(ixy, iyy, iyz),
-        Vector::new(ixz, iyz, izz),
-    );
-    let mass_properties =
-        MassProperties::with_inertia_matrix(Vector::from_array(link.com_m), link.mass_kg, inertia);
-    let body = RigidBodyBuilder::dynamic()
-        .pose(pose)
-        .additional_mass_properties(mass_properties)
-        .can_sleep(false);
-    let handle = physics.insert_body(body);
-    let groups = InteractionGroups::new(ROBOT_GROUP, TERRAIN_GROUP, InteractionTestMode::And);
-    for collider in &link.colliders {
-        let rotation = rotation_from_rpy(collider.rpy_rad);
-        let position = Vector::from_array(collider.position_m);
-        let builder = match collider.shape {
-            ShapeDescription::Box {
-                half_extents_m: [hx, hy, hz],
-            } => ColliderBuilder::cuboid(hx, hy, hz),
-            ShapeDescription::Sphere { radius_m } => ColliderBuilder::ball(radius_m),
-            ShapeDescription::Cylinder {
-                radius_m,
-                half_length_m,
-            } => ColliderBuilder::cylinder(half_length_m, radius_m),
-            ShapeDescription::Capsule { a_m, b_m, radius_m } => {
-                ColliderBuilder::capsule_from_endpoints(
-                    Vector::from_array(a_m),
-                    Vector::from_array(b_m),
-                    radius_m,
-                )
-            }
-        };
-        // rapier's cylinders run along y, the description's along z.
-        let shape_rotation = match collider.shape {
-            ShapeDescription::Cylinder { .. } => {
-                rotation * Rotation::from_rotation_x(std::f32::consts::FRAC_PI_2)
-            }
-            _ => rotation,
-        };
-        let slot = ContactSlot::new(collider.part, leg);
-        let builder = builder
-            .position(Pose::from_parts(position, shape_rotation))
-            .density(0.0)
-            .collision_groups(groups)
-            .friction(friction)
-            .friction_combine_rule(CoefficientCombineRule::Multiply)
-            .restitution(0.0)
-            .user_data(slot.user_data());
-        physics
-            .colliders
-            .insert_with_parent(builder, handle, &mut physics.bodies);
-    }
-    handle
 }
 
 #[cfg(test)]
@@ -1507,7 +1192,7 @@ mod tests {
         world.set_foot_friction(0.4);
         let mut feet = 0;
         for (_, collider) in world.physics().colliders.iter() {
-            match slot_of(collider.user_data) {
+            match ContactSlot::of_collider(collider.user_data) {
                 Some(ContactSlot::Foot(_)) => {
                     feet += 1;
                     assert_eq!(collider.friction(), 0.4);
