@@ -499,6 +499,138 @@ fn policy_backward<T: Scalar>(
     );
 }
 
+/// One sample of the clipped surrogate: the action taken, the policy's μ and log σ now, and
+/// the behaviour policy's log-probability and the advantage.
+struct SurrogateSample<'a, T> {
+    action: &'a [T],
+    mean: &'a [T],
+    log_std: &'a [T],
+    old_log_prob: T,
+    advantage: T,
+}
+
+/// PPO's clipped surrogate for one sample, −min(A·r, A·clip(r, 1 ± ε)) with
+/// r = π(a)/π_old(a) (Schulman et al. 2017, eq. 7): returns the loss and whether r left the
+/// clip range (`low`, `high`) = 1 ± ε. Its gradient, −A·r·∇log π on the unclipped branch and 0 where clipping
+/// binds, scaled by `weight` (1/M), is added at μ (`mean_grad`) and log σ (`log_std_grad`).
+fn surrogate_term<T: Scalar>(
+    sample: SurrogateSample<'_, T>,
+    (low, high): (T, T),
+    weight: T,
+    mean_grad: &mut [T],
+    log_std_grad: &mut [T; NUM_JOINTS],
+) -> (T, bool) {
+    let SurrogateSample {
+        action,
+        mean,
+        log_std,
+        old_log_prob,
+        advantage,
+    } = sample;
+    let ratio = (gaussian_log_prob(action, mean, log_std) - old_log_prob).exp();
+    let unclipped = -advantage * ratio;
+    let clipped = -advantage * ratio.clamp_to(low, high);
+    let loss = if unclipped >= clipped {
+        accumulate_log_prob_gradient(
+            action,
+            mean,
+            log_std,
+            unclipped * weight,
+            mean_grad,
+            log_std_grad,
+        );
+        unclipped
+    } else {
+        clipped
+    };
+    (loss, ratio < low || ratio > high)
+}
+
+/// The value loss of one sample, (V − R)², or with `clip` = Some(ε) PPO's clipped form
+/// max((V − R)², (V_old + clip(V − V_old, ±ε) − R)²): returns the loss and ∂loss/∂V.
+fn value_term<T: Scalar>(value: T, target: T, old_value: T, clip: Option<T>) -> (T, T) {
+    let two = T::from_f64(2.0);
+    let error = value - target;
+    let Some(clip) = clip else {
+        return (error * error, two * error);
+    };
+    let change = value - old_value;
+    let clipped_error = old_value + change.clamp_to(-clip, clip) - target;
+    if error * error >= clipped_error * clipped_error {
+        (error * error, two * error)
+    } else if change.abs() < clip {
+        (clipped_error * clipped_error, two * clipped_error)
+    } else {
+        (clipped_error * clipped_error, T::ZERO)
+    }
+}
+
+/// L_c of eq. 7 for one sample: the binary cross-entropy of the collision logits against the
+/// true collision states, Σ softplus(ĉ) − ĉ·c (summed; the caller averages). Its gradient,
+/// `weight` · (sigmoid(ĉ) − c), is written into `grad`.
+fn collision_term<T: Scalar>(logits: &[T], states: &[T], weight: T, grad: &mut [T]) -> T {
+    let mut bce = T::ZERO;
+    for ((g, &logit), &c) in grad.iter_mut().zip(logits).zip(states) {
+        bce += logit.softplus() - logit * c;
+        *g = weight * (logit.sigmoid() - c);
+    }
+    bce
+}
+
+/// A squared error of eq. 7 for one sample (L_v: v̂ against v; L_z: ẑ against z_l; L_o:
+/// ô_{t+1} against o_{t+1}): returns Σ (x̂ − x)² (the caller averages) and writes its gradient,
+/// `weight` · 2 (x̂ − x), into `grad`.
+fn squared_error_term<T: Scalar>(estimate: &[T], target: &[T], weight: T, grad: &mut [T]) -> T {
+    let two = T::from_f64(2.0);
+    let mut sum = T::ZERO;
+    for ((g, &x_hat), &x) in grad.iter_mut().zip(estimate).zip(target) {
+        let d = x_hat - x;
+        sum += d * d;
+        *g = weight * two * d;
+    }
+    sum
+}
+
+/// How ẑ agrees with z_l in one sample (Fig. 6): |z_l|, |ẑ|/|z_l| and cos(ẑ, z_l), in f64.
+struct LatentAgreement {
+    norm_l: f64,
+    norm_ratio: f64,
+    cosine: f64,
+}
+
+impl LatentAgreement {
+    fn of<T: Scalar>(z_hat: &[T], z_l: &[T]) -> Self {
+        let (mut norm_hat, mut norm_l, mut dot) = (0.0, 0.0, 0.0);
+        for (&a, &b) in z_hat.iter().zip(z_l) {
+            let (a, b) = (a.to_f64(), b.to_f64());
+            norm_hat += a * a;
+            norm_l += b * b;
+            dot += a * b;
+        }
+        let (norm_hat, norm_l) = (f64::sqrt(norm_hat), f64::sqrt(norm_l));
+        Self {
+            norm_l,
+            norm_ratio: norm_hat / norm_l.max(1e-12),
+            cosine: dot / (norm_hat * norm_l).max(1e-12),
+        }
+    }
+}
+
+/// The entropy bonus −c_H · mean H of the Gaussian policy (state-independent σ, so H is the
+/// same for every sample): returns H and adds its gradient, −c_H · `fraction` per log σ_j
+/// (∂H/∂log σ_j = 1; `fraction` is this chunk's share of the minibatch), to `log_std_grad`.
+fn entropy_term<T: Scalar>(
+    log_std: &[T],
+    entropy_coef: T,
+    fraction: T,
+    log_std_grad: &mut [T; NUM_JOINTS],
+) -> T {
+    for g in log_std_grad.iter_mut() {
+        *g -= entropy_coef * fraction;
+    }
+    gaussian_entropy(log_std)
+}
+
 /// Forward, loss and backward of one chunk: returns the chunk's loss terms and *adds* its
 /// parameter gradient to `gradient` (flat, laid out as the networks' parameters).
 ///
@@ -595,7 +727,6 @@ pub fn loss_and_gradient<T: Scalar>(
     let (low, high) = (T::ONE - clip, T::ONE + clip);
     let value_coef = T::from_f64(settings.value_coef);
     let estimator_coef = T::from_f64(settings.estimator_coef);
-    let two = T::from_f64(2.0);
     let collision_weight =
         estimator_coef / (T::from_f64(ESTIMATE_COLLISION_LOGITS.len() as f64) * m);
     let velocity_weight = estimator_coef / (T::from_f64(ESTIMATE_VELOCITY.len() as f64) * m);
@@ -618,28 +749,23 @@ pub fn loss_and_gradient<T: Scalar>(
     let (mut bce, mut velocity_se, mut latent_se, mut reconstruction_se) =
         (T::ZERO, T::ZERO, T::ZERO, T::ZERO);
     for i in 0..n {
-        // Clipped surrogate: d/d log π is −A·r on the unclipped branch, 0 when clipping binds.
         let action = &inputs.actions[i * NUM_JOINTS..][..NUM_JOINTS];
         let mean = &means[i * NUM_JOINTS..][..NUM_JOINTS];
-        let log_prob = gaussian_log_prob(action, mean, log_std);
-        let ratio = (log_prob - inputs.old_log_probs[i]).exp();
-        let advantage = inputs.advantages[i];
-        let unclipped = -advantage * ratio;
-        let clipped = -advantage * ratio.clamp_to(low, high);
-        if unclipped >= clipped {
-            surrogate += unclipped;
-            accumulate_log_prob_gradient(
+        let (loss, clipped) = surrogate_term(
+            SurrogateSample {
                 action,
                 mean,
                 log_std,
-                unclipped * inv_m,
-                &mut mean_grad[i * NUM_JOINTS..][..NUM_JOINTS],
-                &mut log_std_grad,
-            );
-        } else {
-            surrogate += clipped;
-        }
-        if ratio < low || ratio > high {
+                old_log_prob: inputs.old_log_probs[i],
+                advantage: inputs.advantages[i],
+            },
+            (low, high),
+            inv_m,
+            &mut mean_grad[i * NUM_JOINTS..][..NUM_JOINTS],
+            &mut log_std_grad,
+        );
+        surrogate += loss;
+        if clipped {
             terms.clipped_count += 1.0;
         }
         terms.kl_sum += gaussian_kl(
@@ -650,79 +776,56 @@ pub fn loss_and_gradient<T: Scalar>(
         )
         .to_f64();
 
-        // Value loss, clipped around V_old.
-        let (value, target, old_value) = (values[i], inputs.returns[i], inputs.old_values[i]);
-        let error = value - target;
-        let (loss, d_value) = if settings.clip_value_loss {
-            let change = value - old_value;
-            let clipped_error = old_value + change.clamp_to(-clip, clip) - target;
-            if error * error >= clipped_error * clipped_error {
-                (error * error, two * error)
-            } else if change.abs() < clip {
-                (clipped_error * clipped_error, two * clipped_error)
-            } else {
-                (clipped_error * clipped_error, T::ZERO)
-            }
-        } else {
-            (error * error, two * error)
-        };
+        let (loss, d_value) = value_term(
+            values[i],
+            inputs.returns[i],
+            inputs.old_values[i],
+            settings.clip_value_loss.then_some(clip),
+        );
         value_loss += loss;
         value_grad[i] = value_coef * d_value * inv_m;
 
-        // Estimator loss (eq. 7).
         let e = &estimate[i * ESTIMATE_DIM..][..ESTIMATE_DIM];
         let privileged = &inputs.privileged[i * PRIVILEGED_DIM..][..PRIVILEGED_DIM];
         let e_grad = &mut estimate_grad[i * ESTIMATE_DIM..][..ESTIMATE_DIM];
-        for (k, (logit, &c)) in e[ESTIMATE_COLLISION_LOGITS]
-            .iter()
-            .zip(&privileged[PRIVILEGED_COLLISION])
-            .enumerate()
-        {
-            bce += logit.softplus() - *logit * c;
-            e_grad[ESTIMATE_COLLISION_LOGITS.start + k] = collision_weight * (logit.sigmoid() - c);
-        }
-        for (k, (&v_hat, &v)) in e[ESTIMATE_VELOCITY]
-            .iter()
-            .zip(&privileged[PRIVILEGED_BASE_LIN_VEL])
-            .enumerate()
-        {
-            let d = v_hat - v;
-            velocity_se += d * d;
-            e_grad[ESTIMATE_VELOCITY.start + k] = velocity_weight * two * d;
-        }
+        bce += collision_term(
+            &e[ESTIMATE_COLLISION_LOGITS],
+            &privileged[PRIVILEGED_COLLISION],
+            collision_weight,
+            &mut e_grad[ESTIMATE_COLLISION_LOGITS],
+        );
+        velocity_se += squared_error_term(
+            &e[ESTIMATE_VELOCITY],
+            &privileged[PRIVILEGED_BASE_LIN_VEL],
+            velocity_weight,
+            &mut e_grad[ESTIMATE_VELOCITY],
+        );
         let z_l = &latent[i * LATENT_DIM..][..LATENT_DIM];
         let l_grad = &mut latent_grad[i * LATENT_DIM..][..LATENT_DIM];
-        let (mut norm_hat, mut norm_l, mut dot) = (0.0, 0.0, 0.0);
-        for (k, (&z_hat, &z)) in e[ESTIMATE_LATENT].iter().zip(z_l).enumerate() {
-            let d = z_hat - z;
-            latent_se += d * d;
-            let g = latent_weight * two * d;
-            e_grad[ESTIMATE_LATENT.start + k] = g;
-            l_grad[k] = if joint_latent { -g } else { T::ZERO };
-            norm_hat += z_hat.to_f64() * z_hat.to_f64();
-            norm_l += z.to_f64() * z.to_f64();
-            dot += z_hat.to_f64() * z.to_f64();
+        let e_latent_grad = &mut e_grad[ESTIMATE_LATENT];
+        latent_se += squared_error_term(&e[ESTIMATE_LATENT], z_l, latent_weight, e_latent_grad);
+        // L_z's gradient at z_l is the negative of ẑ's; it reaches the feature encoder only
+        // when it trains jointly.
+        for (l, &g) in l_grad.iter_mut().zip(e_latent_grad.iter()) {
+            *l = if joint_latent { -g } else { T::ZERO };
         }
-        let (norm_hat, norm_l) = (norm_hat.sqrt(), norm_l.sqrt());
-        terms.latent_norm_sum += norm_l;
-        terms.latent_norm_ratio_sum += norm_hat / norm_l.max(1e-12);
-        terms.latent_cosine_sum += dot / (norm_hat * norm_l).max(1e-12);
-        let o_hat = &reconstruction[i * PROPRIO_DIM..][..PROPRIO_DIM];
-        let o_next = &inputs.next_proprio[i * PROPRIO_DIM..][..PROPRIO_DIM];
-        let o_grad = &mut decoder_output_grad[i * PROPRIO_DIM..][..PROPRIO_DIM];
-        for ((g, &o_hat), &o) in o_grad.iter_mut().zip(o_hat).zip(o_next) {
-            let d = o_hat - o;
-            reconstruction_se += d * d;
-            *g = reconstruction_weight * two * d;
-        }
+        let agreement = LatentAgreement::of(&e[ESTIMATE_LATENT], z_l);
+        terms.latent_norm_sum += agreement.norm_l;
+        terms.latent_norm_ratio_sum += agreement.norm_ratio;
+        terms.latent_cosine_sum += agreement.cosine;
+        reconstruction_se += squared_error_term(
+            &reconstruction[i * PROPRIO_DIM..][..PROPRIO_DIM],
+            &inputs.next_proprio[i * PROPRIO_DIM..][..PROPRIO_DIM],
+            reconstruction_weight,
+            &mut decoder_output_grad[i * PROPRIO_DIM..][..PROPRIO_DIM],
+        );
     }
-    // Entropy bonus: −c_H · mean H, with ∂H/∂s_j = 1 for every sample.
-    let entropy = gaussian_entropy(log_std);
-    let entropy_coef = T::from_f64(settings.entropy_coef);
-    let fraction = T::from_f64(n as f64) * inv_m;
-    for g in &mut log_std_grad {
-        *g -= entropy_coef * fraction;
-    }
+    let entropy = entropy_term(
+        log_std,
+        T::from_f64(settings.entropy_coef),
+        T::from_f64(n as f64) * inv_m,
+        &mut log_std_grad,
+    );
     for (total, g) in parts[Network::ALL.len()].iter_mut().zip(&log_std_grad) {
         *total += *g;
     }
