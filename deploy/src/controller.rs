@@ -20,6 +20,7 @@
 //! but the torque clamp is re-evaluated at every tick against the latest state.
 
 use crate::config::{DeployConfig, DeployConfigError};
+pub use crate::robot_io::{JointCommand, RobotLowState};
 use crate::safety::{
     ControlMode, DampingCause, RearmError, SafetyEvent, SafetyEventKind, SafetySupervisor,
 };
@@ -29,39 +30,8 @@ use common::layout::{
     POLICY_DT_S, PROPRIO_DIM,
 };
 use common::nn::PolicyWorkspace;
-use common::proprioception::{joint_targets, ProprioHistory, ProprioceptiveState};
+use common::proprioception::{joint_targets, ProprioHistory};
 use std::sync::Arc;
-
-/// What the controller reads from the robot, in joint order.
-#[derive(Debug, Clone, Copy, PartialEq)]
-pub struct RobotLowState {
-    /// Joint positions (rad).
-    pub joint_pos_rad: [f32; NUM_JOINTS],
-    /// Joint velocities (rad/s).
-    pub joint_vel_rad_s: [f32; NUM_JOINTS],
-    /// Base orientation in the world frame, (w, x, y, z) as the Go2 IMU reports it.
-    pub imu_quaternion_wxyz: [f32; 4],
-    /// Base angular velocity in the base frame (rad/s).
-    pub imu_gyroscope_rad_s: [f32; 3],
-}
-
-impl RobotLowState {
-    /// Unit gravity direction in the base frame, R(q)ᵀ·(0, 0, −1): (0, 0, −1) when level
-    /// ([`common::proprioception::projected_gravity`]).
-    pub fn projected_gravity(&self) -> [f32; 3] {
-        common::proprioception::projected_gravity(self.imu_quaternion_wxyz)
-    }
-
-    /// What o_p is made of: the gyroscope is already in the base frame.
-    pub fn proprioceptive_state(&self) -> ProprioceptiveState {
-        ProprioceptiveState {
-            base_ang_vel_rad_s: self.imu_gyroscope_rad_s,
-            projected_gravity: self.projected_gravity(),
-            joint_pos_rad: self.joint_pos_rad,
-            joint_vel_rad_s: self.joint_vel_rad_s,
-        }
-    }
-}
 
 /// The velocity command (v_x, v_y, ω_z) in the base frame.
 #[derive(Debug, Clone, Copy, Default, PartialEq)]
@@ -105,22 +75,6 @@ impl VelocityCommand {
         apply_scales(&COMMAND_SEGMENTS, &physical, &mut scaled);
         scaled
     }
-}
-
-/// One motor's command, what `LowCmd_.motor_cmd[i]` carries: the driver applies
-/// τ = torque + kp·(position − q) + kd·(velocity − q̇).
-#[derive(Debug, Clone, Copy, Default, PartialEq)]
-pub struct JointCommand {
-    /// Target position q* (rad).
-    pub position_rad: f32,
-    /// Target velocity (rad/s).
-    pub velocity_rad_s: f32,
-    /// Position gain (N·m/rad).
-    pub kp_n_m_per_rad: f32,
-    /// Velocity gain (N·m·s/rad).
-    pub kd_n_m_s_per_rad: f32,
-    /// Feed-forward torque (N·m).
-    pub torque_n_m: f32,
 }
 
 /// What one policy step computed.

@@ -5,6 +5,7 @@
 //! - [`unitree`]: the Go2's `LowState_` / `LowCmd_` DDS messages ([`common::unitree`]:
 //!   XCDR1, Unitree's CRC32, the joint ↔ motor table, the wireless remote) and their
 //!   conversions to the controller's types;
+//! - [`robot_io`]: the low state read from the robot and the motor commands sent to it;
 //! - [`controller`]: the 50 Hz policy controller with an injected clock;
 //! - [`safety`]: watchdog, soft start, clamps, e-stop and the fault record;
 //! - [`weights`]: signed weights, version pinning and rollback;
@@ -19,6 +20,7 @@ pub mod config;
 pub mod controller;
 pub mod link;
 pub mod record;
+pub mod robot_io;
 pub mod run;
 pub mod safety;
 pub mod unitree;

@@ -18,7 +18,7 @@
 //! recorded and ignored, so a stream of them trips the watchdog.
 
 use crate::config::DeployConfig;
-use crate::controller::{JointCommand, RobotLowState};
+use crate::robot_io::{JointCommand, RobotLowState};
 use common::layout::{JOINT_NAMES, NUM_JOINTS};
 use std::collections::VecDeque;
 use std::fmt;
