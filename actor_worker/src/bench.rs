@@ -18,7 +18,7 @@ const SCAN_BENCH_REPEATS: usize = 200;
 pub fn run(json: bool) -> anyhow::Result<()> {
     let seed = 7;
     // On stderr: the table and the JSON line on stdout stay as they are.
-    let progress = crate::cli::Progress::new("bench: figures", 5);
+    let progress = common::cli::Progress::new("bench: figures", 5);
     let explicit = physics_steps_per_s_for(ActuatorModel::ExplicitTorque, seed);
     progress.set(1);
     let implicit = physics_steps_per_s_for(ActuatorModel::ImplicitMotor, seed);

@@ -2,6 +2,7 @@
 
 use crate::worker::{self, WorkerOptions};
 use clap::{Args, Parser, Subcommand};
+use common::cli::{init_tracing, plot_font, ConfigArgs, Progress};
 use common::config::RunConfig;
 use std::path::PathBuf;
 use std::process::ExitCode;
@@ -67,19 +68,24 @@ pub struct MixArgs {
 
 fn mix(args: MixArgs) -> anyhow::Result<()> {
     let (config, robot, networks) = load_policy_run(&args.config, &args.policy)?;
-    let options = crate::mix_report::MixOptions {
+    let options = crate::offline::mix_report::MixOptions {
         robots: args.robots,
         duration_s: args.duration_s,
         seed: args.seed,
         domain_randomization: config.sim.domain_randomization && !args.no_randomization,
     };
     let mut progress: Option<Progress> = None;
-    let report =
-        crate::mix_report::run_mix_report(&networks, &config, &robot, &options, |done, total| {
+    let report = crate::offline::mix_report::run_mix_report(
+        &networks,
+        &config,
+        &robot,
+        &options,
+        |done, total| {
             progress
                 .get_or_insert_with(|| Progress::new("mix: policy steps", total as u64))
                 .set(done as u64);
-        })?;
+        },
+    )?;
     if let Some(progress) = progress {
         progress.finish();
     }
@@ -148,95 +154,6 @@ pub struct EvalArgs {
     pub json: bool,
 }
 
-/// The plots' font ([`common::plot::find_font`]), with a warning when there is none.
-pub fn plot_font() -> Option<common::plot::FontVec> {
-    let font = common::plot::find_font();
-    if font.is_none() {
-        tracing::warn!(
-            "no TrueType font found (set PPL_PLOT_FONT to a .ttf file): plots have no labels"
-        );
-    }
-    font
-}
-
-/// Progress of a long command on stderr: a bar with the elapsed time and an estimate of the
-/// time left on a terminal; one line per step otherwise (logs, CI), so that nothing is lost
-/// in a file.
-#[derive(Debug)]
-pub struct Progress {
-    bar: Option<indicatif::ProgressBar>,
-    what: String,
-    total: u64,
-    started: std::time::Instant,
-    lines: bool,
-}
-
-impl Progress {
-    /// Progress over `total` steps of `what` (e.g. "eval: cells×seeds").
-    pub fn new(what: &str, total: u64) -> Self {
-        Self::with_lines(what, total, true)
-    }
-
-    /// As [`Progress::new`], but without a terminal it prints nothing of its own (for
-    /// commands that already print a line per step, such as training).
-    pub fn terminal_only(what: &str, total: u64) -> Self {
-        Self::with_lines(what, total, false)
-    }
-
-    fn with_lines(what: &str, total: u64, lines: bool) -> Self {
-        use std::io::IsTerminal;
-        let bar = std::io::stderr().is_terminal().then(|| {
-            let bar = indicatif::ProgressBar::new(total);
-            if let Ok(style) = indicatif::ProgressStyle::with_template(
-                "{msg} [{bar:30}] {pos}/{len}, {elapsed} elapsed, ≈ {eta} left",
-            ) {
-                bar.set_style(style.progress_chars("=> "));
-            }
-            bar.set_message(what.to_owned());
-            bar
-        });
-        Self {
-            bar,
-            what: what.to_owned(),
-            total,
-            started: std::time::Instant::now(),
-            lines,
-        }
-    }
-
-    /// `done` of the total steps are done.
-    pub fn set(&self, done: u64) {
-        match &self.bar {
-            Some(bar) => bar.set_position(done),
-            None if !self.lines => {}
-            None => {
-                let elapsed_s = self.started.elapsed().as_secs_f64();
-                let left_s =
-                    elapsed_s / done.max(1) as f64 * self.total.saturating_sub(done) as f64;
-                eprintln!(
-                    "{}: {done}/{}, {elapsed_s:.0} s elapsed, ≈ {left_s:.0} s left",
-                    self.what, self.total
-                );
-            }
-        }
-    }
-
-    /// Prints `line` on stdout above the bar.
-    pub fn println(&self, line: &str) {
-        match &self.bar {
-            Some(bar) => bar.println(line),
-            None => println!("{line}"),
-        }
-    }
-
-    /// Removes the bar.
-    pub fn finish(&self) {
-        if let Some(bar) = &self.bar {
-            bar.finish_and_clear();
-        }
-    }
-}
-
 /// The run's config, its robot and a policy file: what `eval` and `record` start from.
 fn load_policy_run(
     config: &ConfigArgs,
@@ -256,8 +173,8 @@ fn load_policy_run(
 }
 
 /// An evaluation terrain by name, or an error listing the names.
-fn parse_terrain(name: &str) -> anyhow::Result<crate::eval::EvalTerrain> {
-    crate::eval::EvalTerrain::parse(name).ok_or_else(|| {
+fn parse_terrain(name: &str) -> anyhow::Result<crate::offline::eval::EvalTerrain> {
+    crate::offline::eval::EvalTerrain::parse(name).ok_or_else(|| {
         anyhow::anyhow!(
             "unknown terrain `{name}` (expected flat_tunnel, stairs_tunnel_up or stairs_tunnel_down)"
         )
@@ -265,8 +182,8 @@ fn parse_terrain(name: &str) -> anyhow::Result<crate::eval::EvalTerrain> {
 }
 
 /// An evaluation direction by name, or an error listing the names.
-fn parse_directions(name: &str) -> anyhow::Result<Vec<crate::eval::EvalDirection>> {
-    crate::eval::EvalDirection::parse_many(name).ok_or_else(|| {
+fn parse_directions(name: &str) -> anyhow::Result<Vec<crate::offline::eval::EvalDirection>> {
+    crate::offline::eval::EvalDirection::parse_many(name).ok_or_else(|| {
         anyhow::anyhow!(
             "unknown direction `{name}` (expected forward, backward, left, right or lateral)"
         )
@@ -274,7 +191,7 @@ fn parse_directions(name: &str) -> anyhow::Result<Vec<crate::eval::EvalDirection
 }
 
 /// One direction by name (`lateral` is left side first), for `record`.
-fn parse_direction(name: &str) -> anyhow::Result<crate::eval::EvalDirection> {
+fn parse_direction(name: &str) -> anyhow::Result<crate::offline::eval::EvalDirection> {
     parse_directions(name)?
         .first()
         .copied()
@@ -319,7 +236,7 @@ pub struct RecordArgs {
 
 fn record(args: RecordArgs) -> anyhow::Result<()> {
     let (config, robot, networks) = load_policy_run(&args.config, &args.policy)?;
-    let options = crate::scene::SceneOptions {
+    let options = crate::offline::scene::SceneOptions {
         terrain: parse_terrain(&args.terrain)?,
         relative_height: args.height,
         direction: parse_direction(&args.direction)?,
@@ -342,7 +259,7 @@ fn record(args: RecordArgs) -> anyhow::Result<()> {
         None => None,
     };
     let summary =
-        crate::scene::record_scene(&networks, &config, &robot, &options, &args.out, live)?;
+        crate::offline::scene::record_scene(&networks, &config, &robot, &options, &args.out, live)?;
     let outcome = match (summary.passed_exit, summary.ended_by) {
         (true, _) => "passed the tunnel exit".to_owned(),
         (false, Some(end)) => format!("ended by {end} before the exit"),
@@ -359,7 +276,7 @@ fn record(args: RecordArgs) -> anyhow::Result<()> {
 }
 
 fn eval(args: EvalArgs) -> anyhow::Result<()> {
-    use crate::eval::{run_eval, EvalOptions};
+    use crate::offline::eval::{run_eval, EvalOptions};
     use anyhow::Context;
     let (config, robot, networks) = load_policy_run(&args.config, &args.policy)?;
     let mut terrains = Vec::new();
@@ -465,34 +382,6 @@ fn sim_robot(args: SimRobotArgs) -> anyhow::Result<()> {
     Ok(())
 }
 
-/// The run's configuration: a file plus single-key overrides.
-#[derive(Debug, Clone, Args)]
-pub struct ConfigArgs {
-    /// Run configuration (TOML); defaults to the shipped `config/default.toml`.
-    #[arg(long)]
-    pub config: Option<PathBuf>,
-    /// Override one key, `section.key=value` (repeatable), e.g. `--set ppo.learning_rate=3e-4`.
-    #[arg(long = "set", value_name = "KEY=VALUE")]
-    pub overrides: Vec<String>,
-}
-
-impl ConfigArgs {
-    /// Loads the file (or the defaults) and applies the overrides.
-    ///
-    /// # Errors
-    /// When the file cannot be read or parsed, or an override names an unknown key.
-    pub fn resolve(&self) -> anyhow::Result<RunConfig> {
-        let mut config = match &self.config {
-            Some(path) => RunConfig::load(path)?,
-            None => RunConfig::default(),
-        };
-        for assignment in &self.overrides {
-            config.apply_override(assignment)?;
-        }
-        Ok(config)
-    }
-}
-
 /// Arguments of `work`.
 #[derive(Debug, Clone, Args)]
 pub struct WorkArgs {
@@ -549,14 +438,4 @@ pub fn main() -> ExitCode {
             ExitCode::FAILURE
         }
     }
-}
-
-/// Logs to stderr, `RUST_LOG` filtering (default `info`, Zenoh at `warn`).
-pub fn init_tracing() {
-    let filter = tracing_subscriber::EnvFilter::try_from_default_env()
-        .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("info,zenoh=warn"));
-    let _ = tracing_subscriber::fmt()
-        .with_env_filter(filter)
-        .with_target(false)
-        .try_init();
 }

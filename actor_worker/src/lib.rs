@@ -6,18 +6,16 @@
 //! - [`env`]: commands, observations, rewards, batched environments, scans, curriculum,
 //!   domain randomization; [`terrain`]: the crawl-space courses of Table II.
 //! - [`worker`]: the worker process loop; [`link`]: its Zenoh entities.
-//! - [`eval`]: the paper's success-rate protocol; [`scene`]: one episode recorded as a 3D
-//!   scene for Foxglove; [`diagnose`]: the estimator diagnostics of Fig. 6.
+//! - [`offline`]: the tools that run a trained policy without a learner: the paper's
+//!   success-rate protocol (`eval`), the training mix report (`mix_report`), one episode as a
+//!   3D scene for Foxglove (`scene`), the estimator diagnostics of Fig. 6 (`diagnose`).
 //! - [`cli`]: the `actor_worker` command line; [`bench`]: its benchmark.
 
 pub mod bench;
 pub mod cli;
-pub mod diagnose;
 pub mod env;
-pub mod eval;
 pub mod link;
-pub mod mix_report;
-pub mod scene;
+pub mod offline;
 pub mod sim;
 pub mod sim_robot;
 pub mod terrain;

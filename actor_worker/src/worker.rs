@@ -140,9 +140,12 @@ fn load_policy(weights: &ReceivedWeights, config: &RunConfig) -> anyhow::Result<
 }
 
 /// Makes `policy` the one the environments' rewards are computed for: its version sets the
-/// regularization curriculum's scale ([`RewardConfig::regularization_scale`]).
+/// regularization curriculum's scale ([`common::curriculum::regularization_scale`]).
 fn act_with(env: &mut BatchedEnv, reward: &RewardConfig, policy: ActingPolicy) -> ActingPolicy {
-    env.set_regularization_scale(reward.regularization_scale(policy.version));
+    env.set_regularization_scale(common::curriculum::regularization_scale(
+        reward,
+        policy.version,
+    ));
     policy
 }
 

@@ -102,7 +102,7 @@ pub fn run_bench() -> anyhow::Result<serde_json::Value> {
     let mut trainer = PplTrainer::with_compute(&network, &config, 1, compute)?;
     let batch = synthetic_batch(BENCH_ENVS, BENCH_STEPS, 2);
     // On stderr, so that the figures and the JSON line on stdout stay as they are.
-    let progress = actor_worker::cli::Progress::new(
+    let progress = common::cli::Progress::new(
         "bench: warm-up, update, inference, GEMM, crawl update, with symmetry, mirror loss, bf16",
         8,
     );

@@ -1,9 +1,9 @@
 //! The `learner` command line: argument parsing and dispatch, nothing else.
 
 use crate::train::{self, TrainOptions};
-use actor_worker::cli::ConfigArgs;
 use anyhow::Context;
 use clap::{Args, Parser, Subcommand};
+use common::cli::ConfigArgs;
 use std::process::ExitCode;
 
 /// PPL-rs learner: PPO plus the PPL-Net estimator losses, over Zenoh.
@@ -107,7 +107,7 @@ struct TrainArgs {
 
 /// Parses the command line and runs the command; errors are printed with their causes.
 pub fn main() -> ExitCode {
-    actor_worker::cli::init_tracing();
+    common::cli::init_tracing();
     match run(Cli::parse()) {
         Ok(()) => ExitCode::SUCCESS,
         Err(error) => {

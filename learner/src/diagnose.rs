@@ -1,14 +1,14 @@
 //! `learner diagnose`: the estimator diagnostics of the paper's Fig. 6 on a run's latest
-//! checkpoint ([`actor_worker::diagnose`]). It lives with the learner because z_l needs the
+//! checkpoint ([`actor_worker::offline::diagnose`]). It lives with the learner because z_l needs the
 //! scan encoders and the feature encoder, which only the training checkpoint carries.
 
 use crate::train::{read_trainer, run_dir};
-use actor_worker::cli::{plot_font, ConfigArgs, Progress};
-use actor_worker::diagnose::{run_diagnostics, DiagnoseOptions, DEFAULT_COURSE};
+use actor_worker::offline::diagnose::{run_diagnostics, DiagnoseOptions, DEFAULT_COURSE};
 use actor_worker::sim::RobotDescription;
 use actor_worker::terrain::TerrainKind;
 use anyhow::Context;
 use clap::Args;
+use common::cli::{plot_font, ConfigArgs, Progress};
 use std::path::PathBuf;
 
 /// The command line of `learner diagnose`.

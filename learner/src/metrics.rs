@@ -169,7 +169,7 @@ pub struct IterationInputs<'a> {
     pub counters: &'a ReceiveCounters,
     /// Env steps in this iteration's batch.
     pub batch_env_steps: usize,
-    /// The regularization curriculum's scale (`RewardConfig::regularization_scale`) of the
+    /// The regularization curriculum's scale (`common::curriculum::regularization_scale`) of the
     /// policy version the update started from; the batch's chunks are at most
     /// `bus.max_policy_lag` versions older.
     pub regularization_scale: f64,

@@ -9,8 +9,8 @@ use crate::metrics::{batch_tracking_lin_vel, IterationInputs, IterationRecord, M
 use crate::ppo::{ComputeOptions, PplTrainer};
 use crate::run_checkpoint::{RunCheckpoint, TrainingState};
 use crate::train_log::TrainLog;
-use actor_worker::cli::Progress as ProgressBar;
 use anyhow::{bail, Context};
+use common::cli::Progress as ProgressBar;
 use common::config::{BusMode, RunConfig};
 use common::keys::RunKeys;
 use common::layout::{
@@ -279,7 +279,8 @@ pub fn run(options: TrainOptions) -> anyhow::Result<()> {
                 &received.chunk.curriculum,
             );
         }
-        let regularization_scale = config.reward.regularization_scale(progress.policy_version);
+        let regularization_scale =
+            common::curriculum::regularization_scale(&config.reward, progress.policy_version);
         progress.iteration += 1;
         progress.policy_version += 1;
         progress.env_steps += samples as u64;

@@ -57,8 +57,8 @@ fn write_train_log(path: &Path) {
 }
 
 fn write_scene(path: &Path) {
-    use actor_worker::eval::{EvalDirection, EvalTerrain};
-    use actor_worker::scene::{record_scene, SceneOptions};
+    use actor_worker::offline::eval::{EvalDirection, EvalTerrain};
+    use actor_worker::offline::scene::{record_scene, SceneOptions};
     let config = RunConfig {
         network: NetworkConfig::small(),
         ..RunConfig::default()

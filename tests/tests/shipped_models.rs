@@ -2,7 +2,7 @@
 //! checkout: a change to the physics, the observation layout or the networks' file format that
 //! breaks a shipped policy fails here rather than on a user's robot.
 
-use actor_worker::eval::{run_eval, EvalDirection, EvalOptions, EvalTerrain};
+use actor_worker::offline::eval::{run_eval, EvalDirection, EvalOptions, EvalTerrain};
 use actor_worker::sim::RobotDescription;
 use common::config::RunConfig;
 use common::nn::PolicyNetworks;
@@ -27,7 +27,7 @@ fn load_model(name: &str) -> (RunConfig, PolicyNetworks, RobotDescription) {
 
 /// Every cell asked passes with at least 75 % (the cards claim 100 %: a few robots on one
 /// seed leave room for one failure in eight).
-fn assert_every_cell_passes(report: &actor_worker::eval::EvalReport) {
+fn assert_every_cell_passes(report: &actor_worker::offline::eval::EvalReport) {
     for cell in &report.cells {
         assert!(
             cell.success_mean >= 0.75,

@@ -209,7 +209,7 @@ impl BatchedEnv {
             pattern: ScanPattern::new(),
             domain_randomization: sim_config.domain_randomization,
             reward: reward_config.clone(),
-            regularization_scale: reward_config.regularization_scale(0),
+            regularization_scale: common::curriculum::regularization_scale(reward_config, 0),
             sampler: CommandSampler::new(sim_config),
             robot: robot.clone(),
             default_joint_pos_rad: robot.default_joint_pos_rad(),
@@ -559,7 +559,7 @@ impl BatchedEnv {
     }
 
     /// Sets the scale of the regularization penalties for the steps that follow: the worker
-    /// passes [`RewardConfig::regularization_scale`] of the policy version it acts with.
+    /// passes [`common::curriculum::regularization_scale`] of the policy version it acts with.
     pub fn set_regularization_scale(&mut self, scale: f32) {
         self.shared.regularization_scale = scale;
     }

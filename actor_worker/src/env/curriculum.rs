@@ -1,6 +1,8 @@
 //! The terrain curriculum (legged_gym's `_update_terrain_curriculum`, paper §III-D): every
 //! environment keeps a level on its terrain kind; at the end of each episode it moves up when
 //! the robot crossed its course and down when it walked less than half of what it was asked.
+//! [`common::curriculum`] maps the curriculum's other parts: the level → difficulty scale,
+//! the level counts on the wire, the learner's run-wide copy, the regularization curriculum.
 
 use super::slot::{EnvSlot, Shared};
 use crate::terrain::{TerrainKind, Traversal};

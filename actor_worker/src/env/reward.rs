@@ -111,7 +111,7 @@ impl RewardTerm {
     }
 
     /// A regularization penalty of the paper's §III-C 4 (joint and body motion): the terms
-    /// [`RewardConfig::regularization_scale`] multiplies.
+    /// [`common::curriculum::regularization_scale`] multiplies.
     pub const fn is_regularization(self) -> bool {
         matches!(
             self,
@@ -526,7 +526,7 @@ impl RewardTracker {
 
     /// Computes every term for one step, writes the weighted, dt-scaled values into
     /// `weighted_terms` (regularization terms also times `regularization_scale`, the
-    /// curriculum's [`RewardConfig::regularization_scale`]) and returns their sum (the step
+    /// curriculum's [`common::curriculum::regularization_scale`]) and returns their sum (the step
     /// reward), clipped at zero with `only_positive_rewards` (the terms themselves stay
     /// unclipped). Then shifts the memory (a_{t−1} ← a_t, q̇_{t−1} ← q̇_t).
     pub fn compute(

@@ -25,7 +25,7 @@ pub(super) struct Shared {
     pub(super) pattern: ScanPattern,
     pub(super) domain_randomization: bool,
     pub(super) reward: RewardConfig,
-    /// The regularization curriculum's current scale ([`RewardConfig::regularization_scale`]).
+    /// The regularization curriculum's current scale ([`common::curriculum::regularization_scale`]).
     pub(super) regularization_scale: f32,
     pub(super) sampler: CommandSampler,
     pub(super) robot: RobotDescription,

@@ -86,7 +86,7 @@ pub struct RewardConfig {
     /// Regularization curriculum: the regularization penalties of the paper's §III-C 4
     /// (action rate through foot slip; not the task, collision or post-collision terms) are
     /// multiplied by a scale that rises linearly from `regularization_initial_scale` at
-    /// policy version 0 to 1 at `regularization_ramp_iterations` ([`Self::regularization_scale`];
+    /// policy version 0 to 1 at `regularization_ramp_iterations` ([`crate::curriculum::regularization_scale`];
     /// Hwangbo et al. 2019, Isaac Lab's `modify_reward_weight`). With σ = 1 exploration the
     /// full Table I penalties outweigh the tracking terms by ≈ 3× and falling at once pays;
     /// a small early scale lets the gait appear first. Default 0.1 ([`RewardConfig::paper`]:
@@ -148,20 +148,6 @@ impl RewardConfig {
             regularization_initial_scale: 1.0,
             regularization_ramp_iterations: 0,
         }
-    }
-
-    /// The regularization scale for a policy of `policy_version` (one version per learner
-    /// iteration): linear from `regularization_initial_scale` to 1 over
-    /// `regularization_ramp_iterations`, then 1. Workers apply it to the rewards of the steps
-    /// that policy takes, so it follows the learner exactly, across restarts too.
-    pub fn regularization_scale(&self, policy_version: u64) -> f32 {
-        if self.regularization_ramp_iterations == 0 {
-            return 1.0;
-        }
-        let progress =
-            (policy_version as f64 / f64::from(self.regularization_ramp_iterations)).min(1.0);
-        let initial = f64::from(self.regularization_initial_scale);
-        (initial + (1.0 - initial) * progress) as f32
     }
 
     /// Range checks.
@@ -226,22 +212,6 @@ fn non_negative(v: f32) -> bool {
 #[cfg(test)]
 mod tests {
     use super::*;
-
-    #[test]
-    fn regularization_scale_ramps_linearly_then_holds_at_one() {
-        let off = RewardConfig::paper();
-        assert_eq!(off.regularization_scale(0), 1.0);
-        assert_eq!(off.regularization_scale(10_000), 1.0);
-        let ramp = RewardConfig {
-            regularization_initial_scale: 0.2,
-            regularization_ramp_iterations: 100,
-            ..RewardConfig::paper()
-        };
-        assert!((ramp.regularization_scale(0) - 0.2).abs() < 1e-6);
-        assert!((ramp.regularization_scale(50) - 0.6).abs() < 1e-6);
-        assert_eq!(ramp.regularization_scale(100), 1.0);
-        assert_eq!(ramp.regularization_scale(5_000), 1.0);
-    }
 
     #[test]
     fn an_initial_scale_outside_zero_to_one_is_refused() {

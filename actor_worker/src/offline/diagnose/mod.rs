@@ -17,7 +17,7 @@
 pub mod tsne;
 
 use crate::env::{BatchedEnv, EnvError};
-use crate::eval::{act_deterministically, pinned_sim_config, EvalError};
+use crate::offline::eval::{act_deterministically, pinned_sim_config, EvalError};
 use crate::sim::RobotDescription;
 use crate::terrain::{TerrainCourse, TerrainKind, Traversal};
 use common::config::RunConfig;

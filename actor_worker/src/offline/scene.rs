@@ -14,7 +14,7 @@
 //! `/robot/state.collision_true[1]` against `/robot/state.collision_estimated[1]`.
 
 use crate::env::{BatchedEnv, EpisodeEnd};
-use crate::eval::{
+use crate::offline::eval::{
     act_deterministically, pinned_tunnel_env, CellRun, EvalDirection, EvalError, EvalOptions,
     EvalTerrain,
 };
@@ -548,7 +548,7 @@ pub fn record_scene(
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::eval::tests::small_policy;
+    use crate::offline::eval::tests::small_policy;
 
     #[test]
     fn a_recording_opens_with_the_documented_channels_and_foxglove_schemas() {

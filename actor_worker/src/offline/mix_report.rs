@@ -8,7 +8,7 @@
 
 use crate::env::curriculum::LevelChange;
 use crate::env::{BatchedEnv, EpisodeEnd, FinishedEpisode};
-use crate::eval::{act_deterministically, EvalError};
+use crate::offline::eval::{act_deterministically, EvalError};
 use crate::sim::RobotDescription;
 use crate::terrain::{TerrainKind, Traversal};
 use common::config::{RunConfig, TerrainPreset};
@@ -271,7 +271,7 @@ impl MixReport {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::eval::tests::small_policy;
+    use crate::offline::eval::tests::small_policy;
 
     fn crawl_config() -> RunConfig {
         let mut config = RunConfig::default();
