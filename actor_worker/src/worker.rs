@@ -230,10 +230,16 @@ pub fn run(options: WorkerOptions) -> anyhow::Result<WorkerSummary> {
     let mut policy = act_with(&mut env, &config.reward, policy);
 
     let steps = config.ppo.steps_per_env;
-    // The wire carries the polar view (720 + 720); other views stay in the worker.
+    // The wire carries the polar view (720 + 720) or no scans (flat ground); a config with
+    // another view is refused when it loads (`SimConfig::validate`), and never sent blind.
     let scan_dim = match env.scan_dims() {
         (SCAN_HALF_DIM, SCAN_HALF_DIM) => SCAN_HALF_DIM,
-        _ => 0,
+        (0, 0) => 0,
+        (ground, space) => anyhow::bail!(
+            "sim.privileged_view = {:?} gives {ground} + {space} scan values per step; the wire \
+             and the learner take 720 + 720 (polar_point_cloud) only",
+            config.sim.privileged_view
+        ),
     };
     let mut recorder = ChunkRecorder::new(num_envs, steps, scan_dim);
     let mut workspace = PolicyWorkspace::new(&policy.networks, num_envs);

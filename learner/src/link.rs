@@ -36,8 +36,9 @@ pub struct ReceiveCounters {
     pub lost: u64,
     /// Messages of a kind that does not belong on the trajectory key.
     pub unexpected_kind: u64,
-    /// Chunks of another length than the run's `ppo.steps_per_env` (a worker started with
-    /// another configuration): they cannot join a batch, so they are refused here.
+    /// Chunks of another shape than the run's: another `ppo.steps_per_env`, or scans where
+    /// the run takes none or none where it takes them (a worker started with another
+    /// configuration): they cannot join a batch, so they are refused here.
     pub wrong_length: u64,
     /// Chunks acted with the weights of another learner incarnation (one that crashed
     /// before this one resumed): their version numbers may equal ours with other weights.
@@ -245,6 +246,7 @@ pub struct LearnerLink {
     keys: RunKeys,
     sequence: u64,
     steps_per_env: Option<u32>,
+    scan_dim: Option<u32>,
     learner_incarnation: Option<u64>,
     /// Refusals and losses so far.
     pub counters: ReceiveCounters,
@@ -316,6 +318,7 @@ impl LearnerLink {
             keys,
             sequence: 0,
             steps_per_env: None,
+            scan_dim: None,
             learner_incarnation: None,
             counters: ReceiveCounters::default(),
         })
@@ -326,6 +329,14 @@ impl LearnerLink {
     #[must_use]
     pub fn expecting_steps_per_env(mut self, steps_per_env: usize) -> Self {
         self.steps_per_env = u32::try_from(steps_per_env).ok();
+        self
+    }
+
+    /// Refuses (and counts) chunks whose scans per half and step are not `scan_dim` (720 on
+    /// a run that takes scans, 0 on one that does not) from now on, so that a worker on
+    /// flat ground never feeds a crawl run's critic constant scans.
+    pub fn expecting_scan_dim(mut self, scan_dim: usize) -> Self {
+        self.scan_dim = u32::try_from(scan_dim).ok();
         self
     }
 
@@ -460,6 +471,15 @@ impl LearnerLink {
                 });
             }
         }
+        if let Some(expected) = self.scan_dim {
+            if chunk.scan_dim != expected {
+                self.counters.wrong_length += 1;
+                return Err(Refusal::WrongScans {
+                    expected,
+                    got: chunk.scan_dim,
+                });
+            }
+        }
         match self
             .sequences
             .note(header.sender_id, chunk.worker_incarnation, header.sequence)
@@ -537,6 +557,17 @@ pub enum Refusal {
     #[error("a chunk of {got} steps per env where this run's ppo.steps_per_env is {expected}")]
     WrongLength {
         /// The run's `ppo.steps_per_env`.
+        expected: u32,
+        /// The chunk's.
+        got: u32,
+    },
+    /// A chunk with another number of scan values than the run takes.
+    #[error(
+        "a chunk with {got} scan values per half and step where this run takes {expected} \
+         (sim.terrain / sim.scans differ between worker and learner)"
+    )]
+    WrongScans {
+        /// What the run takes (720 or 0).
         expected: u32,
         /// The chunk's.
         got: u32,

@@ -9,7 +9,7 @@
 //! a warning says so.
 
 use crate::train_log::{read_train_log, MetricSeries, TrainLogError};
-use common::plot::{find_font, line_panel, Canvas, FontVec, PngWriteError, BLACK};
+use common::plot::{line_panel, Canvas, FontVec, PngWriteError, BLACK};
 use std::path::{Path, PathBuf};
 
 /// Why plotting failed.
@@ -148,12 +148,7 @@ pub fn plot_series(
 /// [`PlotError`] when the log cannot be read or a PNG cannot be written.
 pub fn plot_run(run_dir: &Path, out_dir: Option<&Path>) -> Result<Vec<PathBuf>, PlotError> {
     let series = read_train_log(&run_dir.join("train.mcap"))?;
-    let font = find_font();
-    if font.is_none() {
-        tracing::warn!(
-            "no TrueType font found (set PPL_PLOT_FONT to a .ttf file): plots have no labels"
-        );
-    }
+    let font = common::cli::plot_font();
     let default_out = run_dir.join("plots");
     plot_series(&series, out_dir.unwrap_or(&default_out), font.as_ref())
 }

@@ -253,17 +253,33 @@ fn malformed_and_foreign_messages_are_refused_and_counted() {
         .put(bytes)
         .wait()
         .expect("put previous incarnation");
+    // A chunk of this run and length with scans, where this flat run takes none (a worker
+    // started on the crawl mix): refused too, so the counter reaches 2.
+    let with_scans = Header {
+        run_id,
+        sender_id: 96,
+        policy_version: 1,
+        sequence: 1,
+    };
+    let mut scanned = small_chunk(24, 0);
+    let scan_values = 25 * common::layout::SCAN_HALF_DIM;
+    scanned.scan_dim = common::layout::SCAN_HALF_DIM as u32;
+    scanned.ground_scan = vec![0.5; scan_values];
+    scanned.space_scan = vec![0.5; scan_values];
+    let bytes = wire::encode(&with_scans, &Message::Trajectory(Box::new(scanned)));
+    publisher.put(bytes).wait().expect("put scans");
 
-    let counted = |key: &str| {
+    let counted_at_least = |key: &str, least: f64| {
         run.metrics()
             .last()
             .and_then(|m| m[key].as_f64())
-            .is_some_and(|count| count >= 1.0)
+            .is_some_and(|count| count >= least)
     };
+    let counted = |key: &str| counted_at_least(key, 1.0);
     assert!(
         wait_until(LONG, || counted("bus/malformed")
             && counted("bus/foreign_run")
-            && counted("bus/wrong_length")
+            && counted_at_least("bus/wrong_length", 2.0)
             && counted("bus/previous_learner")),
         "refusals not counted: {:?}\n{}",
         run.metrics().last(),
@@ -401,6 +417,43 @@ fn local_mode_trains_with_one_command() {
     assert!(run.run_dir().join("worker-1.log").exists());
     assert!(run.run_dir().join("worker-2.log").exists());
     assert!(run.run_dir().join("config.toml").exists());
+
+    // `learner plot` reads train.mcap: every metric with a value in metrics.jsonl has
+    // points in the series the figures draw, namespaced ones (`episode/…`, `charts/…`) too.
+    let jsonl = learner::train_log::read_metrics_jsonl(&run.run_dir().join("metrics.jsonl"))
+        .expect("metrics.jsonl");
+    let series =
+        learner::train_log::read_train_log(&run.run_dir().join("train.mcap")).expect("train.mcap");
+    let mut checked = 0;
+    for name in jsonl.iter().flat_map(|record| {
+        record
+            .values
+            .iter()
+            .filter(|(_, value)| value.is_finite())
+            .map(|(name, _)| name.clone())
+    }) {
+        let points = series.get(&name).map(Vec::as_slice).unwrap_or_default();
+        assert!(
+            points.iter().any(|(_, _, value)| value.is_finite()),
+            "{name} has values in metrics.jsonl but none in train.mcap"
+        );
+        checked += 1;
+    }
+    assert!(checked > 50, "only {checked} values checked");
+    for key in [
+        "charts/env_steps_per_s",
+        "charts/learning_rate",
+        "losses/value_loss",
+    ] {
+        assert!(series.contains_key(key), "{key} missing from train.mcap");
+    }
+    let written = learner::plot::plot_run(&run.run_dir(), None).expect("plots");
+    assert!(written.len() >= 4, "{written:?}");
+    // A flat run has no terrain curriculum, so no (empty) curriculum figure.
+    assert!(
+        written.iter().all(|path| !path.ends_with("curriculum.png")),
+        "{written:?}"
+    );
 }
 
 #[test]

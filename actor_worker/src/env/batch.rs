@@ -200,7 +200,7 @@ impl BatchedEnv {
         sim_config.validate()?;
         reward_config.validate()?;
         let crawl = sim_config.terrain == TerrainPreset::CrawlMix;
-        let scans = sim_config.scans || crawl;
+        let scans = sim_config.takes_scans();
         let steps = |seconds: f32| ((seconds / POLICY_DT_S).round() as u32).max(1);
         let shared = Shared {
             sim: sim_config.clone(),

@@ -218,6 +218,16 @@ impl RunConfig {
         }
         self.sim.validate()?;
         self.network.validate()?;
+        if self.sim.privileged_view != PrivilegedView::PolarPointCloud {
+            // The worker can take these views, but the wire and the networks' ground and
+            // space encoders carry the polar one only; a run on them would train blind.
+            return bad(
+                "sim.privileged_view",
+                "the [network] ground and space encoders take the polar point cloud \
+                 (720 + 720 ranges) only; cartesian_point_cloud and elevation_map do not reach \
+                 the learner yet (issue 18): use polar_point_cloud",
+            );
+        }
         self.reward.validate()?;
         self.ppo.validate()?;
         self.bus.validate()?;
@@ -306,6 +316,19 @@ mod tests {
         assert!(err.to_string().contains("learning_rat"), "{err}");
         let err = RunConfig::from_toml_str("[nonsense]\nx = 1\n", "").expect_err("section");
         assert!(err.to_string().contains("nonsense"), "{err}");
+    }
+
+    #[test]
+    fn views_the_learner_does_not_take_are_refused_naming_the_key() {
+        for view in ["elevation_map", "cartesian_point_cloud"] {
+            let text = format!("[sim]\nprivileged_view = \"{view}\"\n");
+            let err = RunConfig::from_toml_str(&text, "").expect_err("refused");
+            let message = err.to_string();
+            assert!(message.contains("sim.privileged_view"), "{message}");
+            assert!(message.contains("polar_point_cloud"), "{message}");
+        }
+        RunConfig::from_toml_str("[sim]\nprivileged_view = \"polar_point_cloud\"\n", "")
+            .expect("the polar view is taken");
     }
 
     #[test]

@@ -113,7 +113,8 @@ pub struct SimConfig {
     /// Take the privileged scans (`privileged_view`) every step. `terrain = "crawl_mix"`
     /// always takes them; this switch adds them on flat ground. Default false.
     pub scans: bool,
-    /// What the scans are. Default `polar_point_cloud`.
+    /// What the scans are. Default `polar_point_cloud`, the only view a run
+    /// ([`super::RunConfig::validate`]) takes until the variants of issue 18 are wired.
     pub privileged_view: PrivilegedView,
     /// Difficulty levels L spanning Table II's ranges (its easiest to its hardest). Default
     /// 10 (legged_gym).
@@ -134,6 +135,12 @@ pub struct SimConfig {
     /// 16). Curriculum counts are then kept per `"<kind>/<traversal>"`. Default false (the
     /// paper's one level per robot, a traversal per episode).
     pub curriculum_per_traversal: bool,
+    /// Demote an environment whose episode ended by a fall (tilt, base too low, trunk
+    /// contact) before it crossed, however far it got. Without it a robot that walks half
+    /// of a 2–3 m course and falls in the tunnel keeps its level, since the demotion rule
+    /// (legged_gym's, half the commanded distance, capped at the course) asks for half the
+    /// course only. Default false (the distance rule alone).
+    pub curriculum_demote_on_fall: bool,
     /// Sample the robot's parameters of Table III at every reset and push the robot.
     /// Default false (the flat preset).
     pub domain_randomization: bool,
@@ -175,6 +182,7 @@ impl Default for SimConfig {
             curriculum_entry_levels: 0,
             curriculum_initial_max_level: 0,
             curriculum_per_traversal: false,
+            curriculum_demote_on_fall: false,
             domain_randomization: false,
             push_interval_s: 8.0,
             push_duration_s: 0.2,
@@ -184,6 +192,12 @@ impl Default for SimConfig {
 }
 
 impl SimConfig {
+    /// Whether the environments take the privileged scans every step: always on the crawl
+    /// mix, on flat ground when `scans` asks.
+    pub fn takes_scans(&self) -> bool {
+        self.scans || self.terrain == TerrainPreset::CrawlMix
+    }
+
     /// Every curriculum level, entry levels and Table II's: E + L.
     pub fn total_curriculum_levels(&self) -> usize {
         self.curriculum_entry_levels + self.curriculum_levels
