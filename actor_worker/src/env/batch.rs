@@ -715,7 +715,8 @@ where
                 }
                 None
             } else {
-                update_curriculum(slot, shared, walked_m)
+                let fell = end != EpisodeEnd::TimeOut;
+                update_curriculum(slot, shared, walked_m, fell)
             };
             // Crawl and pinned courses have a traversal; flat ground has none.
             let course = slot.traversal.map(|traversal| CourseOutcome {

@@ -28,11 +28,18 @@ pub enum LevelChange {
 /// Promote when `walked_m ≥ course_length_m`. Demote when not promoted and `walked_m` is below
 /// half of min(`commanded_m`, `course_length_m`): legged_gym demotes below half the commanded
 /// distance on 8 m tiles; our courses end 2–3 m from the spawn point, so the commanded
-/// distance is capped at the course. A zero command never demotes.
-pub fn level_change(walked_m: f32, course_length_m: f32, commanded_m: f32) -> LevelChange {
+/// distance is capped at the course. A zero command never demotes. With `demote_fall`
+/// (`sim.curriculum_demote_on_fall` and an episode that ended by falling), not crossing
+/// demotes however far the robot got.
+pub fn level_change(
+    walked_m: f32,
+    course_length_m: f32,
+    commanded_m: f32,
+    demote_fall: bool,
+) -> LevelChange {
     if walked_m >= course_length_m {
         LevelChange::Promoted
-    } else if walked_m < 0.5 * commanded_m.min(course_length_m) {
+    } else if demote_fall || walked_m < 0.5 * commanded_m.min(course_length_m) {
         LevelChange::Demoted
     } else {
         LevelChange::Kept
@@ -66,20 +73,23 @@ pub fn curriculum_key(kind: TerrainKind, traversal: Option<Traversal>) -> String
 }
 
 /// The curriculum step at the end of an episode (crawl mix only) in which the base moved
-/// `walked_m` along the course: the level the next course is built at; returns the verdict.
+/// `walked_m` along the course (`fell`: it ended by a fall, not the time limit): the level
+/// the next course is built at; returns the verdict.
 /// The commanded distance is the commanded speed × the time the episode was given. No
 /// verdict (`None`) off the crawl mix, on pinned courses and while the curriculum is paused.
 pub(super) fn update_curriculum(
     slot: &mut EnvSlot,
     shared: &Shared,
     walked_m: f32,
+    fell: bool,
 ) -> Option<LevelChange> {
     if !shared.crawl || slot.pinned.is_some() || slot.curriculum_paused_steps > 0 {
         return None;
     }
     let given_s = slot.episode_limit_steps as f32 * POLICY_DT_S;
     let commanded_m = slot.course_speed_m_s * given_s;
-    let change = level_change(walked_m, slot.course.length_m, commanded_m);
+    let demote_fall = fell && shared.sim.curriculum_demote_on_fall;
+    let change = level_change(walked_m, slot.course.length_m, commanded_m, demote_fall);
     slot.level = next_level(
         slot.level,
         shared.sim.total_curriculum_levels(),
@@ -98,14 +108,23 @@ mod tests {
     #[test]
     fn crossing_promotes_and_stalling_demotes() {
         // A 2.5 m course, commanded 0.5 m/s for 20 s (10 m).
-        assert_eq!(level_change(2.6, 2.5, 10.0), LevelChange::Promoted);
-        assert_eq!(level_change(1.0, 2.5, 10.0), LevelChange::Demoted);
-        assert_eq!(level_change(1.3, 2.5, 10.0), LevelChange::Kept);
-        assert_eq!(level_change(-0.5, 2.5, 10.0), LevelChange::Demoted);
+        assert_eq!(level_change(2.6, 2.5, 10.0, false), LevelChange::Promoted);
+        assert_eq!(level_change(1.0, 2.5, 10.0, false), LevelChange::Demoted);
+        assert_eq!(level_change(1.3, 2.5, 10.0, false), LevelChange::Kept);
+        assert_eq!(level_change(-0.5, 2.5, 10.0, false), LevelChange::Demoted);
         // Standing still under a zero command keeps the level; a slow command asks less.
-        assert_eq!(level_change(0.0, 2.5, 0.0), LevelChange::Kept);
-        assert_eq!(level_change(1.1, 2.5, 2.0), LevelChange::Kept);
-        assert_eq!(level_change(0.6, 2.5, 1.0), LevelChange::Kept);
+        assert_eq!(level_change(0.0, 2.5, 0.0, false), LevelChange::Kept);
+        assert_eq!(level_change(1.1, 2.5, 2.0, false), LevelChange::Kept);
+        assert_eq!(level_change(0.6, 2.5, 1.0, false), LevelChange::Kept);
+    }
+
+    #[test]
+    fn a_fall_before_the_exit_demotes_only_when_asked() {
+        // Fell 1.3 m into a 2.5 m course: kept by the distance rule, demoted on request.
+        assert_eq!(level_change(1.3, 2.5, 10.0, false), LevelChange::Kept);
+        assert_eq!(level_change(1.3, 2.5, 10.0, true), LevelChange::Demoted);
+        // A fall past the exit still counts as crossing.
+        assert_eq!(level_change(2.6, 2.5, 10.0, true), LevelChange::Promoted);
     }
 
     #[test]
