@@ -231,7 +231,7 @@ pub fn run(options: WorkerOptions) -> anyhow::Result<WorkerSummary> {
 
     let steps = config.ppo.steps_per_env;
     // The wire carries the polar view (720 + 720) or no scans (flat ground); a config with
-    // another view is refused when it loads (`SimConfig::validate`), and never sent blind.
+    // another view is refused when it loads (`RunConfig::validate`), and never sent blind.
     let scan_dim = match env.scan_dims() {
         (SCAN_HALF_DIM, SCAN_HALF_DIM) => SCAN_HALF_DIM,
         (0, 0) => 0,

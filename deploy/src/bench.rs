@@ -10,7 +10,8 @@
 //!   spread of the 20 ms policy period (jitter) and the time from a `LowState_` arriving to
 //!   its `LowCmd_` being published.
 
-use crate::controller::{Controller, RobotLowState, VelocityCommand};
+use crate::controller::{Controller, VelocityCommand};
+use crate::robot_io::RobotLowState;
 use crate::run::{run, DeployOptions, DeployRunConfig};
 use crate::weights::{PolicyStore, VerifiedPolicy, WeightsSigningKey};
 use crate::DeployConfig;

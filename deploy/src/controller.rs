@@ -20,7 +20,7 @@
 //! but the torque clamp is re-evaluated at every tick against the latest state.
 
 use crate::config::{DeployConfig, DeployConfigError};
-pub use crate::robot_io::{JointCommand, RobotLowState};
+use crate::robot_io::{JointCommand, RobotLowState};
 use crate::safety::{
     ControlMode, DampingCause, RearmError, SafetyEvent, SafetyEventKind, SafetySupervisor,
 };

@@ -27,9 +27,8 @@ pub mod unitree;
 pub mod weights;
 
 pub use config::{DeployConfig, DeployConfigError};
-pub use controller::{
-    Controller, JointCommand, LowCommandOut, PolicyStep, RobotLowState, VelocityCommand,
-};
+pub use controller::{Controller, LowCommandOut, PolicyStep, VelocityCommand};
+pub use robot_io::{JointCommand, RobotLowState};
 pub use safety::{ControlMode, DampingCause, SafetyEvent, SafetyEventKind};
 pub use weights::{
     PolicyStore, SignedWeights, VerifiedPolicy, WeightsRefused, WeightsSigningKey,

@@ -22,7 +22,8 @@
 //! `/deploy/command.velocity_command[0]`, a State Transitions panel on `/deploy/command.mode`,
 //! a Raw Messages panel on `/deploy/events`.
 
-use crate::controller::{LowCommandOut, RobotLowState, VelocityCommand};
+use crate::controller::{LowCommandOut, VelocityCommand};
+use crate::robot_io::RobotLowState;
 use crate::safety::SafetyEvent;
 use crate::unitree::{LowCmd, LowState};
 use common::layout::{
@@ -335,7 +336,7 @@ impl DeployRecorder {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::controller::JointCommand;
+    use crate::robot_io::JointCommand;
     use crate::safety::{ControlMode, SafetyEventKind};
     use common::layout::{ESTIMATE_DIM, NUM_JOINTS};
 

@@ -7,7 +7,8 @@
 
 pub use common::unitree::*;
 
-use crate::controller::{JointCommand, RobotLowState, VelocityCommand};
+use crate::controller::VelocityCommand;
+use crate::robot_io::{JointCommand, RobotLowState};
 use common::layout::NUM_JOINTS;
 
 /// Deploy's view of a `LowState_`.

@@ -10,7 +10,7 @@ use actor_worker::sim::RobotDescription;
 use actor_worker::sim_robot::SimulatedGo2;
 use common::config::SimConfig;
 use common::layout::{NUM_JOINTS, PROPRIO_DIM};
-use deploy::controller::JointCommand;
+use deploy::robot_io::JointCommand;
 use deploy::unitree::{LowCmd, LowCmdExt, LowState, LowStateExt};
 
 #[test]
