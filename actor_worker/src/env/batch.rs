@@ -222,6 +222,7 @@ impl BatchedEnv {
             terminate_base_height_m: sim_config.terminate_base_height_m,
         };
         let mut slots = Vec::with_capacity(num_envs);
+        let fixed_traversals = Traversal::fixed_for_envs(num_envs, sim_config.traversal_shares);
         for env in 0..num_envs {
             let mut rng = ChaCha8Rng::seed_from_u64(seed);
             rng.set_stream(env as u64);
@@ -238,10 +239,10 @@ impl BatchedEnv {
                 course,
                 kind,
                 level,
-                // Kinds are assigned in contiguous blocks, so this spreads the four
-                // traversals evenly over every kind's environments.
+                // Kinds are assigned in contiguous blocks and the traversals interleaved,
+                // so every kind's environments get `sim.traversal_shares`.
                 fixed_traversal: (crawl && sim_config.curriculum_per_traversal)
-                    .then(|| Traversal::ALL[env % Traversal::ALL.len()]),
+                    .then(|| fixed_traversals[env]),
                 traversal: None,
                 course_speed_m_s: 0.0,
                 pinned: None,
@@ -1454,6 +1455,30 @@ mod tests {
             );
         }
         assert!(env.terrain_levels().all(|(_, level)| level == 4));
+    }
+
+    #[test]
+    fn traversal_shares_set_how_many_environments_keep_each_traversal() {
+        let sim = SimConfig {
+            curriculum_per_traversal: true,
+            traversal_shares: [1.0, 1.0, 1.0, 2.0],
+            ..SimConfig::default()
+        };
+        let env = crawl(20, sim, 3);
+        let count = |traversal| {
+            env.slots
+                .iter()
+                .filter(|slot| slot.fixed_traversal == Some(traversal))
+                .count()
+        };
+        assert_eq!(count(Traversal::RightSideFirst), 8);
+        for traversal in [
+            Traversal::Forward,
+            Traversal::Backward,
+            Traversal::LeftSideFirst,
+        ] {
+            assert_eq!(count(traversal), 4, "{traversal:?}");
+        }
     }
 
     #[test]

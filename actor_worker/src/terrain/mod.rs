@@ -218,6 +218,31 @@ impl Traversal {
     pub fn sample(rng: &mut impl Rng) -> Traversal {
         Self::ALL[rng.random_range(0..Self::ALL.len())]
     }
+
+    /// The fixed traversals of `count` environments in the proportions of `shares` (weights
+    /// in the order of [`Self::ALL`], `sim.traversal_shares`), interleaved so that every run
+    /// of consecutive environments holds them in those proportions too (each environment
+    /// takes the traversal furthest behind its share: smooth weighted round robin). Equal
+    /// shares give forward, backward, left, right, forward, … Kinds hold contiguous blocks
+    /// of environments, so every kind gets the shares. Shares are validated by the config
+    /// (finite, non-negative, positive sum).
+    pub fn fixed_for_envs(count: usize, shares: [f32; 4]) -> Vec<Traversal> {
+        let total: f32 = shares.iter().sum();
+        let mut assigned = [0usize; 4];
+        (0..count)
+            .map(|env| {
+                let deficit = |t: usize| shares[t] / total * (env + 1) as f32 - assigned[t] as f32;
+                let mut chosen = 0;
+                for t in 1..Self::ALL.len() {
+                    if deficit(t) > deficit(chosen) {
+                        chosen = t;
+                    }
+                }
+                assigned[chosen] += 1;
+                Self::ALL[chosen]
+            })
+            .collect()
+    }
 }
 
 /// The exact ground height of a course as a function of x (piecewise linear, steps as

@@ -31,6 +31,40 @@ fn the_mix_deals_environments_in_the_table_ii_proportions() {
 }
 
 #[test]
+fn fixed_traversals_follow_their_shares_in_every_block() {
+    // Equal shares: the plain cycle forward, backward, left, right.
+    let equal = Traversal::fixed_for_envs(12, [1.0; 4]);
+    for (env, traversal) in equal.iter().enumerate() {
+        assert_eq!(*traversal, Traversal::ALL[env % 4]);
+    }
+    // Right side first twice the others: 2/5 of every window of five, and of each kind's
+    // contiguous block of environments within one environment of its share.
+    let shares = [1.0, 1.0, 1.0, 2.0];
+    let traversals = Traversal::fixed_for_envs(500, shares);
+    let count = |block: &[Traversal], t: Traversal| block.iter().filter(|x| **x == t).count();
+    for window in traversals.chunks(5) {
+        assert_eq!(count(window, Traversal::RightSideFirst), 2, "{window:?}");
+        for t in &Traversal::ALL[..3] {
+            assert_eq!(count(window, *t), 1, "{window:?}");
+        }
+    }
+    for (start, len) in [(0, 37), (37, 101), (138, 256), (394, 106)] {
+        let block = &traversals[start..start + len];
+        for (t, share) in Traversal::ALL.iter().zip(shares) {
+            let expected = share / 5.0 * len as f32;
+            let got = count(block, *t) as f32;
+            assert!(
+                (got - expected).abs() <= 1.5,
+                "{t:?}: {got} of {len}, {expected}"
+            );
+        }
+    }
+    // A zero share is never given.
+    let no_backward = Traversal::fixed_for_envs(40, [1.0, 0.0, 1.0, 1.0]);
+    assert_eq!(count(&no_backward, Traversal::Backward), 0);
+}
+
+#[test]
 fn curriculum_levels_span_the_table_ii_ranges() {
     let mut rng = ChaCha8Rng::seed_from_u64(1);
     let mut course =

@@ -443,6 +443,31 @@ mod tests {
     }
 
     #[test]
+    fn traversal_shares_must_be_non_negative_weights_with_a_positive_sum() {
+        let mut config = RunConfig::default();
+        for shares in [
+            "[0.0, 0.0, 0.0, 0.0]",
+            "[1.0, -1.0, 1.0, 1.0]",
+            "[1.0, nan, 1.0, 1.0]",
+        ] {
+            let assignment = format!("sim.traversal_shares={shares}");
+            let error = config.apply_override(&assignment).expect_err(&assignment);
+            assert!(
+                matches!(&error, ConfigError::OutOfRange { key, .. } if key == "sim.traversal_shares"),
+                "{assignment}: {error}"
+            );
+        }
+        assert!(config
+            .apply_override("sim.traversal_shares=[1.0, 1.0]")
+            .is_err());
+        assert_eq!(config, RunConfig::default(), "refused: unchanged");
+        config
+            .apply_override("sim.traversal_shares=[1.0, 1.0, 1.0, 2.0]")
+            .expect("right side first twice the others");
+        assert_eq!(config.sim.traversal_shares, [1.0, 1.0, 1.0, 2.0]);
+    }
+
+    #[test]
     fn network_widths_are_bounded_naming_the_key() {
         let mut config = RunConfig::default();
         for assignment in [

@@ -135,6 +135,11 @@ pub struct SimConfig {
     /// 16). Curriculum counts are then kept per `"<kind>/<traversal>"`. Default false (the
     /// paper's one level per robot, a traversal per episode).
     pub curriculum_per_traversal: bool,
+    /// With `curriculum_per_traversal`: the shares of each kind's environments that keep
+    /// each traversal, in the order forward, backward, left side first, right side first
+    /// (weights, normalised by their sum). A traversal that lags the others (issue 16: right
+    /// side first) can be given more of the batch. Default `[1, 1, 1, 1]`: a quarter each.
+    pub traversal_shares: [f32; 4],
     /// Demote an environment whose episode ended by a fall (tilt, base too low, trunk
     /// contact) before it crossed, however far it got. Without it a robot that walks half
     /// of a 2–3 m course and falls in the tunnel keeps its level, since the demotion rule
@@ -182,6 +187,7 @@ impl Default for SimConfig {
             curriculum_entry_levels: 0,
             curriculum_initial_max_level: 0,
             curriculum_per_traversal: false,
+            traversal_shares: [1.0; 4],
             curriculum_demote_on_fall: false,
             domain_randomization: false,
             push_interval_s: 8.0,
@@ -264,6 +270,17 @@ impl SimConfig {
                 "curriculum_levels",
                 "needs at least 1 level, at most 32 with curriculum_entry_levels, and \
                  curriculum_initial_max_level below their sum",
+            );
+        }
+        if !(self
+            .traversal_shares
+            .iter()
+            .all(|share| share.is_finite() && *share >= 0.0)
+            && self.traversal_shares.iter().sum::<f32>() > 0.0)
+        {
+            return bad(
+                "traversal_shares",
+                "must be four finite, non-negative weights with a positive sum",
             );
         }
         for (key, value) in [
