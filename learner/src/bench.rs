@@ -2,7 +2,7 @@
 //! SPEC §4 sizes, batched policy inference and the GEMM the layers run on.
 //!
 //! - `ppo_update_samples_per_s`: samples × epochs / seconds of one update over 2048 × 24
-//!   transitions (default networks and PPO settings, the trainer's two threads); the update
+//!   transitions (default networks and PPO settings in f32, the trainer's two threads); the update
 //!   includes the critic pass over the batch and GAE;
 //! - `update_s`: that update's wall time;
 //! - `inference_us_batch64`: estimator + actor forward for 64 envs on one thread, µs;
@@ -97,7 +97,11 @@ pub fn flops_per_sample(config: &NetworkConfig) -> f64 {
 /// If the trainer's thread pool cannot start or an update fails.
 pub fn run_bench() -> anyhow::Result<serde_json::Value> {
     let network = NetworkConfig::paper();
-    let config = PpoConfig::default();
+    // The f32 figures are f32 whatever the default precision (the bf16 ones follow below).
+    let config = PpoConfig {
+        precision: Precision::F32,
+        ..PpoConfig::default()
+    };
     let compute = ComputeOptions::default();
     let mut trainer = PplTrainer::with_compute(&network, &config, 1, compute)?;
     let batch = synthetic_batch(BENCH_ENVS, BENCH_STEPS, 2);

@@ -1160,7 +1160,11 @@ mod tests {
 
     #[test]
     fn ppo_learns_to_drive_a_point_mass_to_the_target() {
-        learn_point_mass(&PpoConfig::default());
+        // f32 GEMMs, whatever the default (the bf16 test below takes the other path).
+        learn_point_mass(&PpoConfig {
+            precision: Precision::F32,
+            ..PpoConfig::default()
+        });
     }
 
     /// `ppo.precision = "bf16"`: bf16 GEMMs where this CPU has them, the f32 fallback where it

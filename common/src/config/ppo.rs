@@ -20,10 +20,10 @@ pub enum FeatureEncoderTraining {
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
 pub enum Precision {
-    /// f32 operands and sums (the default).
+    /// f32 operands and sums.
     F32,
     /// bf16 operands with f32 sums, as PyTorch's CPU autocast: on the CPU's bf16 instructions
-    /// (AVX512-BF16) where it has them, f32 elsewhere (the learner logs which).
+    /// (AVX512-BF16) where it has them, f32 elsewhere (the learner logs which). The default.
     Bf16,
 }
 
@@ -88,8 +88,9 @@ pub struct PpoConfig {
     /// pass per minibatch. Default 0 (off).
     pub mirror_loss_coef: f32,
     /// The update's GEMM arithmetic: `"f32"` or `"bf16"` (bf16 operands, f32 sums). Default
-    /// `"f32"`: the bf16 path is faster per update where the CPU has bf16 instructions, but
-    /// whether it learns to walk sooner in wall time is not yet measured (BENCHMARKS.md).
+    /// `"bf16"`, issue 17's rule: on the flat preset it walked (tracking 0.7) in 11.8 min
+    /// against f32's 18.1 min, at 1.10× the env steps per second (BENCHMARKS.md, thirteenth
+    /// session); a CPU without bf16 instructions runs f32 and says so.
     pub precision: Precision,
 }
 
@@ -118,7 +119,7 @@ impl Default for PpoConfig {
             observation_normalizer: false,
             symmetry_augmentation: false,
             mirror_loss_coef: 0.0,
-            precision: Precision::F32,
+            precision: Precision::Bf16,
         }
     }
 }
