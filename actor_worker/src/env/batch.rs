@@ -223,7 +223,7 @@ impl BatchedEnv {
         };
         let mut slots = Vec::with_capacity(num_envs);
         let fixed_traversals = Traversal::fixed_for_envs(num_envs, sim_config.traversal_shares);
-        for env in 0..num_envs {
+        for (env, &fixed_traversal) in fixed_traversals.iter().enumerate() {
             let mut rng = ChaCha8Rng::seed_from_u64(seed);
             rng.set_stream(env as u64);
             let (kind, level) = if crawl {
@@ -242,7 +242,7 @@ impl BatchedEnv {
                 // Kinds are assigned in contiguous blocks and the traversals interleaved,
                 // so every kind's environments get `sim.traversal_shares`.
                 fixed_traversal: (crawl && sim_config.curriculum_per_traversal)
-                    .then(|| fixed_traversals[env]),
+                    .then_some(fixed_traversal),
                 traversal: None,
                 course_speed_m_s: 0.0,
                 pinned: None,

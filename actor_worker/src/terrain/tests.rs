@@ -59,9 +59,22 @@ fn fixed_traversals_follow_their_shares_in_every_block() {
             );
         }
     }
-    // A zero share is never given.
-    let no_backward = Traversal::fixed_for_envs(40, [1.0, 0.0, 1.0, 1.0]);
-    assert_eq!(count(&no_backward, Traversal::Backward), 0);
+    // A zero share is never given, wherever it stands; one non-zero share takes everything.
+    for zero in 0..4 {
+        let mut shares = [1.0; 4];
+        shares[zero] = 0.0;
+        let traversals = Traversal::fixed_for_envs(40, shares);
+        assert_eq!(count(&traversals, Traversal::ALL[zero]), 0, "{shares:?}");
+    }
+    let only_left = Traversal::fixed_for_envs(9, [0.0, 0.0, 3.0, 0.0]);
+    assert!(only_left.iter().all(|t| *t == Traversal::LeftSideFirst));
+    // Uneven shares over many environments: every total within one of its target.
+    let shares = [0.1, 0.2, 0.3, 0.4];
+    let traversals = Traversal::fixed_for_envs(4096, shares);
+    for (t, share) in Traversal::ALL.iter().zip(shares) {
+        let got = count(&traversals, *t) as f32;
+        assert!((got - share * 4096.0).abs() <= 1.0, "{t:?}: {got}");
+    }
 }
 
 #[test]

@@ -449,6 +449,8 @@ mod tests {
             "[0.0, 0.0, 0.0, 0.0]",
             "[1.0, -1.0, 1.0, 1.0]",
             "[1.0, nan, 1.0, 1.0]",
+            "[1.0, inf, 1.0, 1.0]",
+            "[3e38, 3e38, 0.0, 0.0]",
         ] {
             let assignment = format!("sim.traversal_shares={shares}");
             let error = config.apply_override(&assignment).expect_err(&assignment);

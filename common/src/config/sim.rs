@@ -129,7 +129,8 @@ pub struct SimConfig {
     /// `max_init_terrain_level`), counted from level 0 including entry levels. Default 0.
     pub curriculum_initial_max_level: usize,
     /// Give every crawl environment one traversal for good (forward, backward, left or right
-    /// side first: a quarter of each kind's environments each), so that its level is that
+    /// side first, in the proportions of `traversal_shares`: a quarter each by default), so
+    /// that its level is that
     /// traversal's own. With a traversal drawn per episode, the level is shared by the four
     /// and set by those that cross, and the others are drawn at heights they fail at (issue
     /// 16). Curriculum counts are then kept per `"<kind>/<traversal>"`. Default false (the
@@ -272,11 +273,13 @@ impl SimConfig {
                  curriculum_initial_max_level below their sum",
             );
         }
+        let total_share: f32 = self.traversal_shares.iter().sum();
         if !(self
             .traversal_shares
             .iter()
             .all(|share| share.is_finite() && *share >= 0.0)
-            && self.traversal_shares.iter().sum::<f32>() > 0.0)
+            && total_share.is_finite()
+            && total_share > 0.0)
         {
             return bad(
                 "traversal_shares",
