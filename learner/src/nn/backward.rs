@@ -159,6 +159,7 @@ fn split_layer_grad<'g, T>(
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::nn::gradient_check::assert_gradient;
     use common::nn::Mlp;
     use rand::{Rng, SeedableRng};
     use rand_chacha::ChaCha8Rng;
@@ -202,35 +203,14 @@ mod tests {
             Some(&mut input_grad),
             &mut scratch,
         );
-        let h = 1e-6;
         let mut parameters = mlp.parameters().to_vec();
-        for i in 0..parameters.len() {
-            let saved = parameters[i];
-            parameters[i] = saved + h;
-            let plus = loss(&shape, &parameters, &input, batch, &coefficients);
-            parameters[i] = saved - h;
-            let minus = loss(&shape, &parameters, &input, batch, &coefficients);
-            parameters[i] = saved;
-            let numeric = (plus - minus) / (2.0 * h);
-            assert!(
-                (numeric - parameter_grad[i]).abs() < 1e-6 * (1.0 + numeric.abs()),
-                "parameter {i}: numeric {numeric}, analytic {}",
-                parameter_grad[i]
-            );
-        }
+        assert_gradient("parameter", &mut parameters, &parameter_grad, |p| {
+            loss(&shape, p, &input, batch, &coefficients)
+        });
         let mut perturbed = input.clone();
-        for i in 0..input.len() {
-            perturbed[i] = input[i] + h;
-            let plus = loss(&shape, mlp.parameters(), &perturbed, batch, &coefficients);
-            perturbed[i] = input[i] - h;
-            let minus = loss(&shape, mlp.parameters(), &perturbed, batch, &coefficients);
-            perturbed[i] = input[i];
-            let numeric = (plus - minus) / (2.0 * h);
-            assert!(
-                (numeric - input_grad[i]).abs() < 1e-6 * (1.0 + numeric.abs()),
-                "input {i}"
-            );
-        }
+        assert_gradient("input", &mut perturbed, &input_grad, |x| {
+            loss(&shape, mlp.parameters(), x, batch, &coefficients)
+        });
     }
 
     #[test]
