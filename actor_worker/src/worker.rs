@@ -12,9 +12,7 @@ use crate::sim::RobotDescription;
 use anyhow::Context;
 use common::config::{RewardConfig, RunConfig};
 use common::keys::RunKeys;
-use common::layout::{
-    COMMAND_DIM, HISTORY_DIM, NUM_JOINTS, PRIVILEGED_DIM, PROPRIO_DIM, SCAN_HALF_DIM,
-};
+use common::layout::{COMMAND_DIM, HISTORY_DIM, NUM_JOINTS, PRIVILEGED_DIM, PROPRIO_DIM};
 use common::nn::{curriculum_in_weights, sample_gaussian_actions, PolicyNetworks, PolicyWorkspace};
 use common::wire::{CurriculumLevels, EpisodeStatistics, TrajectoryChunk};
 use rand::SeedableRng;
@@ -230,17 +228,18 @@ pub fn run(options: WorkerOptions) -> anyhow::Result<WorkerSummary> {
     let mut policy = act_with(&mut env, &config.reward, policy);
 
     let steps = config.ppo.steps_per_env;
-    // The wire carries the polar view (720 + 720) or no scans (flat ground); a config with
-    // another view is refused when it loads (`RunConfig::validate`), and never sent blind.
-    let scan_dim = match env.scan_dims() {
-        (SCAN_HALF_DIM, SCAN_HALF_DIM) => SCAN_HALF_DIM,
-        (0, 0) => 0,
-        (ground, space) => anyhow::bail!(
+    // The wire carries the polar view (720 + 720) or no scans (flat ground), what the learner
+    // expects of this config; another view is refused when the config loads
+    // (`RunConfig::validate`), and never sent blind.
+    let scan_dim = config.sim.scan_dim_per_half();
+    let (ground, space) = env.scan_dims();
+    if (ground, space) != (scan_dim, scan_dim) {
+        anyhow::bail!(
             "sim.privileged_view = {:?} gives {ground} + {space} scan values per step; the wire \
-             and the learner take 720 + 720 (polar_point_cloud) only",
+             and the learner take {scan_dim} + {scan_dim} for this config (polar_point_cloud)",
             config.sim.privileged_view
-        ),
-    };
+        );
+    }
     let mut recorder = ChunkRecorder::new(num_envs, steps, scan_dim);
     let mut workspace = PolicyWorkspace::new(&policy.networks, num_envs);
     let mut rng = ChaCha8Rng::seed_from_u64(seed ^ 0x5eed);

@@ -335,6 +335,7 @@ impl LearnerLink {
     /// Refuses (and counts) chunks whose scans per half and step are not `scan_dim` (720 on
     /// a run that takes scans, 0 on one that does not) from now on, so that a worker on
     /// flat ground never feeds a crawl run's critic constant scans.
+    #[must_use]
     pub fn expecting_scan_dim(mut self, scan_dim: usize) -> Self {
         self.scan_dim = u32::try_from(scan_dim).ok();
         self

@@ -156,7 +156,7 @@ pub fn run(options: TrainOptions) -> anyhow::Result<()> {
     let incarnation = rand::random::<u64>().max(1);
     let mut link = LearnerLink::new(session, keys, progress.run_id)?
         .expecting_steps_per_env(config.ppo.steps_per_env)
-        .expecting_scan_dim(run_scan_dim(&config.sim))
+        .expecting_scan_dim(config.sim.scan_dim_per_half())
         .expecting_learner_incarnation(incarnation);
     link.publish_weights(
         progress.policy_version,
@@ -723,16 +723,6 @@ impl Drop for LocalWorkers {
             let _ = child.kill();
             let _ = child.wait();
         }
-    }
-}
-
-/// Scan values per half and step that the run's chunks carry: the polar view's 720 when the
-/// environments take scans ([`common::config::SimConfig::takes_scans`]), else none.
-fn run_scan_dim(sim: &common::config::SimConfig) -> usize {
-    if sim.takes_scans() {
-        SCAN_HALF_DIM
-    } else {
-        0
     }
 }
 

@@ -130,10 +130,9 @@ pub struct SimConfig {
     pub curriculum_initial_max_level: usize,
     /// Give every crawl environment one traversal for good (forward, backward, left or right
     /// side first, in the proportions of `traversal_shares`: a quarter each by default), so
-    /// that its level is that
-    /// traversal's own. With a traversal drawn per episode, the level is shared by the four
-    /// and set by those that cross, and the others are drawn at heights they fail at (issue
-    /// 16). Curriculum counts are then kept per `"<kind>/<traversal>"`. Default false (the
+    /// that its level is that traversal's own. With a traversal drawn per episode, the level
+    /// is shared by the four and set by those that cross, and the others are drawn at heights
+    /// they fail at (issue 16). Curriculum counts are then kept per `"<kind>/<traversal>"`. Default false (the
     /// paper's one level per robot, a traversal per episode).
     pub curriculum_per_traversal: bool,
     /// With `curriculum_per_traversal`: the shares of each kind's environments that keep
@@ -203,6 +202,16 @@ impl SimConfig {
     /// mix, on flat ground when `scans` asks.
     pub fn takes_scans(&self) -> bool {
         self.scans || self.terrain == TerrainPreset::CrawlMix
+    }
+
+    /// Scan values per half and step that the run's chunks carry: the polar view's 720 when
+    /// the environments take scans, else none. Worker and learner both hold chunks to it.
+    pub fn scan_dim_per_half(&self) -> usize {
+        if self.takes_scans() {
+            crate::layout::SCAN_HALF_DIM
+        } else {
+            0
+        }
     }
 
     /// Every curriculum level, entry levels and Table II's: E + L.

@@ -174,7 +174,8 @@ pub fn conv2d_forward<T: Scalar>(
 
 /// One convolution layer backward after [`conv2d_forward`] wrote `output` from `input`:
 /// `output_grad` is `∂L/∂output` (after ELU); accumulates `∂L/∂W` and `∂L/∂b` and, when
-/// `input_grad` is given, writes `∂L/∂input` (replacing its contents).
+/// `input_grad` is given, writes `∂L/∂input` (replacing its contents). It unrolls `input`
+/// again rather than keep the forward's fields, so one scratch serves every layer of a stack.
 ///
 /// # Panics
 /// If a slice has the wrong length (a programming error).
