@@ -691,30 +691,59 @@ impl LocalWorkers {
         Ok(())
     }
 
-    /// Waits up to `grace` for the workers to exit after the stop message, then kills them.
+    /// Waits for the workers to exit after the stop message, then kills them. A worker that
+    /// joined the bus after the stop was published never heard it (a worker still starting on
+    /// a loaded machine): at half the grace each one still running gets SIGTERM, which it
+    /// obeys as Ctrl-C between two steps; only one still running at `grace` is killed.
     fn shut_down(&mut self, grace: Duration) {
-        let deadline = Instant::now() + grace;
+        let started = Instant::now();
+        let wait_all = |children: &mut Vec<LocalWorker>, until: Instant| {
+            while Instant::now() < until
+                && children
+                    .iter_mut()
+                    .any(|worker| matches!(worker.child.try_wait(), Ok(None)))
+            {
+                std::thread::sleep(Duration::from_millis(50));
+            }
+        };
+        wait_all(&mut self.children, started + grace / 2);
+        for worker in &mut self.children {
+            if matches!(worker.child.try_wait(), Ok(None)) {
+                tracing::info!(
+                    worker_id = worker.worker_id,
+                    "worker still running after the stop message: sending it SIGTERM"
+                );
+                terminate(&worker.child);
+            }
+        }
+        wait_all(&mut self.children, started + grace);
         for LocalWorker {
             worker_id, child, ..
         } in &mut self.children
         {
-            loop {
-                match child.try_wait() {
-                    Ok(Some(_)) => break,
-                    Ok(None) if Instant::now() < deadline => {
-                        std::thread::sleep(Duration::from_millis(50));
-                    }
-                    _ => {
-                        tracing::warn!(worker_id = *worker_id, "worker did not stop: killing it");
-                        let _ = child.kill();
-                        let _ = child.wait();
-                        break;
-                    }
-                }
+            if !matches!(child.try_wait(), Ok(Some(_))) {
+                tracing::warn!(worker_id = *worker_id, "worker did not stop: killing it");
+                let _ = child.kill();
+                let _ = child.wait();
             }
         }
         self.children.clear();
     }
+}
+
+/// Asks a child process to stop as SLURM or systemd would (SIGTERM); where there is no
+/// SIGTERM the caller's kill at the end of the grace does the job.
+fn terminate(child: &Child) {
+    #[cfg(unix)]
+    if let Ok(pid) = i32::try_from(child.id()) {
+        // A child that exited in between is not an error: the kill after the grace decides.
+        let _ = nix::sys::signal::kill(
+            nix::unistd::Pid::from_raw(pid),
+            nix::sys::signal::Signal::SIGTERM,
+        );
+    }
+    #[cfg(not(unix))]
+    let _ = child;
 }
 
 impl Drop for LocalWorkers {
@@ -809,6 +838,38 @@ mod tests {
     use common::config::{NetworkConfig, PpoConfig};
     use common::nn::{gaussian_log_prob, PolicyWorkspace};
     use rand::{Rng, SeedableRng};
+
+    /// A local worker that never heard the stop message (here a process that knows no bus)
+    /// is stopped by SIGTERM at half the grace, long before the kill at its end.
+    #[cfg(unix)]
+    #[test]
+    fn a_worker_that_missed_the_stop_message_is_stopped_by_sigterm_before_the_kill() {
+        let child = Command::new("sleep").arg("60").spawn().expect("run sleep");
+        let mut workers = LocalWorkers {
+            endpoint: String::new(),
+            children: vec![LocalWorker {
+                worker_id: 1,
+                child,
+                started: Instant::now(),
+                quick_failures: 0,
+            }],
+        };
+        let mut probe = Command::new("sleep").arg("60").spawn().expect("run sleep");
+        let probe_pid = probe.id();
+        let started = Instant::now();
+        workers.shut_down(Duration::from_secs(6));
+        let took = started.elapsed();
+        // SIGTERM at 3 s ends `sleep`; the kill would only come at 6 s.
+        assert!(
+            took >= Duration::from_secs(3) && took < Duration::from_millis(5500),
+            "shut down took {took:?}"
+        );
+        assert!(workers.children.is_empty());
+        // Only the workers are signalled, not other children of the process.
+        assert!(matches!(probe.try_wait(), Ok(None)), "pid {probe_pid}");
+        let _ = probe.kill();
+        let _ = probe.wait();
+    }
 
     #[test]
     fn a_damaged_latest_checkpoint_names_the_older_ones_to_resume_from() {
