@@ -822,6 +822,18 @@ impl PplTrainer {
         let outputs = &self.chunk_outputs;
         let mirror_coef = f64::from(self.config.mirror_loss_coef);
         let mirror = (mirror_coef > 0.0).then_some(&self.mirror);
+        let mirror_samples = self.config.mirror_loss_samples;
+        // The mirror loss is the mean over the samples it mirrors.
+        let mirrored_in_minibatch = if mirror.is_some() {
+            indices
+                .iter()
+                .filter(|&&index| {
+                    mirror_samples.selects(&batch.command[index * COMMAND_DIM..][..COMMAND_DIM])
+                })
+                .count()
+        } else {
+            0
+        };
         self.run_chunks(chunks, |worker, chunk| {
             let rows = &indices[chunk * chunk_size..((chunk + 1) * chunk_size).min(indices.len())];
             worker.gather(batch, derived, rows, normalizer, mirror);
@@ -842,27 +854,48 @@ impl PplTrainer {
                 workspace,
                 gradient,
             );
-            if let Some(mirror) = mirror {
+            if let Some(mirror) = mirror.filter(|_| mirrored_in_minibatch > 0) {
                 let [history, proprio, command, target_means] = mirrored;
                 let means = workspace.action_means(rows.len());
                 target_means.resize(means.len(), 0.0);
                 mirror.actions.apply_rows(means, target_means);
-                let mirror_inputs = MirrorInputs {
-                    len: rows.len(),
-                    history,
-                    proprio,
-                    command,
-                    target_means,
-                };
-                terms.mirror = mirror_loss_and_gradient(
-                    networks,
-                    &mirror_inputs,
-                    mirror_coef,
-                    minibatch_size,
-                    workspace,
-                    gradient,
-                );
-                terms.total += mirror_coef * terms.mirror;
+                // Keep the selected rows, in order, at the front of each mirrored field.
+                let mut kept = 0;
+                for row in 0..rows.len() {
+                    let unmirrored_command = &gathered[2][row * COMMAND_DIM..][..COMMAND_DIM];
+                    if !mirror_samples.selects(unmirrored_command) {
+                        continue;
+                    }
+                    if kept != row {
+                        for (field, width) in [
+                            (&mut *history, HISTORY_DIM),
+                            (&mut *proprio, PROPRIO_DIM),
+                            (&mut *command, COMMAND_DIM),
+                            (&mut *target_means, NUM_JOINTS),
+                        ] {
+                            field.copy_within(row * width..(row + 1) * width, kept * width);
+                        }
+                    }
+                    kept += 1;
+                }
+                if kept > 0 {
+                    let mirror_inputs = MirrorInputs {
+                        len: kept,
+                        history: &history[..kept * HISTORY_DIM],
+                        proprio: &proprio[..kept * PROPRIO_DIM],
+                        command: &command[..kept * COMMAND_DIM],
+                        target_means: &target_means[..kept * NUM_JOINTS],
+                    };
+                    terms.mirror = mirror_loss_and_gradient(
+                        networks,
+                        &mirror_inputs,
+                        mirror_coef,
+                        mirrored_in_minibatch,
+                        workspace,
+                        gradient,
+                    );
+                    terms.total += mirror_coef * terms.mirror;
+                }
             }
         });
         // Sum in chunk order (deterministic), in parallel over parameter ranges.
@@ -919,6 +952,7 @@ pub fn explained_variance(values: &[f32], returns: &[f32]) -> f64 {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use common::config::MirrorLossSamples;
     use common::layout::{HISTORY_LEN, PRIVILEGED_BASE_LIN_VEL};
     use common::nn::{sample_gaussian_actions, PolicyWorkspace, TensorFile};
     use rand::Rng;
@@ -1283,6 +1317,101 @@ mod tests {
         let mut plain =
             PplTrainer::new(&small_networks(), &PpoConfig::default(), 5).expect("trainer");
         assert_eq!(plain.update(&batch).expect("update").mirror_loss, 0.0);
+    }
+
+    /// `mirror_loss_samples = "left_side_first"` mirrors only the samples commanded left side
+    /// first: the reported loss is the MSE over exactly those, and a batch without any
+    /// trains as if the loss were off.
+    #[test]
+    fn the_left_side_first_mirror_loss_mirrors_only_left_side_first_samples() {
+        let one_pass = PpoConfig {
+            epochs: 1,
+            minibatches: 1,
+            mirror_loss_coef: 1.0,
+            mirror_loss_samples: MirrorLossSamples::LeftSideFirst,
+            precision: Precision::F32,
+            ..PpoConfig::default()
+        };
+        let batch = crate::bench::synthetic_batch(4, 6, 2);
+        let n = batch.len();
+        let mut trainer = PplTrainer::new(&small_networks(), &one_pass, 5).expect("trainer");
+        // The MSE of the policy before the update, by hand, over the selected rows.
+        let policy = trainer.to_policy_networks();
+        let mirror = Mirror::go2();
+        let mut workspace = PolicyWorkspace::new(&policy, n);
+        let means = policy
+            .forward(
+                &batch.history,
+                &batch.proprio,
+                &batch.command,
+                n,
+                &mut workspace,
+            )
+            .action_mean
+            .to_vec();
+        let mirrored = |permutation: &common::symmetry::SignedPermutation, rows: &[f32]| {
+            let mut out = vec![0.0; rows.len()];
+            permutation.apply_rows(rows, &mut out);
+            out
+        };
+        let (history, proprio, command) = (
+            mirrored(&mirror.history, &batch.history),
+            mirrored(&mirror.proprio, &batch.proprio),
+            mirrored(&mirror.command, &batch.command),
+        );
+        let mirrored_means = policy
+            .forward(&history, &proprio, &command, n, &mut workspace)
+            .action_mean
+            .to_vec();
+        let target = mirrored(&mirror.actions, &means);
+        let row_mse = |row: usize| {
+            (0..NUM_JOINTS)
+                .map(|j| {
+                    let d = f64::from(mirrored_means[row * NUM_JOINTS + j])
+                        - f64::from(target[row * NUM_JOINTS + j]);
+                    d * d
+                })
+                .sum::<f64>()
+                / NUM_JOINTS as f64
+        };
+        let selected: Vec<usize> = (0..n)
+            .filter(|&row| {
+                MirrorLossSamples::LeftSideFirst
+                    .selects(&batch.command[row * COMMAND_DIM..][..COMMAND_DIM])
+            })
+            .collect();
+        assert!(
+            !selected.is_empty() && selected.len() < n / 2,
+            "{}",
+            selected.len()
+        );
+        let expected =
+            selected.iter().map(|&row| row_mse(row)).sum::<f64>() / selected.len() as f64;
+        let everyone = (0..n).map(row_mse).sum::<f64>() / n as f64;
+        let reported = trainer.update(&batch).expect("update").mirror_loss;
+        assert!(
+            (reported - expected).abs() < 1e-4 * expected,
+            "reported {reported}, by hand {expected} (all rows: {everyone})"
+        );
+        assert!((everyone - expected).abs() > 1e-3 * expected);
+
+        // No left-side-first sample: the same update as with the loss off.
+        let mut rightward = batch.clone();
+        for command in rightward.command.chunks_exact_mut(COMMAND_DIM) {
+            command[1] = -command[1].abs();
+        }
+        let mut with = PplTrainer::new(&small_networks(), &one_pass, 5).expect("trainer");
+        let off = PpoConfig {
+            mirror_loss_coef: 0.0,
+            ..one_pass.clone()
+        };
+        let mut without = PplTrainer::new(&small_networks(), &off, 5).expect("trainer");
+        assert_eq!(with.update(&rightward).expect("update").mirror_loss, 0.0);
+        without.update(&rightward).expect("update");
+        assert_eq!(
+            with.networks().parameters(),
+            without.networks().parameters()
+        );
     }
 
     #[test]

@@ -27,6 +27,30 @@ pub enum Precision {
     Bf16,
 }
 
+/// Which samples the mirror loss (`ppo.mirror_loss_coef`) mirrors.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum MirrorLossSamples {
+    /// Every sample, both ways: the policy is pulled towards its own mirror image
+    /// (Mittal et al. 2024). The default.
+    All,
+    /// Only samples commanded left side first (v_y > 0 and |v_y| ≥ |v_x|): their mirror
+    /// images are right-side-first states, whose actions are pulled towards the mirror of the
+    /// left-side-first action, held constant. A one-way teacher, for a policy that keeps a
+    /// skill on its left side that its right side lost; left side first is left as it is.
+    LeftSideFirst,
+}
+
+impl MirrorLossSamples {
+    /// Whether a sample with command (v_x, v_y, …) is mirrored.
+    pub fn selects(self, command: &[f32]) -> bool {
+        match self {
+            Self::All => true,
+            Self::LeftSideFirst => command[1] > 0.0 && command[1].abs() >= command[0].abs(),
+        }
+    }
+}
+
 /// PPO hyperparameters and the estimator loss (eq. 7) settings.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
@@ -87,6 +111,8 @@ pub struct PpoConfig {
     /// to PPO's surrogate, value loss or advantages; it costs one more actor and estimator
     /// pass per minibatch. Default 0 (off).
     pub mirror_loss_coef: f32,
+    /// Which samples the mirror loss mirrors; the loss is the mean over those. Default `all`.
+    pub mirror_loss_samples: MirrorLossSamples,
     /// The update's GEMM arithmetic: `"f32"` or `"bf16"` (bf16 operands, f32 sums). Default
     /// `"bf16"`, issue 17's rule: on the flat preset it walked (tracking 0.7) in 11.8 min
     /// against f32's 18.1 min, at 1.10× the env steps per second (BENCHMARKS.md, thirteenth
@@ -119,6 +145,7 @@ impl Default for PpoConfig {
             observation_normalizer: false,
             symmetry_augmentation: false,
             mirror_loss_coef: 0.0,
+            mirror_loss_samples: MirrorLossSamples::All,
             precision: Precision::Bf16,
         }
     }
