@@ -165,6 +165,13 @@ pub struct TerrainDiagnostics {
     pub collision_accuracy: Vec<(String, f64)>,
     /// Per body part: share of steps in collision (how much there was to detect).
     pub collision_rate: Vec<(String, f64)>,
+    /// Per body part: mean sigmoid(ĉ) over the steps in collision, and over the steps
+    /// without (paper Fig. 6B: higher during collision than without). Accuracy alone hides
+    /// a head that never says "contact" when contacts are rare; NaN where a part has no
+    /// steps of that kind.
+    pub collision_estimate_in_contact: Vec<(String, f64)>,
+    /// Per body part: mean sigmoid(ĉ) over the steps without collision.
+    pub collision_estimate_free: Vec<(String, f64)>,
 }
 
 /// One step of the trace robot.
@@ -242,6 +249,9 @@ struct Tally {
     cosines: Vec<f64>,
     correct: [usize; COLLISION_DIM],
     colliding: [usize; COLLISION_DIM],
+    /// Sums of sigmoid(ĉ) over the steps in collision and over those without.
+    estimate_in_contact: [f64; COLLISION_DIM],
+    estimate_free: [f64; COLLISION_DIM],
 }
 
 impl Tally {
@@ -252,6 +262,12 @@ impl Tally {
             let truth = collision[part] > 0.5;
             self.colliding[part] += usize::from(truth);
             self.correct[part] += usize::from((estimate[part] > 0.5) == truth);
+            let sums = if truth {
+                &mut self.estimate_in_contact
+            } else {
+                &mut self.estimate_free
+            };
+            sums[part] += f64::from(estimate[part]);
         }
     }
 
@@ -261,6 +277,8 @@ impl Tally {
         for part in 0..COLLISION_DIM {
             self.correct[part] += other.correct[part];
             self.colliding[part] += other.colliding[part];
+            self.estimate_in_contact[part] += other.estimate_in_contact[part];
+            self.estimate_free[part] += other.estimate_free[part];
         }
     }
 
@@ -280,7 +298,31 @@ impl Tally {
             cosine: Summary::of(&self.cosines),
             collision_accuracy: per_part(&self.correct),
             collision_rate: per_part(&self.colliding),
+            collision_estimate_in_contact: self.mean_estimates(&self.estimate_in_contact, true),
+            collision_estimate_free: self.mean_estimates(&self.estimate_free, false),
         }
+    }
+
+    /// Per part, `sums` over the steps in collision (`in_contact`) or without, as means.
+    fn mean_estimates(&self, sums: &[f64; COLLISION_DIM], in_contact: bool) -> Vec<(String, f64)> {
+        let steps = self.ratios.len();
+        COLLISION_NAMES
+            .iter()
+            .enumerate()
+            .map(|(part, name)| {
+                let count = if in_contact {
+                    self.colliding[part]
+                } else {
+                    steps - self.colliding[part]
+                };
+                let mean = if count == 0 {
+                    f64::NAN
+                } else {
+                    sums[part] / count as f64
+                };
+                ((*name).to_owned(), mean)
+            })
+            .collect()
     }
 }
 
@@ -518,6 +560,34 @@ impl DiagnoseReport {
             }
             out.push('\n');
         }
+        out.push_str(
+            "\nMean collision estimate sigmoid(ĉ) in collision / without (paper Fig. 6B: \
+             higher in collision; – where there is none):\n\n| terrain |",
+        );
+        for name in COLLISION_NAMES {
+            out.push_str(&format!(" {name} |"));
+        }
+        out.push_str("\n|---|");
+        out.push_str(&"---|".repeat(COLLISION_DIM));
+        out.push('\n');
+        let cell = |value: f64| {
+            if value.is_nan() {
+                "–".to_owned()
+            } else {
+                format!("{value:.3}")
+            }
+        };
+        for terrain in &self.terrains {
+            out.push_str(&format!("| {} |", terrain.terrain));
+            for ((_, in_contact), (_, free)) in terrain
+                .collision_estimate_in_contact
+                .iter()
+                .zip(&terrain.collision_estimate_free)
+            {
+                out.push_str(&format!(" {} / {} |", cell(*in_contact), cell(*free)));
+            }
+            out.push('\n');
+        }
         out.push_str(&format!(
             "\nt-SNE KL divergence: z_l {:.3}, ẑ {:.3}.\n",
             self.tsne_kl_divergence[0], self.tsne_kl_divergence[1]
@@ -665,6 +735,32 @@ mod tests {
             (2.0, 1.0, 1.0, 3.0)
         );
         assert!(Summary::of(&[]).mean.is_nan());
+    }
+
+    /// The in-collision and free means of sigmoid(ĉ) are kept apart per part, so a head
+    /// that never says "contact" shows as such even where its accuracy is high.
+    #[test]
+    fn collision_estimates_are_averaged_apart_in_and_out_of_collision() {
+        let mut tally = Tally::default();
+        let mut other = Tally::default();
+        // Part 0 (head) in collision on one step of four; part 1 never.
+        tally.add(
+            &[1.0, 0.0, 0.0, 0.0, 0.0, 0.0],
+            &[0.3; COLLISION_DIM],
+            1.0,
+            1.0,
+        );
+        tally.add(&[0.0; COLLISION_DIM], &[0.1; COLLISION_DIM], 1.0, 1.0);
+        other.add(&[0.0; COLLISION_DIM], &[0.2; COLLISION_DIM], 1.0, 1.0);
+        other.add(&[0.0; COLLISION_DIM], &[0.0; COLLISION_DIM], 1.0, 1.0);
+        tally.merge(&other);
+        let report = tally.finish("all".to_owned());
+        // Never above 0.5: right on 3 of 4 head steps, yet it detected nothing.
+        assert_eq!(report.collision_accuracy[0].1, 0.75);
+        assert!((report.collision_estimate_in_contact[0].1 - 0.3).abs() < 1e-6);
+        assert!((report.collision_estimate_free[0].1 - 0.1).abs() < 1e-6);
+        assert!(report.collision_estimate_in_contact[1].1.is_nan());
+        assert!((report.collision_estimate_free[1].1 - 0.15).abs() < 1e-6);
     }
 
     fn small_networks() -> PplNetworks<f32> {
