@@ -52,6 +52,8 @@ pub struct LossSettings {
     pub entropy_coef: f64,
     /// c_e, the weight of eq. 7.
     pub estimator_coef: f64,
+    /// The weight of L_z inside eq. 7 (the paper's is 1).
+    pub latent_loss_coef: f64,
     /// How the feature encoder learns.
     pub feature_encoder_training: FeatureEncoderTraining,
 }
@@ -65,6 +67,7 @@ impl LossSettings {
             value_coef: f64::from(config.value_coef),
             entropy_coef: f64::from(config.entropy_coef),
             estimator_coef: f64::from(config.estimator_loss_coef),
+            latent_loss_coef: f64::from(config.latent_loss_coef),
             feature_encoder_training: config.feature_encoder_training,
         }
     }
@@ -730,7 +733,8 @@ pub fn loss_and_gradient<T: Scalar>(
     let collision_weight =
         estimator_coef / (T::from_f64(ESTIMATE_COLLISION_LOGITS.len() as f64) * m);
     let velocity_weight = estimator_coef / (T::from_f64(ESTIMATE_VELOCITY.len() as f64) * m);
-    let latent_weight = estimator_coef / (T::from_f64(LATENT_DIM as f64) * m);
+    let latent_weight = estimator_coef * T::from_f64(settings.latent_loss_coef)
+        / (T::from_f64(LATENT_DIM as f64) * m);
     let reconstruction_weight = estimator_coef / (T::from_f64(PROPRIO_DIM as f64) * m);
     let joint_latent = settings.feature_encoder_training == FeatureEncoderTraining::Joint;
 
@@ -842,7 +846,7 @@ pub fn loss_and_gradient<T: Scalar>(
         + settings.estimator_coef
             * (terms.collision_bce
                 + terms.velocity_mse
-                + terms.latent_mse
+                + settings.latent_loss_coef * terms.latent_mse
                 + terms.reconstruction_mse);
 
     // ---- Backward: actor and decoder into the estimate, estimator; critic and feature
@@ -1194,6 +1198,8 @@ mod tests {
             value_coef: 1.0,
             entropy_coef: 0.01,
             estimator_coef: 1.0,
+            // Not 1, so that the check sees the weight.
+            latent_loss_coef: 3.0,
             feature_encoder_training,
         }
     }

@@ -95,6 +95,11 @@ pub struct PpoConfig {
     pub normalize_advantages: bool,
     /// Weight of the estimator loss (eq. 7) added to the PPO loss. Default 1.0.
     pub estimator_loss_coef: f32,
+    /// Weight of L_z = MSE(ẑ, z_l) inside eq. 7. The paper weighs the four terms equally
+    /// "because the loss components have the same scale"; here they do not: z_l's elements
+    /// are ≈ 0.07 in size, so L_z is ≈ 0.003 against L_o's ≈ 0.07, and the actor's gradient
+    /// into ẑ outweighs it (cosine(ẑ, z_l) ≈ 0.84 after 1,900 iterations). Default 1.0.
+    pub latent_loss_coef: f32,
     /// How the feature encoder learns. Default `joint`.
     pub feature_encoder_training: FeatureEncoderTraining,
     /// Running mean/std normalisation of the network inputs. Default false.
@@ -141,6 +146,7 @@ impl Default for PpoConfig {
             initial_action_std: 1.0,
             normalize_advantages: true,
             estimator_loss_coef: 1.0,
+            latent_loss_coef: 1.0,
             feature_encoder_training: FeatureEncoderTraining::Joint,
             observation_normalizer: false,
             symmetry_augmentation: false,
@@ -204,6 +210,7 @@ impl PpoConfig {
             ("value_coef", self.value_coef),
             ("desired_kl", self.desired_kl),
             ("estimator_loss_coef", self.estimator_loss_coef),
+            ("latent_loss_coef", self.latent_loss_coef),
             ("mirror_loss_coef", self.mirror_loss_coef),
         ] {
             if !(value.is_finite() && value >= 0.0) {
