@@ -284,6 +284,8 @@ mod tests {
         assert_eq!(crawl.sim.course_speed_m_s, Some([0.3, 1.0]));
         // The paper's termination: flipping or falling, not trunk contact (issue 16's probe).
         assert!(!crawl.sim.terminate_on_trunk_contact);
+        // L_z at the scale of the estimator's other terms (issue 16's probe).
+        assert_eq!(crawl.ppo.latent_loss_coef, 20.0);
     }
 
     #[test]
