@@ -277,6 +277,23 @@ impl RolloutBatch {
         Self::concat_envs(&[self.clone(), self.mirrored(mirror)])
     }
 
+    /// Per-transition values of this batch (`[num_steps × num_envs]`, step-major) laid out
+    /// for [`Self::with_mirror_image`]'s rows: each mirrored transition takes its original's
+    /// value. That is how rsl_rl's symmetry augmentation treats the mirror image's advantages,
+    /// returns, old values and log π_old: the mirrored sample was acted by the mirror of the
+    /// acting policy, whose density of the mirrored action is the original's.
+    ///
+    /// # Panics
+    /// If `values` is not one value per transition (a programming error).
+    pub fn shared_with_mirror_image(&self, values: &[f32]) -> Vec<f32> {
+        assert_eq!(values.len(), self.len(), "one value per transition");
+        values
+            .chunks_exact(self.num_envs.max(1))
+            .flat_map(|step| step.iter().chain(step))
+            .copied()
+            .collect()
+    }
+
     /// Concatenates rollouts of the same step count along the env axis (one per worker).
     ///
     /// # Errors
@@ -436,6 +453,13 @@ mod tests {
         };
         assert_eq!(row(&augmented, 2, 1), row(&batch, 2, 1));
         assert_eq!(row(&augmented, 2, 4), row(&image, 2, 1));
+        // Values shared with the image sit beside its rows: env 4 of step 2 is env 1's image.
+        let values: Vec<f32> = (0..batch.len()).map(|i| i as f32).collect();
+        let shared = batch.shared_with_mirror_image(&values);
+        assert_eq!(shared.len(), augmented.len());
+        assert_eq!(shared[2 * 6 + 1], values[2 * 3 + 1]);
+        assert_eq!(shared[2 * 6 + 4], values[2 * 3 + 1]);
+        assert_eq!(shared[3 * 6 + 5], values[3 * 3 + 2]);
     }
 
     #[test]

@@ -10,8 +10,10 @@
 //!    update's start ([`PplTrainer::reference_policy`]), not the acting one;
 //! 4. statistics ([`UpdateStats`]) and the normaliser update.
 //!
-//! With `ppo.symmetry_augmentation` the batch is first extended by its mirror image
-//! ([`RolloutBatch::with_mirror_image`]); every step above then runs on both. With
+//! With `ppo.symmetry_augmentation` the batch is extended by its mirror image
+//! ([`RolloutBatch::with_mirror_image`]) after step 2, as rsl_rl does: the mirrored half
+//! takes its originals' advantages, returns, old values and log π_old, and step 3 runs on
+//! both halves ([`PplTrainer::derive`]). With
 //! `ppo.mirror_loss_coef` each minibatch chunk also pays the mirror loss
 //! ([`crate::losses::mirror_loss_and_gradient`]) at its rows' mirror images.
 //!
@@ -236,6 +238,16 @@ const GATHERED_WIDTHS: [usize; 14] = [
     1,
     PROPRIO_DIM,
 ];
+
+/// The arrays of [`Derived`], owned ([`PplTrainer::derive`]).
+struct DerivedArrays {
+    values: Vec<f32>,
+    advantages: Vec<f32>,
+    returns: Vec<f32>,
+    reference_log_probs: Vec<f32>,
+    reference_means: Vec<f32>,
+    reference_stds: Vec<f32>,
+}
 
 /// Per-transition arrays the update derives from the batch.
 struct Derived<'a> {
@@ -696,6 +708,55 @@ impl PplTrainer {
         (advantages, returns)
     }
 
+    /// Steps 1–2 and π_old: the per-transition arrays the update trains on. With
+    /// `ppo.symmetry_augmentation` it also returns the batch extended by its mirror image,
+    /// whose mirrored half takes its originals' values, advantages, returns and log π_old
+    /// (rsl_rl's `use_data_augmentation`, [`RolloutBatch::shared_with_mirror_image`]): the
+    /// critic and GAE run on the collected half only, so the mirrored samples teach the
+    /// original's outcome, and their ratio starts at π(M a | M s) / π_old(a | s), small where
+    /// the policy is not yet symmetric. π_old's μ and σ, which the KL compares with, are the
+    /// update-start policy's at each row's own state.
+    ///
+    /// # Errors
+    /// A validation error of the mirrored batch.
+    fn derive(
+        &self,
+        batch: &RolloutBatch,
+    ) -> Result<(Option<RolloutBatch>, DerivedArrays), BatchError> {
+        let (values, bootstrap_values) = self.evaluate_values(batch);
+        let (advantages, returns) = self.compute_returns(batch, &values, &bootstrap_values);
+        if !self.config.symmetry_augmentation {
+            let (reference_log_probs, reference_means, reference_stds) =
+                self.reference_policy(batch);
+            let derived = DerivedArrays {
+                values,
+                advantages,
+                returns,
+                reference_log_probs,
+                reference_means,
+                reference_stds,
+            };
+            return Ok((None, derived));
+        }
+        let augmented = batch.with_mirror_image(&self.mirror)?;
+        let (augmented_log_probs, reference_means, reference_stds) =
+            self.reference_policy(&augmented);
+        let original_log_probs: Vec<f32> = augmented_log_probs
+            .chunks_exact(augmented.num_envs.max(1))
+            .flat_map(|step| &step[..batch.num_envs])
+            .copied()
+            .collect();
+        let derived = DerivedArrays {
+            values: batch.shared_with_mirror_image(&values),
+            advantages: batch.shared_with_mirror_image(&advantages),
+            returns: batch.shared_with_mirror_image(&returns),
+            reference_log_probs: batch.shared_with_mirror_image(&original_log_probs),
+            reference_means,
+            reference_stds,
+        };
+        Ok((Some(augmented), derived))
+    }
+
     /// One learning iteration on `batch` (steps 1–4 of the module docs). A minibatch whose
     /// gradient or KL is not finite is skipped and counted ([`UpdateStats::skipped_steps`]):
     /// Adam only ever steps on a finite, clipped gradient, so the parameters stay finite.
@@ -705,33 +766,38 @@ impl PplTrainer {
     pub fn update(&mut self, batch: &RolloutBatch) -> Result<UpdateStats, TrainerError> {
         let started = Instant::now();
         batch.validate()?;
-        let augmented;
-        let batch = if self.config.symmetry_augmentation {
-            augmented = batch.with_mirror_image(&self.mirror)?;
-            &augmented
+        let samples = if self.config.symmetry_augmentation {
+            2 * batch.len()
         } else {
-            batch
+            batch.len()
         };
         let minibatches = self.config.minibatches;
-        let minibatch_size = batch.len() / minibatches;
+        let minibatch_size = samples / minibatches;
         if minibatch_size == 0 {
             return Err(BatchError::TooSmall {
-                samples: batch.len(),
+                samples,
                 minibatches,
             }
             .into());
         }
 
-        let (values, bootstrap_values) = self.evaluate_values(batch);
-        let (advantages, returns) = self.compute_returns(batch, &values, &bootstrap_values);
-        let (reference_log_probs, reference_means, reference_stds) = self.reference_policy(batch);
+        let (augmented, derived) = self.derive(batch)?;
+        let batch = augmented.as_ref().unwrap_or(batch);
+        let DerivedArrays {
+            values,
+            advantages,
+            returns,
+            reference_log_probs,
+            reference_means,
+            reference_stds,
+        } = &derived;
         let derived = Derived {
-            reference_log_probs: &reference_log_probs,
-            advantages: &advantages,
-            returns: &returns,
-            values: &values,
-            reference_means: &reference_means,
-            reference_stds: &reference_stds,
+            reference_log_probs,
+            advantages,
+            returns,
+            values,
+            reference_means,
+            reference_stds,
         };
         let settings = LossSettings::from_config(&self.config);
         let chunks =
@@ -781,7 +847,7 @@ impl PplTrainer {
             entropy: sums.entropy * per_step,
             approx_kl: kl_sum * per_step,
             clip_fraction: sums.clipped_count / sums.samples.max(1.0),
-            explained_variance: explained_variance(&values, &returns),
+            explained_variance: explained_variance(values, returns),
             learning_rate: self.learning_rate,
             collision_bce: sums.collision_bce * per_step,
             velocity_mse: sums.velocity_mse * per_step,
@@ -794,8 +860,8 @@ impl PplTrainer {
             latent_norm: sums.latent_norm_sum / sums.samples.max(1.0),
             latent_norm_ratio: sums.latent_norm_ratio_sum / sums.samples.max(1.0),
             latent_cosine: sums.latent_cosine_sum / sums.samples.max(1.0),
-            mean_return: mean(&returns),
-            mean_value: mean(&values),
+            mean_return: mean(returns),
+            mean_value: mean(values),
             action_std: log_std.iter().map(|s| f64::from(s.exp())).sum::<f64>()
                 / log_std.len() as f64,
             update_s: started.elapsed().as_secs_f64(),
@@ -1415,7 +1481,7 @@ mod tests {
     }
 
     #[test]
-    fn symmetry_augmentation_trains_on_the_batch_and_its_mirror_image() {
+    fn symmetry_augmentation_gives_the_mirror_image_its_originals_advantages_and_log_probs() {
         let plain_config = PpoConfig {
             minibatches: 2,
             epochs: 2,
@@ -1426,15 +1492,47 @@ mod tests {
             ..plain_config.clone()
         };
         let batch = crate::bench::synthetic_batch(4, 6, 2);
-        let mut augmented =
-            PplTrainer::new(&small_networks(), &augmented_config, 5).expect("trainer");
-        let mut plain = PplTrainer::new(&small_networks(), &plain_config, 5).expect("trainer");
+        let by_hand = batch.with_mirror_image(&Mirror::go2()).expect("valid");
+        let augmented = PplTrainer::new(&small_networks(), &augmented_config, 5).expect("trainer");
+        let plain = PplTrainer::new(&small_networks(), &plain_config, 5).expect("trainer");
+
+        let (extended, derived) = augmented.derive(&batch).expect("valid batch");
+        assert_eq!(extended.as_ref(), Some(&by_hand));
+        let (_, original) = plain.derive(&batch).expect("valid batch");
+        let (_, of_the_image) = plain.derive(&by_hand).expect("valid batch");
+        let (envs, augmented_envs) = (batch.num_envs, by_hand.num_envs);
+        for step in 0..batch.num_steps {
+            for env in 0..envs {
+                let from = step * envs + env;
+                for row in [step * augmented_envs + env, step * augmented_envs + envs + env] {
+                    assert_eq!(derived.advantages[row], original.advantages[from]);
+                    assert_eq!(derived.returns[row], original.returns[from]);
+                    assert_eq!(derived.values[row], original.values[from]);
+                    assert_eq!(
+                        derived.reference_log_probs[row],
+                        original.reference_log_probs[from]
+                    );
+                }
+            }
+        }
+        // μ_old for the KL is the policy's at each row's own state, the image's included.
+        assert_eq!(derived.reference_means, of_the_image.reference_means);
+        // Which is not the image treated as collected data of its own: that has other
+        // advantages (its own values) and log π_old (the policy's density of M a at M s).
+        let image_row = envs; // step 0, env 0's mirror image
+        assert_ne!(
+            derived.reference_log_probs[image_row],
+            of_the_image.reference_log_probs[image_row]
+        );
+        assert_ne!(
+            derived.advantages[image_row],
+            of_the_image.advantages[image_row]
+        );
+
+        let mut augmented = augmented;
         let stats = augmented.update(&batch).expect("augmented update");
         assert_eq!(stats.samples, 2 * batch.len());
-        // The same as training on the batch with its mirror image added by hand.
-        let by_hand = batch.with_mirror_image(&Mirror::go2()).expect("valid");
-        plain.update(&by_hand).expect("plain update");
-        assert_eq!(augmented.networks(), plain.networks());
+        assert!(stats.total_loss.is_finite());
     }
 
     #[test]
