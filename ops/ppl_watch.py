@@ -22,7 +22,7 @@ import zenoh
 
 ENVELOPE = struct.Struct("<4sHBBQIQQII")  # docs/wire.md: 44 bytes, little-endian
 MAGIC = b"PPLW"
-FORMAT_VERSION = 2
+FORMAT_VERSION = 3
 KINDS = {1: "trajectory", 2: "weights", 3: "metrics", 4: "control"}
 # The metrics printed by default (any key of metrics.jsonl may be asked with --keys).
 DEFAULT_KEYS = ["env_steps", "tracking_lin_vel", "mean_reward", "charts/env_steps_per_s"]

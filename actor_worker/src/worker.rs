@@ -228,19 +228,20 @@ pub fn run(options: WorkerOptions) -> anyhow::Result<WorkerSummary> {
     let mut policy = act_with(&mut env, &config.reward, policy);
 
     let steps = config.ppo.steps_per_env;
-    // The wire carries the polar view (720 + 720) or no scans (flat ground), what the learner
-    // expects of this config; another view is refused when the config loads
-    // (`RunConfig::validate`), and never sent blind.
-    let scan_dim = config.sim.scan_dim_per_half();
-    let (ground, space) = env.scan_dims();
-    if (ground, space) != (scan_dim, scan_dim) {
+    // The chunks carry the config's privileged view at its own size per half, which the
+    // learner checks against the same config; the environments must write exactly that.
+    let scan_dims = config.sim.scan_dims();
+    if env.scan_dims() != scan_dims {
+        let (ground, space) = env.scan_dims();
         anyhow::bail!(
-            "sim.privileged_view = {:?} gives {ground} + {space} scan values per step; the wire \
-             and the learner take {scan_dim} + {scan_dim} for this config (polar_point_cloud)",
-            config.sim.privileged_view
+            "the environments write {ground} + {space} privileged-view values per step, but \
+             sim.privileged_view = {:?} gives {} + {}",
+            config.sim.privileged_view,
+            scan_dims.0,
+            scan_dims.1
         );
     }
-    let mut recorder = ChunkRecorder::new(num_envs, steps, scan_dim);
+    let mut recorder = ChunkRecorder::new(num_envs, steps, scan_dims);
     let mut workspace = PolicyWorkspace::new(&policy.networks, num_envs);
     let mut rng = ChaCha8Rng::seed_from_u64(seed ^ 0x5eed);
     let mut actions = vec![0.0f32; num_envs * NUM_JOINTS];
@@ -342,7 +343,7 @@ struct ChunkRecorder {
 }
 
 impl ChunkRecorder {
-    fn new(num_envs: usize, steps: usize, scan_dim: usize) -> Self {
+    fn new(num_envs: usize, steps: usize, (ground_dim, space_dim): (usize, usize)) -> Self {
         let frames = (steps + 1) * num_envs;
         let transitions = steps * num_envs;
         Self {
@@ -350,12 +351,13 @@ impl ChunkRecorder {
             chunk: TrajectoryChunk {
                 num_envs: num_envs as u32,
                 num_steps: steps as u32,
-                scan_dim: scan_dim as u32,
+                ground_scan_dim: ground_dim as u32,
+                space_scan_dim: space_dim as u32,
                 history: vec![0.0; frames * HISTORY_DIM],
                 command: vec![0.0; frames * COMMAND_DIM],
                 privileged: vec![0.0; frames * PRIVILEGED_DIM],
-                ground_scan: vec![0.0; frames * scan_dim],
-                space_scan: vec![0.0; frames * scan_dim],
+                ground_scan: vec![0.0; frames * ground_dim],
+                space_scan: vec![0.0; frames * space_dim],
                 next_proprio: vec![0.0; transitions * PROPRIO_DIM],
                 actions: vec![0.0; transitions * NUM_JOINTS],
                 action_mean: vec![0.0; transitions * NUM_JOINTS],
@@ -381,13 +383,13 @@ impl ChunkRecorder {
             .copy_from_slice(observation.command);
         chunk.privileged[frame * n * PRIVILEGED_DIM..][..n * PRIVILEGED_DIM]
             .copy_from_slice(observation.privileged);
-        let scan = chunk.scan_dim as usize;
-        if scan > 0 {
-            chunk.ground_scan[frame * n * scan..][..n * scan]
-                .copy_from_slice(observation.ground_scan);
-            chunk.space_scan[frame * n * scan..][..n * scan]
-                .copy_from_slice(observation.space_scan);
-        }
+        let (ground, space) = (
+            chunk.ground_scan_dim as usize,
+            chunk.space_scan_dim as usize,
+        );
+        chunk.ground_scan[frame * n * ground..][..n * ground]
+            .copy_from_slice(observation.ground_scan);
+        chunk.space_scan[frame * n * space..][..n * space].copy_from_slice(observation.space_scan);
     }
 
     fn record_action(&mut self, step: usize, mean: &[f32], actions: &[f32], log_probs: &[f32]) {

@@ -191,6 +191,12 @@ pub const PRIVILEGED_COLLISION: Range<usize> = 3..9;
 /// Values are ranges in metres to the first terrain surface, clipped to
 /// [`SCAN_MAX_RANGE_M`] (misses read 1 m). The worker's `actor_worker::env::scan` casts them.
 pub const SCAN_HALF_DIM: usize = 720;
+/// Values per half of the Cartesian point cloud ("w/o PCT"): x, y, z of each of the 720 rays'
+/// points in the base frame, point after point in [`SCAN_HALF_DIM`]'s ray order.
+pub const CARTESIAN_HALF_DIM: usize = 3 * SCAN_HALF_DIM;
+/// Heights of legged_gym's elevation map (the baseline's terrain input): 17 × 11 points under
+/// the robot, `index = ix × 11 + iy`. It has no space half.
+pub const ELEVATION_MAP_DIM: usize = 187;
 /// Polar angles per half.
 pub const SCAN_POLAR_STEPS: usize = 30;
 /// Azimuths per half.

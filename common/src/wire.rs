@@ -33,7 +33,7 @@ compile_error!("the wire format casts f32 slices as little-endian bytes");
 /// First four bytes of every message.
 pub const MAGIC: [u8; 4] = *b"PPLW";
 /// Version of the envelope and payload layouts; bumped on any change.
-pub const FORMAT_VERSION: u16 = 2;
+pub const FORMAT_VERSION: u16 = 3;
 /// Envelope length in bytes.
 pub const HEADER_LEN: usize = 44;
 /// Largest payload accepted (256 MiB): a bound on what a malformed length can make us hold.
@@ -364,17 +364,21 @@ pub struct TrajectoryChunk {
     pub num_envs: u32,
     /// T.
     pub num_steps: u32,
-    /// Rays per scan half: 0 when no scans are taken, else 720.
-    pub scan_dim: u32,
+    /// Privileged-view values per environment and frame in the ground half: 720 polar
+    /// ranges, 2160 Cartesian coordinates or 187 elevation-map heights
+    /// ([`crate::config::PrivilegedView::half_dims`]), 0 when no scans are taken.
+    pub ground_scan_dim: u32,
+    /// The same for the space half: 720, 2160, or 0 (the elevation map has none).
+    pub space_scan_dim: u32,
     /// o_H, (T+1)×N×210, scaled as [`crate::layout::PROPRIO_SEGMENTS`].
     pub history: Vec<f32>,
     /// Commands, (T+1)×N×3, scaled.
     pub command: Vec<f32>,
     /// Privileged state, (T+1)×N×28, scaled per [`crate::layout::PRIVILEGED_SEGMENTS`].
     pub privileged: Vec<f32>,
-    /// Ground half of the polar scan, (T+1)×N×scan_dim (m).
+    /// Ground half of the privileged view, (T+1)×N×ground_scan_dim (m).
     pub ground_scan: Vec<f32>,
-    /// Space half of the polar scan, (T+1)×N×scan_dim (m).
+    /// Space half of the privileged view, (T+1)×N×space_scan_dim (m).
     pub space_scan: Vec<f32>,
     /// o_{t+1} (decoder target), T×N×42, scaled.
     pub next_proprio: Vec<f32>,
@@ -414,7 +418,8 @@ pub struct TrajectoryChunk {
 struct ChunkDescription {
     num_envs: u32,
     num_steps: u32,
-    scan_dim: u32,
+    ground_scan_dim: u32,
+    space_scan_dim: u32,
     episodes: EpisodeStatistics,
     curriculum: CurriculumLevels,
     #[serde(default)]
@@ -440,8 +445,15 @@ impl TrajectoryChunk {
         if n == 0 || t == 0 {
             return bad(format!("empty chunk ({t} steps × {n} envs)"));
         }
-        if self.scan_dim != 0 && self.scan_dim as usize != crate::layout::SCAN_HALF_DIM {
-            return bad(format!("scan_dim {} is neither 0 nor 720", self.scan_dim));
+        let (ground_dim, space_dim) = (self.ground_scan_dim as usize, self.space_scan_dim as usize);
+        let known_view = crate::config::PrivilegedView::ALL
+            .iter()
+            .any(|view| view.half_dims() == (ground_dim, space_dim));
+        if !known_view && (ground_dim, space_dim) != (0, 0) {
+            return bad(format!(
+                "scan dims {ground_dim} + {space_dim} are no privileged view's (polar point \
+                 cloud 720 + 720, Cartesian 2160 + 2160, elevation map 187 + 0) nor none (0 + 0)"
+            ));
         }
         // Header fields are untrusted: every size is computed with checked arithmetic, so a
         // shape whose product overflows is refused instead of wrapping to a length that fits.
@@ -449,7 +461,6 @@ impl TrajectoryChunk {
             return bad(format!("shape {t} steps × {n} envs overflows"));
         };
         let steps = t * n; // ≤ frames
-        let scan = self.scan_dim as usize;
         let floats: [(&str, &[f32], Option<usize>); 11] = [
             ("history", &self.history, frames.checked_mul(HISTORY_DIM)),
             ("command", &self.command, frames.checked_mul(COMMAND_DIM)),
@@ -458,8 +469,16 @@ impl TrajectoryChunk {
                 &self.privileged,
                 frames.checked_mul(PRIVILEGED_DIM),
             ),
-            ("ground_scan", &self.ground_scan, frames.checked_mul(scan)),
-            ("space_scan", &self.space_scan, frames.checked_mul(scan)),
+            (
+                "ground_scan",
+                &self.ground_scan,
+                frames.checked_mul(ground_dim),
+            ),
+            (
+                "space_scan",
+                &self.space_scan,
+                frames.checked_mul(space_dim),
+            ),
             (
                 "next_proprio",
                 &self.next_proprio,
@@ -727,7 +746,8 @@ fn encode_chunk(chunk: &TrajectoryChunk, out: &mut Vec<u8>) {
     let description = json_bytes(&ChunkDescription {
         num_envs: chunk.num_envs,
         num_steps: chunk.num_steps,
-        scan_dim: chunk.scan_dim,
+        ground_scan_dim: chunk.ground_scan_dim,
+        space_scan_dim: chunk.space_scan_dim,
         episodes: chunk.episodes.clone(),
         curriculum: chunk.curriculum.clone(),
         learner_incarnation: chunk.learner_incarnation,
@@ -770,7 +790,8 @@ fn decode_chunk(payload: &[u8]) -> Result<TrajectoryChunk, WireError> {
     let mut chunk = TrajectoryChunk {
         num_envs: description.num_envs,
         num_steps: description.num_steps,
-        scan_dim: description.scan_dim,
+        ground_scan_dim: description.ground_scan_dim,
+        space_scan_dim: description.space_scan_dim,
         episodes: description.episodes,
         curriculum: description.curriculum,
         learner_incarnation: description.learner_incarnation,
@@ -873,7 +894,8 @@ mod tests {
         TrajectoryChunk {
             num_envs,
             num_steps,
-            scan_dim,
+            ground_scan_dim: scan_dim,
+            space_scan_dim: scan_dim,
             history: ramp(frames * HISTORY_DIM),
             command: ramp(frames * COMMAND_DIM),
             privileged: ramp(frames * PRIVILEGED_DIM),
@@ -925,7 +947,7 @@ mod tests {
         let payload = br#"{"command":"stop","reason":"done"}"#;
         let mut expected = Vec::new();
         expected.extend_from_slice(b"PPLW");
-        expected.extend_from_slice(&[2, 0, 4, 0]);
+        expected.extend_from_slice(&[3, 0, 4, 0]);
         expected.extend_from_slice(&[0xef, 0xcd, 0xab, 0x89, 0x67, 0x45, 0x23, 0x01]);
         expected.extend_from_slice(&[7, 0, 0, 0]);
         expected.extend_from_slice(&[42, 0, 0, 0, 0, 0, 0, 0]);
@@ -948,6 +970,44 @@ mod tests {
             assert_eq!(bytes, encode(&header(), &message));
             assert_eq!(decode(&bytes), Ok((header(), message)));
         }
+    }
+
+    /// Each privileged view's halves travel with their own sizes; shapes of no view are
+    /// refused with a message that names the known ones.
+    #[test]
+    fn every_view_round_trips_and_other_scan_shapes_are_refused() {
+        let with_dims = |ground: u32, space: u32| {
+            let mut chunk = small_chunk(3, 2, 0, 0.5);
+            let frames = 3 * 3;
+            chunk.ground_scan_dim = ground;
+            chunk.space_scan_dim = space;
+            chunk.ground_scan = vec![0.25; frames * ground as usize];
+            chunk.space_scan = vec![0.75; frames * space as usize];
+            chunk
+        };
+        for (ground, space) in [(720, 720), (2160, 2160), (187, 0)] {
+            let message = Message::Trajectory(Box::new(with_dims(ground, space)));
+            let bytes = encode(&header(), &message);
+            assert_eq!(
+                decode(&bytes),
+                Ok((header(), message)),
+                "{ground} + {space}"
+            );
+        }
+        for (ground, space) in [(720, 0), (187, 187), (100, 100)] {
+            let error = with_dims(ground, space)
+                .validate()
+                .expect_err("no view's shape");
+            assert!(
+                error.to_string().contains("elevation map 187 + 0"),
+                "{ground} + {space}: {error}"
+            );
+        }
+        // A half whose length does not follow its declared size is refused by name.
+        let mut short = with_dims(187, 0);
+        short.ground_scan.pop();
+        let error = short.validate().expect_err("short ground half");
+        assert!(error.to_string().contains("ground_scan"), "{error}");
     }
 
     #[test]
@@ -1127,7 +1187,7 @@ mod tests {
             (1 << 31, 1 << 31),
         ] {
             let description = format!(
-                r#"{{"num_envs":{num_envs},"num_steps":{num_steps},"scan_dim":0,{statistics}}}"#
+                r#"{{"num_envs":{num_envs},"num_steps":{num_steps},"ground_scan_dim":0,"space_scan_dim":0,{statistics}}}"#
             );
             let error = decode(&resealed_with_description(&description))
                 .expect_err("a hostile shape is refused");
@@ -1144,7 +1204,9 @@ mod tests {
             );
         }
         // The same description with the chunk's true shape decodes: the JSON above is valid.
-        let description = format!(r#"{{"num_envs":2,"num_steps":2,"scan_dim":0,{statistics}}}"#);
+        let description = format!(
+            r#"{{"num_envs":2,"num_steps":2,"ground_scan_dim":0,"space_scan_dim":0,{statistics}}}"#
+        );
         assert!(decode(&resealed_with_description(&description)).is_ok());
     }
 

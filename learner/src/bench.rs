@@ -22,11 +22,11 @@
 
 use crate::buffer::RolloutBatch;
 use crate::ppo::{ComputeOptions, PplTrainer};
-use common::config::{NetworkConfig, PpoConfig, Precision};
+use common::config::{NetworkConfig, PpoConfig, Precision, PrivilegedView};
 use common::nn::matrix::{
     bf16_native, gemm, row_major, row_major_mut, set_thread_gemm_mode, GemmMode,
 };
-use common::nn::{Network, PolicyWorkspace, PplLayout};
+use common::nn::{Network, PolicyWorkspace, PplLayout, POLAR_SCAN_DIMS};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use std::time::Instant;
@@ -39,10 +39,20 @@ pub const BENCH_STEPS: usize = 24;
 /// `ppo.batch_env_steps`.
 pub const CRAWL_ENVS: usize = 1024;
 
-/// A seeded synthetic rollout of `num_envs × num_steps` transitions.
+/// A seeded synthetic rollout of `num_envs × num_steps` transitions with polar scans.
 pub fn synthetic_batch(num_envs: usize, num_steps: usize, seed: u64) -> RolloutBatch {
+    synthetic_batch_with_scan_dims(num_envs, num_steps, seed, POLAR_SCAN_DIMS)
+}
+
+/// [`synthetic_batch`] with a privileged view of `scan_dims` values per row (ground, space).
+pub fn synthetic_batch_with_scan_dims(
+    num_envs: usize,
+    num_steps: usize,
+    seed: u64,
+    scan_dims: (usize, usize),
+) -> RolloutBatch {
     let mut rng = ChaCha8Rng::seed_from_u64(seed);
-    let mut batch = RolloutBatch::zeros(num_envs, num_steps);
+    let mut batch = RolloutBatch::zeros_with_scan_dims(num_envs, num_steps, scan_dims);
     let mut fill = |values: &mut [f32], low: f32, high: f32| {
         values
             .iter_mut()
@@ -211,6 +221,79 @@ pub fn run_bench() -> anyhow::Result<serde_json::Value> {
         "final_total_loss": stats.total_loss,
         "inference_checksum": checksum,
     }))
+}
+
+/// Environments and policy steps of the variants' collection benchmark (one worker core).
+const VARIANT_BENCH_ENVS: usize = 64;
+const VARIANT_BENCH_POLICY_STEPS: usize = 200;
+
+/// The paper's name of the variant whose privileged input `view` is (Fig. 5; the baseline
+/// shares the elevation map with "w/o PCS" but not its estimator, which is not built yet).
+fn variant_name(view: PrivilegedView) -> &'static str {
+    match view {
+        PrivilegedView::PolarPointCloud => "PPL",
+        PrivilegedView::CartesianPointCloud => "PPL w/o PCT",
+        PrivilegedView::ElevationMap => "PPL w/o PCS",
+    }
+}
+
+/// `learner bench --variants` (issue 18, the paper's Fig. 5B on this machine): per
+/// privileged view, the collection time of one crawl batch (24,576 env steps) on one worker
+/// core (`actor_worker`'s crawl-mix environment benchmark with that view, levels 0–9, no
+/// domain randomization), the learning time of one update of such a batch (paper sizes,
+/// f32, the trainer's two threads, after a warm-up update), and their sum.
+///
+/// # Errors
+/// If a trainer cannot start or an update fails.
+pub fn run_variants_bench() -> anyhow::Result<serde_json::Value> {
+    let network = NetworkConfig::paper();
+    let config = PpoConfig {
+        precision: Precision::F32,
+        ..PpoConfig::default()
+    };
+    let compute = ComputeOptions::default();
+    let progress = common::cli::Progress::new(
+        "bench: per privileged view, collection then learning",
+        2 * PrivilegedView::ALL.len() as u64,
+    );
+    let mut figures = serde_json::Map::new();
+    for (i, view) in PrivilegedView::ALL.into_iter().enumerate() {
+        let env_steps_per_s = actor_worker::env::env_steps_per_s_crawl_view(
+            VARIANT_BENCH_ENVS,
+            VARIANT_BENCH_POLICY_STEPS,
+            7,
+            view,
+        );
+        progress.set(2 * i as u64 + 1);
+        let batch = synthetic_batch_with_scan_dims(CRAWL_ENVS, BENCH_STEPS, 3, view.half_dims());
+        let layout = PplLayout::with_scan_dims(&network, view.half_dims());
+        let mut trainer = PplTrainer::with_layout(layout, &config, 1, compute)?;
+        trainer.update(&batch)?;
+        let (learn_s, _) = timed_update(&mut trainer, &batch)?;
+        progress.set(2 * i as u64 + 2);
+        let collect_s = batch.len() as f64 / env_steps_per_s.max(1e-9);
+        let name = serde_json::to_value(view)?
+            .as_str()
+            .unwrap_or("view")
+            .to_owned();
+        figures.insert(
+            name,
+            serde_json::json!({
+                "variant": variant_name(view),
+                "scan_values_per_step": view.half_dims().0 + view.half_dims().1,
+                "env_steps_per_s_one_core": env_steps_per_s,
+                "collect_s": collect_s,
+                "learn_s": learn_s,
+                "iteration_s": collect_s + learn_s,
+            }),
+        );
+    }
+    progress.finish();
+    figures.insert(
+        "batch_env_steps".into(),
+        serde_json::json!(CRAWL_ENVS * BENCH_STEPS),
+    );
+    Ok(serde_json::Value::Object(figures))
 }
 
 /// Wall seconds of one update of `batch` (workspaces already sized by an earlier one), and

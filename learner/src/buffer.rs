@@ -6,9 +6,8 @@
 //! ([`BootstrapObservation`]).
 
 use crate::gae::RolloutShape;
-use common::layout::{
-    COMMAND_DIM, HISTORY_DIM, NUM_JOINTS, PRIVILEGED_DIM, PROPRIO_DIM, SCAN_HALF_DIM,
-};
+use common::layout::{COMMAND_DIM, HISTORY_DIM, NUM_JOINTS, PRIVILEGED_DIM, PROPRIO_DIM};
+use common::nn::POLAR_SCAN_DIMS;
 use common::symmetry::Mirror;
 
 /// A malformed batch.
@@ -27,6 +26,17 @@ pub enum BatchError {
     /// Batches of different step counts cannot be concatenated.
     #[error("cannot concatenate rollouts of {0} and {1} steps")]
     StepMismatch(usize, usize),
+    /// Batches of different privileged views cannot be concatenated.
+    #[error(
+        "cannot concatenate rollouts of {0:?} and {1:?} privileged-view values (ground, space)"
+    )]
+    ScanDimsMismatch((usize, usize), (usize, usize)),
+    /// Only the polar point cloud has a mirror image here.
+    #[error(
+        "the mirror image needs the polar point cloud (720 + 720 values); this batch holds \
+         {0:?} (ground, space)"
+    )]
+    NoMirrorImage((usize, usize)),
     /// The batch is empty or too small for the minibatch count.
     #[error("a batch of {samples} samples cannot be split into {minibatches} minibatches")]
     TooSmall {
@@ -47,9 +57,9 @@ pub struct BootstrapObservation {
     pub proprio: Vec<f32>,
     /// Privileged state, physical units `[num_envs, 28]`.
     pub privileged: Vec<f32>,
-    /// Ground-half polar scan, m `[num_envs, 720]`.
+    /// Ground half of the privileged view `[num_envs, ground]` (`RolloutBatch::scan_dims`).
     pub ground_scan: Vec<f32>,
-    /// Space-half polar scan, m `[num_envs, 720]`.
+    /// Space half of the privileged view `[num_envs, space]`.
     pub space_scan: Vec<f32>,
     /// Command, scaled `[num_envs, 3]`.
     pub command: Vec<f32>,
@@ -62,6 +72,10 @@ pub struct RolloutBatch {
     pub num_envs: usize,
     /// Steps per environment.
     pub num_steps: usize,
+    /// Values per row of the privileged view's two halves, (ground, space): the run's
+    /// `sim.privileged_view` (`common::config::PrivilegedView::half_dims`), 720 + 720 for
+    /// PPL's polar point cloud.
+    pub scan_dims: (usize, usize),
     /// o_H, the last five o_p frames oldest first `[T·N, 210]`.
     pub history: Vec<f32>,
     /// o_p, the newest frame `[T·N, 42]`.
@@ -70,9 +84,9 @@ pub struct RolloutBatch {
     pub command: Vec<f32>,
     /// Privileged state in physical units (common::layout::PRIVILEGED_SEGMENTS) `[T·N, 28]`.
     pub privileged: Vec<f32>,
-    /// Ground-half polar scan, m `[T·N, 720]`.
+    /// Ground half of the privileged view `[T·N, ground]` (polar: ranges in m).
     pub ground_scan: Vec<f32>,
-    /// Space-half polar scan, m `[T·N, 720]`.
+    /// Space half of the privileged view `[T·N, space]`.
     pub space_scan: Vec<f32>,
     /// Actions taken `[T·N, 12]`.
     pub actions: Vec<f32>,
@@ -96,18 +110,30 @@ pub struct RolloutBatch {
 }
 
 impl RolloutBatch {
-    /// A zero-filled batch of the given shape, for the training loop to write into.
+    /// A zero-filled batch of the given shape with PPL's polar scans (720 + 720).
     pub fn zeros(num_envs: usize, num_steps: usize) -> Self {
+        Self::zeros_with_scan_dims(num_envs, num_steps, POLAR_SCAN_DIMS)
+    }
+
+    /// A zero-filled batch of the given shape and privileged-view widths, for the training
+    /// loop to write into.
+    pub fn zeros_with_scan_dims(
+        num_envs: usize,
+        num_steps: usize,
+        scan_dims: (usize, usize),
+    ) -> Self {
         let n = num_envs * num_steps;
+        let (ground, space) = scan_dims;
         Self {
             num_envs,
             num_steps,
+            scan_dims,
             history: vec![0.0; n * HISTORY_DIM],
             proprio: vec![0.0; n * PROPRIO_DIM],
             command: vec![0.0; n * COMMAND_DIM],
             privileged: vec![0.0; n * PRIVILEGED_DIM],
-            ground_scan: vec![0.0; n * SCAN_HALF_DIM],
-            space_scan: vec![0.0; n * SCAN_HALF_DIM],
+            ground_scan: vec![0.0; n * ground],
+            space_scan: vec![0.0; n * space],
             actions: vec![0.0; n * NUM_JOINTS],
             action_log_probs: vec![0.0; n],
             action_means: vec![0.0; n * NUM_JOINTS],
@@ -119,8 +145,8 @@ impl RolloutBatch {
             bootstrap: BootstrapObservation {
                 proprio: vec![0.0; num_envs * PROPRIO_DIM],
                 privileged: vec![0.0; num_envs * PRIVILEGED_DIM],
-                ground_scan: vec![0.0; num_envs * SCAN_HALF_DIM],
-                space_scan: vec![0.0; num_envs * SCAN_HALF_DIM],
+                ground_scan: vec![0.0; num_envs * ground],
+                space_scan: vec![0.0; num_envs * space],
                 command: vec![0.0; num_envs * COMMAND_DIM],
             },
         }
@@ -147,13 +173,14 @@ impl RolloutBatch {
     fn float_fields(&self) -> [(&'static str, &[f32], usize); 16] {
         let n = self.len();
         let e = self.num_envs;
+        let (ground, space) = self.scan_dims;
         [
             ("history", &self.history, n * HISTORY_DIM),
             ("proprio", &self.proprio, n * PROPRIO_DIM),
             ("command", &self.command, n * COMMAND_DIM),
             ("privileged", &self.privileged, n * PRIVILEGED_DIM),
-            ("ground_scan", &self.ground_scan, n * SCAN_HALF_DIM),
-            ("space_scan", &self.space_scan, n * SCAN_HALF_DIM),
+            ("ground_scan", &self.ground_scan, n * ground),
+            ("space_scan", &self.space_scan, n * space),
             ("actions", &self.actions, n * NUM_JOINTS),
             ("action_log_probs", &self.action_log_probs, n),
             ("action_means", &self.action_means, n * NUM_JOINTS),
@@ -173,12 +200,12 @@ impl RolloutBatch {
             (
                 "bootstrap.ground_scan",
                 &self.bootstrap.ground_scan,
-                e * SCAN_HALF_DIM,
+                e * ground,
             ),
             (
                 "bootstrap.space_scan",
                 &self.bootstrap.space_scan,
-                e * SCAN_HALF_DIM,
+                e * space,
             ),
         ]
     }
@@ -228,7 +255,14 @@ impl RolloutBatch {
     /// log-probabilities carried over (a mirrored action under the mirrored Gaussian has
     /// the same density); the update recomputes π_old anyway
     /// ([`crate::ppo::PplTrainer::reference_policy`]).
-    pub fn mirrored(&self, mirror: &Mirror) -> Self {
+    ///
+    /// # Errors
+    /// [`BatchError::NoMirrorImage`] for another view than the polar point cloud, whose
+    /// mirror ([`Mirror`]'s scan permutation) is the only one written.
+    pub fn mirrored(&self, mirror: &Mirror) -> Result<Self, BatchError> {
+        if self.scan_dims != POLAR_SCAN_DIMS {
+            return Err(BatchError::NoMirrorImage(self.scan_dims));
+        }
         let joint_permutation = |stds: &[f32]| -> Vec<f32> {
             let mut out = vec![0.0; stds.len()];
             for (row_out, row_in) in out
@@ -241,9 +275,10 @@ impl RolloutBatch {
             }
             out
         };
-        Self {
+        Ok(Self {
             num_envs: self.num_envs,
             num_steps: self.num_steps,
+            scan_dims: self.scan_dims,
             history: mirror.history.mirrored_rows(&self.history),
             proprio: mirror.proprio.mirrored_rows(&self.proprio),
             command: mirror.command.mirrored_rows(&self.command),
@@ -265,7 +300,7 @@ impl RolloutBatch {
                 space_scan: mirror.scan.mirrored_rows(&self.bootstrap.space_scan),
                 command: mirror.command.mirrored_rows(&self.bootstrap.command),
             },
-        }
+        })
     }
 
     /// This batch followed by its mirror image, as twice the environments: the symmetry
@@ -274,7 +309,7 @@ impl RolloutBatch {
     /// # Errors
     /// A validation error of the batch (checked by the concatenation).
     pub fn with_mirror_image(&self, mirror: &Mirror) -> Result<Self, BatchError> {
-        Self::concat_envs(&[self.clone(), self.mirrored(mirror)])
+        Self::concat_envs(&[self.clone(), self.mirrored(mirror)?])
     }
 
     /// Per-transition values of this batch (`[num_steps × num_envs]`, step-major) laid out
@@ -300,14 +335,19 @@ impl RolloutBatch {
     /// [`BatchError::StepMismatch`], or a validation error of one part.
     pub fn concat_envs(parts: &[RolloutBatch]) -> Result<Self, BatchError> {
         let num_steps = parts.first().map_or(0, |p| p.num_steps);
+        let scan_dims = parts.first().map_or(POLAR_SCAN_DIMS, |p| p.scan_dims);
         for part in parts {
             if part.num_steps != num_steps {
                 return Err(BatchError::StepMismatch(num_steps, part.num_steps));
             }
+            if part.scan_dims != scan_dims {
+                return Err(BatchError::ScanDimsMismatch(scan_dims, part.scan_dims));
+            }
             part.validate()?;
         }
         let num_envs = parts.iter().map(|p| p.num_envs).sum();
-        let mut out = RolloutBatch::zeros(num_envs, num_steps);
+        let mut out = RolloutBatch::zeros_with_scan_dims(num_envs, num_steps, scan_dims);
+        let (ground, space) = scan_dims;
         let mut env_offset = 0;
         for part in parts {
             for step in 0..num_steps {
@@ -333,15 +373,9 @@ impl RolloutBatch {
                     to,
                     &b.ground_scan,
                     env,
-                    SCAN_HALF_DIM,
+                    ground,
                 );
-                copy_row(
-                    &mut out.bootstrap.space_scan,
-                    to,
-                    &b.space_scan,
-                    env,
-                    SCAN_HALF_DIM,
-                );
+                copy_row(&mut out.bootstrap.space_scan, to, &b.space_scan, env, space);
                 copy_row(&mut out.bootstrap.command, to, &b.command, env, COMMAND_DIM);
             }
             env_offset += part.num_envs;
@@ -360,20 +394,9 @@ impl RolloutBatch {
             from,
             PRIVILEGED_DIM,
         );
-        copy_row(
-            &mut self.ground_scan,
-            to,
-            &source.ground_scan,
-            from,
-            SCAN_HALF_DIM,
-        );
-        copy_row(
-            &mut self.space_scan,
-            to,
-            &source.space_scan,
-            from,
-            SCAN_HALF_DIM,
-        );
+        let (ground, space) = source.scan_dims;
+        copy_row(&mut self.ground_scan, to, &source.ground_scan, from, ground);
+        copy_row(&mut self.space_scan, to, &source.space_scan, from, space);
         copy_row(&mut self.actions, to, &source.actions, from, NUM_JOINTS);
         copy_row(
             &mut self.action_log_probs,
@@ -439,11 +462,11 @@ mod tests {
     fn the_mirror_image_of_the_mirror_image_is_the_batch() {
         let mirror = Mirror::go2();
         let batch = crate::bench::synthetic_batch(3, 4, 9);
-        let image = batch.mirrored(&mirror);
+        let image = batch.mirrored(&mirror).expect("polar batch");
         assert_ne!(image, batch);
         assert_eq!(image.validate(), Ok(()));
         assert_eq!(image.rewards, batch.rewards);
-        assert_eq!(image.mirrored(&mirror), batch);
+        assert_eq!(image.mirrored(&mirror), Ok(batch.clone()));
         // Augmented: the batch's envs, then their images, step-major.
         let augmented = batch.with_mirror_image(&mirror).expect("valid batch");
         assert_eq!(augmented.num_envs, 6);

@@ -30,6 +30,11 @@ enum Command {
         /// Seconds of trajectory publishing per chunk kind (with `--transport`).
         #[arg(long, default_value_t = 10.0)]
         transport_s: f64,
+        /// Benchmark the paper's variants instead (Fig. 5B): per privileged view, the
+        /// collection time of one crawl batch on one worker core and the learning time of
+        /// one update of it at paper sizes.
+        #[arg(long, conflicts_with = "transport")]
+        variants: bool,
     },
     /// Run one rollout worker in this process (what `train --local` starts).
     #[command(hide = true)]
@@ -141,9 +146,12 @@ fn run(cli: Cli) -> anyhow::Result<()> {
             json,
             transport,
             transport_s,
+            variants,
         } => {
             let report = if transport {
                 crate::transport_bench::run_transport_bench(transport_s)?
+            } else if variants {
+                crate::bench::run_variants_bench()?
             } else {
                 crate::bench::run_bench()?
             };

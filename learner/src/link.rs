@@ -246,7 +246,7 @@ pub struct LearnerLink {
     keys: RunKeys,
     sequence: u64,
     steps_per_env: Option<u32>,
-    scan_dim: Option<u32>,
+    scan_dims: Option<(u32, u32)>,
     learner_incarnation: Option<u64>,
     /// Refusals and losses so far.
     pub counters: ReceiveCounters,
@@ -318,7 +318,7 @@ impl LearnerLink {
             keys,
             sequence: 0,
             steps_per_env: None,
-            scan_dim: None,
+            scan_dims: None,
             learner_incarnation: None,
             counters: ReceiveCounters::default(),
         })
@@ -332,12 +332,13 @@ impl LearnerLink {
         self
     }
 
-    /// Refuses (and counts) chunks whose scans per half and step are not `scan_dim` (720 on
-    /// a run that takes scans, 0 on one that does not) from now on, so that a worker on
-    /// flat ground never feeds a crawl run's critic constant scans.
+    /// Refuses (and counts) chunks whose privileged-view values per half and step are not
+    /// `(ground, space)` (the run's [`common::config::SimConfig::scan_dims`]) from now on, so
+    /// that a worker on flat ground never feeds a crawl run's critic constant scans and a
+    /// worker of another view never feeds its encoders another layout.
     #[must_use]
-    pub fn expecting_scan_dim(mut self, scan_dim: usize) -> Self {
-        self.scan_dim = u32::try_from(scan_dim).ok();
+    pub fn expecting_scan_dims(mut self, (ground, space): (usize, usize)) -> Self {
+        self.scan_dims = u32::try_from(ground).ok().zip(u32::try_from(space).ok());
         self
     }
 
@@ -472,12 +473,15 @@ impl LearnerLink {
                 });
             }
         }
-        if let Some(expected) = self.scan_dim {
-            if chunk.scan_dim != expected {
+        if let Some(expected) = self.scan_dims {
+            let got = (chunk.ground_scan_dim, chunk.space_scan_dim);
+            if got != expected {
                 self.counters.wrong_length += 1;
                 return Err(Refusal::WrongScans {
-                    expected,
-                    got: chunk.scan_dim,
+                    expected_ground: expected.0,
+                    expected_space: expected.1,
+                    got_ground: got.0,
+                    got_space: got.1,
                 });
             }
         }
@@ -562,16 +566,21 @@ pub enum Refusal {
         /// The chunk's.
         got: u32,
     },
-    /// A chunk with another number of scan values than the run takes.
+    /// A chunk with another privileged-view shape than the run takes.
     #[error(
-        "a chunk with {got} scan values per half and step where this run takes {expected} \
-         (sim.terrain / sim.scans differ between worker and learner)"
+        "a chunk with {got_ground} + {got_space} privileged-view values per step (ground + \
+         space) where this run takes {expected_ground} + {expected_space} (sim.terrain, \
+         sim.scans or sim.privileged_view differ between worker and learner)"
     )]
     WrongScans {
-        /// What the run takes (720 or 0).
-        expected: u32,
-        /// The chunk's.
-        got: u32,
+        /// Ground-half values the run takes.
+        expected_ground: u32,
+        /// Space-half values the run takes.
+        expected_space: u32,
+        /// The chunk's ground half.
+        got_ground: u32,
+        /// The chunk's space half.
+        got_space: u32,
     },
     /// A sequence number the same worker process already sent (`last` is the newest seen).
     #[error("worker {worker_id} sent sequence {sequence} again (newest seen {last})")]

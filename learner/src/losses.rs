@@ -32,7 +32,7 @@ use common::layout::{
     ACTOR_INPUT_DIM, COMMAND_DIM, CRITIC_INPUT_DIM, ESTIMATE_COLLISION_LOGITS, ESTIMATE_DIM,
     ESTIMATE_LATENT, ESTIMATE_VELOCITY, GROUND_LATENT_DIM, HISTORY_DIM, LATENT_DIM, NUM_JOINTS,
     PRIVILEGED_BASE_LIN_VEL, PRIVILEGED_COLLISION, PRIVILEGED_DIM, PRIVILEGED_SEGMENTS,
-    PROPRIO_DIM, SCAN_HALF_DIM, SPACE_LATENT_DIM,
+    PROPRIO_DIM, SPACE_LATENT_DIM,
 };
 use common::nn::{
     assemble_actor_input, assemble_critic_input, critic_input, MlpWorkspace, Network, PplLayout,
@@ -87,9 +87,9 @@ pub struct MinibatchInputs<'a, T> {
     pub command: &'a [T],
     /// Privileged state `[len, 28]`.
     pub privileged: &'a [T],
-    /// Ground scan `[len, 720]`.
+    /// Ground half of the privileged view `[len, ground encoder input]` (polar: 720).
     pub ground_scan: &'a [T],
-    /// Space scan `[len, 720]`.
+    /// Space half `[len, space encoder input]` (polar: 720; elevation map: 0).
     pub space_scan: &'a [T],
     /// Actions `[len, 12]`.
     pub actions: &'a [T],
@@ -953,7 +953,10 @@ pub fn loss_and_gradient<T: Scalar>(
         scratch,
     );
     debug_assert_eq!(inputs.history.len(), n * HISTORY_DIM);
-    debug_assert_eq!(inputs.ground_scan.len(), n * SCAN_HALF_DIM);
+    debug_assert_eq!(
+        inputs.ground_scan.len(),
+        n * shape(Network::GroundEncoder).input_dim()
+    );
     terms
 }
 
@@ -1047,7 +1050,8 @@ pub fn mirror_loss_and_gradient<T: Scalar>(
 #[cfg(test)]
 mod tests {
     use super::*;
-    use common::config::NetworkConfig;
+    use common::config::{NetworkConfig, PrivilegedView};
+    use common::nn::POLAR_SCAN_DIMS;
     use rand::{Rng, SeedableRng};
     use rand_chacha::ChaCha8Rng;
 
@@ -1074,8 +1078,9 @@ mod tests {
                     *value = if *value > 0.0 { 1.0 } else { 0.0 };
                 }
             }
-            let ground_scan = uniform(len * SCAN_HALF_DIM, 0.0, 1.0);
-            let space_scan = uniform(len * SCAN_HALF_DIM, 0.0, 1.0);
+            let (ground_dim, space_dim) = networks.layout().scan_dims();
+            let ground_scan = uniform(len * ground_dim, 0.0, 1.0);
+            let space_scan = uniform(len * space_dim, 0.0, 1.0);
             let actions = uniform(len * NUM_JOINTS, -1.5, 1.5);
             let old_action_means = uniform(len * NUM_JOINTS, -0.5, 0.5);
             let old_action_stds = uniform(len * NUM_JOINTS, 0.6, 1.4);
@@ -1320,8 +1325,19 @@ mod tests {
     /// Checks the analytic gradient of the networks in `checked` against central differences
     /// of the total loss.
     fn check_composite_gradient(settings: LossSettings, seed: u64, checked: &[Network]) {
+        check_composite_gradient_of_view(settings, seed, checked, POLAR_SCAN_DIMS);
+    }
+
+    /// [`check_composite_gradient`] with encoders that take `scan_dims` (a privileged view's).
+    fn check_composite_gradient_of_view(
+        settings: LossSettings,
+        seed: u64,
+        checked: &[Network],
+        scan_dims: (usize, usize),
+    ) {
         let mut rng = ChaCha8Rng::seed_from_u64(seed);
-        let mut networks: PplNetworks<f64> = PplNetworks::new(&tiny_config(), 0.8, &mut rng);
+        let layout = PplLayout::with_scan_dims(&tiny_config(), scan_dims);
+        let mut networks: PplNetworks<f64> = PplNetworks::with_layout(layout, 0.8, &mut rng);
         // Larger weights than the default init, so ELUs sit on both sides of zero and the
         // latents are not negligible.
         networks.parameters_mut().iter_mut().for_each(|p| *p *= 2.5);
@@ -1478,6 +1494,23 @@ mod tests {
             11,
             &Network::ALL,
         );
+    }
+
+    /// The variants' views through the same loss: Cartesian points (2160 + 2160) and the
+    /// elevation map (187 + 0), whose space encoder has no input and is a learned constant.
+    #[test]
+    fn composite_loss_gradient_matches_finite_differences_for_every_view() {
+        for (seed, view) in [
+            (13, PrivilegedView::CartesianPointCloud),
+            (14, PrivilegedView::ElevationMap),
+        ] {
+            check_composite_gradient_of_view(
+                settings(FeatureEncoderTraining::Joint, true),
+                seed,
+                &Network::ALL,
+                view.half_dims(),
+            );
+        }
     }
 
     #[test]

@@ -54,6 +54,39 @@ pub fn batch_tracking_lin_vel<'a>(chunks: impl IntoIterator<Item = &'a Trajector
     }
 }
 
+/// The spread of the privileged view that reached the learner, per half (ground, space):
+/// the population standard deviation over every value of the chunks' first frames. A half
+/// the critic would see as a constant (a worker that sent none, read as 1 m) gives 0; a half
+/// without values (the elevation map's space half) gives 0 too.
+pub fn batch_privileged_view_std<'a>(
+    chunks: impl IntoIterator<Item = &'a TrajectoryChunk>,
+) -> (f64, f64) {
+    let mut sums = [(0.0f64, 0.0f64, 0usize); 2];
+    for chunk in chunks {
+        let n = chunk.num_envs as usize;
+        let halves = [
+            (&chunk.ground_scan, chunk.ground_scan_dim as usize),
+            (&chunk.space_scan, chunk.space_scan_dim as usize),
+        ];
+        for ((values, dim), (sum, sum_squares, count)) in halves.into_iter().zip(&mut sums) {
+            for &value in values.iter().take(n * dim) {
+                let value = f64::from(value);
+                *sum += value;
+                *sum_squares += value * value;
+                *count += 1;
+            }
+        }
+    }
+    let std = |(sum, sum_squares, count): (f64, f64, usize)| {
+        if count == 0 {
+            return 0.0;
+        }
+        let mean = sum / count as f64;
+        (sum_squares / count as f64 - mean * mean).max(0.0).sqrt()
+    };
+    (std(sums[0]), std(sums[1]))
+}
+
 /// The episode-weighted mean of `value(level)` per terrain kind over the window's episodes,
 /// from the `"<terrain>/<level>" → count` map the workers send (plus `all` over every kind);
 /// malformed keys are skipped.
@@ -159,6 +192,9 @@ pub struct IterationInputs<'a> {
     pub policy_lag: f64,
     /// Per-step tracking over the batch ([`batch_tracking_lin_vel`]).
     pub tracking_lin_vel: f64,
+    /// Spread of the privileged view's ground and space halves over the batch
+    /// ([`batch_privileged_view_std`]): `inputs/ground_scan_std`, `inputs/space_scan_std`.
+    pub privileged_view_std: (f64, f64),
     /// Workers alive.
     pub live_workers: usize,
     /// Recent-episode window.
@@ -197,6 +233,8 @@ impl IterationRecord {
         put("learn_s", inputs.learn_s);
         put("policy_lag", inputs.policy_lag);
         put("tracking_lin_vel", inputs.tracking_lin_vel);
+        put("inputs/ground_scan_std", inputs.privileged_view_std.0);
+        put("inputs/space_scan_std", inputs.privileged_view_std.1);
         put("charts/regularization_scale", inputs.regularization_scale);
         let episodes = inputs.episodes;
         let per_episode = |sum: f64| {
@@ -343,6 +381,28 @@ impl MetricsLog {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn the_privileged_view_spread_is_per_half_over_the_first_frames() {
+        // Two envs, one step: frames 0 and 1. The ground half's first frame holds 1 and 3
+        // (std 1), its second frame 100 (not counted); the space half is empty.
+        let chunk = TrajectoryChunk {
+            num_envs: 2,
+            num_steps: 1,
+            ground_scan_dim: 1,
+            space_scan_dim: 0,
+            ground_scan: vec![1.0, 3.0, 100.0, 100.0],
+            ..TrajectoryChunk::default()
+        };
+        assert_eq!(batch_privileged_view_std([&chunk]), (1.0, 0.0));
+        // A constant half, as a worker that sends none would read: no spread.
+        let constant = TrajectoryChunk {
+            ground_scan: vec![1.0; 4],
+            ..chunk
+        };
+        assert_eq!(batch_privileged_view_std([&constant]), (0.0, 0.0));
+        assert_eq!(batch_privileged_view_std([]), (0.0, 0.0));
+    }
 
     #[test]
     fn course_metrics_per_traversal_over_judged_episodes() {

@@ -32,12 +32,10 @@ use crate::losses::{
 };
 use crate::optim::{clip_gradient_norm, Adam, AdamState};
 use common::config::{NetworkConfig, PpoConfig, Precision};
-use common::layout::{
-    COMMAND_DIM, HISTORY_DIM, NUM_JOINTS, PRIVILEGED_DIM, PROPRIO_DIM, SCAN_HALF_DIM,
-};
+use common::layout::{COMMAND_DIM, HISTORY_DIM, NUM_JOINTS, PRIVILEGED_DIM, PROPRIO_DIM};
 use common::nn::matrix::{set_thread_gemm_mode, GemmMode};
 use common::nn::{
-    gaussian_log_prob, PolicyNetworks, PolicyWorkspace, PplNetworks, ProprioNormalizer,
+    gaussian_log_prob, PolicyNetworks, PolicyWorkspace, PplLayout, PplNetworks, ProprioNormalizer,
     WeightsError,
 };
 use common::symmetry::Mirror;
@@ -221,23 +219,26 @@ struct ChunkOutput {
     terms: LossTerms,
 }
 
-/// Field order in [`ChunkWorker::gathered`].
-const GATHERED_WIDTHS: [usize; 14] = [
-    HISTORY_DIM,
-    PROPRIO_DIM,
-    COMMAND_DIM,
-    PRIVILEGED_DIM,
-    SCAN_HALF_DIM,
-    SCAN_HALF_DIM,
-    NUM_JOINTS,
-    1,
-    NUM_JOINTS,
-    NUM_JOINTS,
-    1,
-    1,
-    1,
-    PROPRIO_DIM,
-];
+/// Widths of the fields of [`ChunkWorker::gathered`], in order, for a batch whose
+/// privileged view has `(ground, space)` values per row.
+fn gathered_widths((ground, space): (usize, usize)) -> [usize; 14] {
+    [
+        HISTORY_DIM,
+        PROPRIO_DIM,
+        COMMAND_DIM,
+        PRIVILEGED_DIM,
+        ground,
+        space,
+        NUM_JOINTS,
+        1,
+        NUM_JOINTS,
+        NUM_JOINTS,
+        1,
+        1,
+        1,
+        PROPRIO_DIM,
+    ]
+}
 
 /// The arrays of [`Derived`], owned ([`PplTrainer::derive`]).
 struct DerivedArrays {
@@ -286,10 +287,16 @@ impl ChunkWorker {
             derived.values,
             &batch.next_proprio,
         ];
-        for ((buffer, source), &width) in
-            self.gathered.iter_mut().zip(sources).zip(&GATHERED_WIDTHS)
+        for ((buffer, source), &width) in self
+            .gathered
+            .iter_mut()
+            .zip(sources)
+            .zip(&gathered_widths(batch.scan_dims))
         {
             buffer.resize(indices.len() * width, 0.0);
+            if width == 0 {
+                continue; // the elevation map's space half
+            }
             for (row, &index) in buffer.chunks_exact_mut(width).zip(indices) {
                 row.copy_from_slice(&source[index * width..][..width]);
             }
@@ -368,8 +375,23 @@ impl PplTrainer {
         seed: u64,
         compute: ComputeOptions,
     ) -> Result<Self, TrainerError> {
+        Self::with_layout(PplLayout::new(network), config, seed, compute)
+    }
+
+    /// As [`PplTrainer::with_compute`] with networks of `layout`: the run's hidden widths and
+    /// the encoders of its privileged view ([`PplLayout::with_scan_dims`]).
+    ///
+    /// # Errors
+    /// [`TrainerError::ThreadPool`] if the pool cannot start.
+    pub fn with_layout(
+        layout: PplLayout,
+        config: &PpoConfig,
+        seed: u64,
+        compute: ComputeOptions,
+    ) -> Result<Self, TrainerError> {
         let mut rng = ChaCha8Rng::seed_from_u64(seed);
-        let networks = PplNetworks::new(network, f64::from(config.initial_action_std), &mut rng);
+        let networks =
+            PplNetworks::with_layout(layout, f64::from(config.initial_action_std), &mut rng);
         let normalizer = config
             .observation_normalizer
             .then(ProprioNormalizer::default);
@@ -390,19 +412,28 @@ impl PplTrainer {
     /// learning rate, iteration and random stream start anew as in [`PplTrainer::new`].
     ///
     /// # Errors
-    /// [`TrainerError::NetworkMismatch`] when `source`'s network shapes are not `network`'s;
-    /// [`TrainerError::ThreadPool`] if the pool cannot start.
+    /// [`TrainerError::NetworkMismatch`] when `source`'s network shapes are not `layout`'s
+    /// (hidden widths or encoder inputs); [`TrainerError::ThreadPool`] if the pool cannot
+    /// start.
     pub fn warm_started(
-        network: &NetworkConfig,
+        layout: &PplLayout,
         config: &PpoConfig,
         seed: u64,
         source: &PplTrainer,
     ) -> Result<Self, TrainerError> {
-        let theirs = source.networks.layout().config();
-        if theirs != network {
+        let theirs = source.networks.layout();
+        if theirs.config() != layout.config() || theirs.scan_dims() != layout.scan_dims() {
             return Err(TrainerError::NetworkMismatch {
-                theirs: format!("{theirs:?}"),
-                ours: format!("{network:?}"),
+                theirs: format!(
+                    "{:?}, encoders of {:?}",
+                    theirs.config(),
+                    theirs.scan_dims()
+                ),
+                ours: format!(
+                    "{:?}, encoders of {:?}",
+                    layout.config(),
+                    layout.scan_dims()
+                ),
             });
         }
         Self::from_parts(
@@ -470,7 +501,7 @@ impl PplTrainer {
         let workers = (0..threads)
             .map(|_| {
                 Mutex::new(ChunkWorker {
-                    gathered: vec![Vec::new(); GATHERED_WIDTHS.len()],
+                    gathered: vec![Vec::new(); 14],
                     mirrored: Default::default(),
                     workspace: LossWorkspace::new(networks.layout(), 1),
                 })
@@ -613,6 +644,7 @@ impl PplTrainer {
 
     /// Step 1: V(s_t) for every transition and V(s_T) for every env, with the current critic.
     pub fn evaluate_values(&self, batch: &RolloutBatch) -> (Vec<f32>, Vec<f32>) {
+        let (ground_dim, space_dim) = batch.scan_dims;
         let mut values = vec![0.0; batch.len()];
         let mut bootstrap = vec![0.0; batch.num_envs];
         let piece = 2048;
@@ -660,8 +692,8 @@ impl PplTrainer {
                     n,
                     proprio_input,
                     &privileged[start * PRIVILEGED_DIM..][..n * PRIVILEGED_DIM],
-                    &ground[start * SCAN_HALF_DIM..][..n * SCAN_HALF_DIM],
-                    &space[start * SCAN_HALF_DIM..][..n * SCAN_HALF_DIM],
+                    &ground[start * ground_dim..][..n * ground_dim],
+                    &space[start * space_dim..][..n * space_dim],
                     &command[start * COMMAND_DIM..][..n * COMMAND_DIM],
                     &mut worker.workspace,
                     &mut piece_values,
@@ -1019,7 +1051,7 @@ pub fn explained_variance(values: &[f32], returns: &[f32]) -> f64 {
 mod tests {
     use super::*;
     use common::config::MirrorLossSamples;
-    use common::layout::{HISTORY_LEN, PRIVILEGED_BASE_LIN_VEL};
+    use common::layout::{HISTORY_LEN, PRIVILEGED_BASE_LIN_VEL, SCAN_HALF_DIM};
     use common::nn::{sample_gaussian_actions, PolicyWorkspace, TensorFile};
     use rand::Rng;
 
@@ -1339,8 +1371,8 @@ mod tests {
         let mut env = PointMass::new(8, &mut rng);
         let batch = collect(&mut env, &source.to_policy_networks(), 6, &mut rng);
         source.update(&batch).expect("update");
-        let warm =
-            PplTrainer::warm_started(&small_networks(), &config, 9, &source).expect("warm start");
+        let layout = PplLayout::new(&small_networks());
+        let warm = PplTrainer::warm_started(&layout, &config, 9, &source).expect("warm start");
         assert_eq!(warm.networks(), source.networks());
         assert_eq!(warm.normalizer(), source.normalizer());
         assert_eq!(warm.iteration(), 0);
@@ -1351,7 +1383,13 @@ mod tests {
             ..small_networks()
         };
         assert!(matches!(
-            PplTrainer::warm_started(&other, &config, 9, &source),
+            PplTrainer::warm_started(&PplLayout::new(&other), &config, 9, &source),
+            Err(TrainerError::NetworkMismatch { .. })
+        ));
+        // The same widths with another view's encoders (the elevation map's) do not fit either.
+        let elevation = PplLayout::with_scan_dims(&small_networks(), (187, 0));
+        assert!(matches!(
+            PplTrainer::warm_started(&elevation, &config, 9, &source),
             Err(TrainerError::NetworkMismatch { .. })
         ));
     }
@@ -1504,7 +1542,10 @@ mod tests {
         for step in 0..batch.num_steps {
             for env in 0..envs {
                 let from = step * envs + env;
-                for row in [step * augmented_envs + env, step * augmented_envs + envs + env] {
+                for row in [
+                    step * augmented_envs + env,
+                    step * augmented_envs + envs + env,
+                ] {
                     assert_eq!(derived.advantages[row], original.advantages[from]);
                     assert_eq!(derived.returns[row], original.returns[from]);
                     assert_eq!(derived.values[row], original.values[from]);

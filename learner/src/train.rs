@@ -5,7 +5,9 @@
 use crate::buffer::RolloutBatch;
 use crate::curriculum::RunCurriculum;
 use crate::link::{LearnerLink, ReceivedChunk};
-use crate::metrics::{batch_tracking_lin_vel, IterationInputs, IterationRecord, MetricsLog};
+use crate::metrics::{
+    batch_privileged_view_std, batch_tracking_lin_vel, IterationInputs, IterationRecord, MetricsLog,
+};
 use crate::ppo::{ComputeOptions, PplTrainer};
 use crate::run_checkpoint::{RunCheckpoint, TrainingState};
 use crate::train_log::TrainLog;
@@ -14,10 +16,10 @@ use common::cli::Progress as ProgressBar;
 use common::config::{BusMode, RunConfig};
 use common::keys::RunKeys;
 use common::layout::{
-    COMMAND_DIM, HISTORY_DIM, NUM_JOINTS, PRIVILEGED_DIM, PROPRIO_DIM, SCAN_HALF_DIM,
-    SCAN_MAX_RANGE_M,
+    COMMAND_DIM, HISTORY_DIM, NUM_JOINTS, PRIVILEGED_DIM, PROPRIO_DIM, SCAN_MAX_RANGE_M,
 };
 use common::live_view::LiveView;
+use common::nn::{PplLayout, POLAR_SCAN_DIMS};
 use common::wire::{CurriculumLevels, EpisodeStatistics, MetricsMessage, TrajectoryChunk};
 use std::collections::VecDeque;
 use std::path::{Path, PathBuf};
@@ -90,6 +92,22 @@ pub fn run(options: TrainOptions) -> anyhow::Result<()> {
     let (mut trainer, mut progress, training_state) = if resume {
         let (checkpoint, trainer) = read_trainer(&run_dir, &config.ppo)
             .map_err(|error| with_older_generations(error, &run_dir))?;
+        let (theirs, ours) = (
+            trainer.networks().layout().scan_dims(),
+            config.sim.privileged_view.half_dims(),
+        );
+        if theirs != ours {
+            bail!(
+                "the checkpoint's ground and space encoders take {} + {} values, but \
+                 sim.privileged_view = {:?} gives {} + {}: resume with the view the run was \
+                 trained on",
+                theirs.0,
+                theirs.1,
+                config.sim.privileged_view,
+                ours.0,
+                ours.1
+            );
+        }
         tracing::info!(
             iteration = checkpoint.iteration,
             curriculum_mean_level = checkpoint.training_state.curriculum.mean_level(None),
@@ -116,13 +134,18 @@ pub fn run(options: TrainOptions) -> anyhow::Result<()> {
                     "starting from another run's networks"
                 );
                 PplTrainer::warm_started(
-                    &config.network,
+                    &run_layout(&config),
                     &config.ppo,
                     config.run.seed,
                     &source_trainer,
                 )?
             }
-            None => PplTrainer::new(&config.network, &config.ppo, config.run.seed)?,
+            None => PplTrainer::with_layout(
+                run_layout(&config),
+                &config.ppo,
+                config.run.seed,
+                ComputeOptions::default(),
+            )?,
         };
         (
             trainer,
@@ -156,7 +179,7 @@ pub fn run(options: TrainOptions) -> anyhow::Result<()> {
     let incarnation = rand::random::<u64>().max(1);
     let mut link = LearnerLink::new(session, keys, progress.run_id)?
         .expecting_steps_per_env(config.ppo.steps_per_env)
-        .expecting_scan_dim(config.sim.scan_dim_per_half())
+        .expecting_scan_dims(config.sim.scan_dims())
         .expecting_learner_incarnation(incarnation);
     link.publish_weights(
         progress.policy_version,
@@ -313,6 +336,7 @@ pub fn run(options: TrainOptions) -> anyhow::Result<()> {
             learn_s,
             policy_lag,
             tracking_lin_vel: batch_tracking_lin_vel(chunks.iter().map(|c| &c.chunk)),
+            privileged_view_std: batch_privileged_view_std(chunks.iter().map(|c| &c.chunk)),
             live_workers,
             episodes: &episodes,
             update: &stats,
@@ -438,6 +462,12 @@ pub fn policy_contract(config: &RunConfig) -> anyhow::Result<common::nn::PolicyC
         config.sim.kp_n_m_per_rad,
         config.sim.kd_n_m_s_per_rad,
     ))
+}
+
+/// The networks' layout of a run: its `[network]` widths and encoders that take its
+/// privileged view ([`common::config::PrivilegedView::half_dims`]).
+pub fn run_layout(config: &RunConfig) -> PplLayout {
+    PplLayout::with_scan_dims(&config.network, config.sim.privileged_view.half_dims())
 }
 
 /// The folder of the run `config` names: `<output_dir>/<name>`.
@@ -756,13 +786,24 @@ impl Drop for LocalWorkers {
 }
 
 /// The learner's view of one worker chunk: step-major rows, o_p split off the history, the
-/// last frame as the bootstrap observation, and empty scans (a worker that takes none) read
-/// as "nothing within range" (1 m), what the ray casts return on open ground.
+/// last frame as the bootstrap observation, the privileged view at the chunk's own widths,
+/// and no scans (a worker on flat ground that takes none) read as a polar scan of "nothing
+/// within range" (1 m), what the ray casts return on open ground.
 pub fn rollout_from_chunk(chunk: &TrajectoryChunk) -> RolloutBatch {
     let n = chunk.num_envs as usize;
     let t = chunk.num_steps as usize;
     let rows = n * t;
-    let mut batch = RolloutBatch::zeros(n, t);
+    let chunk_dims = (
+        chunk.ground_scan_dim as usize,
+        chunk.space_scan_dim as usize,
+    );
+    let takes_scans = chunk_dims != (0, 0);
+    let scan_dims = if takes_scans {
+        chunk_dims
+    } else {
+        POLAR_SCAN_DIMS
+    };
+    let mut batch = RolloutBatch::zeros_with_scan_dims(n, t, scan_dims);
     batch
         .history
         .copy_from_slice(&chunk.history[..rows * HISTORY_DIM]);
@@ -779,22 +820,24 @@ pub fn rollout_from_chunk(chunk: &TrajectoryChunk) -> RolloutBatch {
     batch
         .privileged
         .copy_from_slice(&chunk.privileged[..rows * PRIVILEGED_DIM]);
-    let scans = |scan: &[f32], out: &mut Vec<f32>, bootstrap: &mut Vec<f32>| {
-        if scan.is_empty() {
+    let scans = |scan: &[f32], width: usize, out: &mut Vec<f32>, bootstrap: &mut Vec<f32>| {
+        if takes_scans {
+            out.copy_from_slice(&scan[..rows * width]);
+            bootstrap.copy_from_slice(&scan[rows * width..]);
+        } else {
             out.fill(SCAN_MAX_RANGE_M);
             bootstrap.fill(SCAN_MAX_RANGE_M);
-        } else {
-            out.copy_from_slice(&scan[..rows * SCAN_HALF_DIM]);
-            bootstrap.copy_from_slice(&scan[rows * SCAN_HALF_DIM..]);
         }
     };
     scans(
         &chunk.ground_scan,
+        scan_dims.0,
         &mut batch.ground_scan,
         &mut batch.bootstrap.ground_scan,
     );
     scans(
         &chunk.space_scan,
+        scan_dims.1,
         &mut batch.space_scan,
         &mut batch.bootstrap.space_scan,
     );
@@ -988,7 +1031,8 @@ mod tests {
         TrajectoryChunk {
             num_envs: num_envs as u32,
             num_steps: num_steps as u32,
-            scan_dim: 0,
+            ground_scan_dim: 0,
+            space_scan_dim: 0,
             history,
             command,
             privileged,

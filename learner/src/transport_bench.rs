@@ -48,7 +48,8 @@ pub fn full_size_chunk(num_envs: usize, num_steps: usize, with_scans: bool) -> T
     TrajectoryChunk {
         num_envs: num_envs as u32,
         num_steps: num_steps as u32,
-        scan_dim: scan_dim as u32,
+        ground_scan_dim: scan_dim as u32,
+        space_scan_dim: scan_dim as u32,
         history: ramp(frames * HISTORY_DIM, 2.0),
         command: ramp(frames * COMMAND_DIM, 1.0),
         privileged: ramp(frames * PRIVILEGED_DIM, 1.0),

@@ -157,7 +157,8 @@ fn small_chunk(t: usize, learner_incarnation: u64) -> TrajectoryChunk {
     TrajectoryChunk {
         num_envs: n as u32,
         num_steps: t as u32,
-        scan_dim: 0,
+        ground_scan_dim: 0,
+        space_scan_dim: 0,
         history: vec![0.0; (t + 1) * n * HISTORY_DIM],
         command: vec![0.0; (t + 1) * n * COMMAND_DIM],
         privileged: vec![0.0; (t + 1) * n * PRIVILEGED_DIM],
@@ -263,7 +264,8 @@ fn malformed_and_foreign_messages_are_refused_and_counted() {
     };
     let mut scanned = small_chunk(24, 0);
     let scan_values = 25 * common::layout::SCAN_HALF_DIM;
-    scanned.scan_dim = common::layout::SCAN_HALF_DIM as u32;
+    scanned.ground_scan_dim = common::layout::SCAN_HALF_DIM as u32;
+    scanned.space_scan_dim = common::layout::SCAN_HALF_DIM as u32;
     scanned.ground_scan = vec![0.5; scan_values];
     scanned.space_scan = vec![0.5; scan_values];
     let bytes = wire::encode(&with_scans, &Message::Trajectory(Box::new(scanned)));
@@ -535,6 +537,62 @@ fn a_resumed_local_crawl_run_continues_at_its_curriculum_levels() {
         resumed_log.contains("environments start at the run's curriculum levels"),
         "worker log:\n{resumed_log}"
     );
+}
+
+/// Each privileged view (issue 18) reaches the learner at its own size: a local crawl run per
+/// view trains, the learner's record shows both halves spread (not the constant a blind
+/// critic would read; the elevation map has no space half), the checkpoint's encoders take
+/// the view's widths, and resuming under another view is refused naming both.
+#[test]
+fn every_privileged_view_reaches_the_learner_at_its_own_size() {
+    let _serial = ONE_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner());
+    for (view, widths) in [
+        ("polar_point_cloud", (720, 720)),
+        ("cartesian_point_cloud", (2160, 2160)),
+        ("elevation_map", (187, 0)),
+    ] {
+        let run = TestRun::new(&format!("view_{view}"), "local_workers = 2", LEARNER);
+        let view_key = format!("sim.privileged_view=\"{view}\"");
+        let crawl = ["--set", "sim.terrain=\"crawl_mix\"", "--set", &view_key];
+        let mut args = vec!["train", "--local", "--max-iterations", "1"];
+        args.extend(crawl);
+        let mut learner = run.spawn("learner", &args);
+        assert!(
+            learner.wait_success(LONG),
+            "{view}: local training failed:\n{}",
+            learner.log()
+        );
+        let metrics = run.metrics();
+        let last = metrics.last().expect("an iteration's record");
+        let spread = |key: &str| last[key].as_f64().unwrap_or(f64::NAN);
+        let (ground, space) = (
+            spread("inputs/ground_scan_std"),
+            spread("inputs/space_scan_std"),
+        );
+        assert!(ground > 1e-3, "{view}: ground half spread {ground}");
+        if widths.1 > 0 {
+            assert!(space > 1e-3, "{view}: space half spread {space}");
+        } else {
+            assert_eq!(space, 0.0, "{view}: no space half");
+        }
+        let (_, trainer) =
+            learner::train::read_trainer(&run.run_dir(), &common::config::PpoConfig::default())
+                .expect("the run's checkpoint");
+        assert_eq!(trainer.networks().layout().scan_dims(), widths, "{view}");
+
+        if view == "elevation_map" {
+            let mut resumed = vec!["train", "--local", "--max-iterations", "2", "--resume"];
+            resumed.extend(["--set", "sim.terrain=\"crawl_mix\""]);
+            let mut other = run.spawn("learner-other-view", &resumed);
+            let status = other.wait_exit(LONG).expect("refused at start");
+            let log = other.log();
+            assert!(!status.success(), "resumed under another view:\n{log}");
+            assert!(
+                log.contains("187 + 0") && log.contains("PolarPointCloud"),
+                "the refusal names both views:\n{log}"
+            );
+        }
+    }
 }
 
 /// SLURM, systemd and Kubernetes stop a job with SIGTERM before they kill it. The learner

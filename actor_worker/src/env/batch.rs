@@ -29,13 +29,13 @@ use super::observe::{write_privileged, write_proprioception, BaseFrameMotion};
 use super::randomize::{delay_observation, PushSchedule, RobotRandomization};
 use super::reset::{reset_slot, write_first_observation, write_scans};
 use super::reward::{RewardInputs, RewardTracker, NUM_REWARD_TERMS};
-use super::scan::{view_dims, ScanPattern};
+use super::scan::ScanPattern;
 use super::slot::{ground_height_m, EnvSlot, EpisodeAccumulator, PinnedCourse, Shared};
 use super::termination::{all_finite, episode_end};
 use super::EnvError;
 use crate::sim::{Go2World, RobotDescription};
 use crate::terrain::{LevelScale, TerrainCourse, TerrainKind, Traversal};
-use common::config::{RewardConfig, SimConfig, TerrainPreset};
+use common::config::{PrivilegedView, RewardConfig, SimConfig, TerrainPreset};
 use common::layout::{
     COMMAND_DIM, HISTORY_DIM, NUM_JOINTS, POLICY_DT_S, PRIVILEGED_DIM, PROPRIO_DIM,
 };
@@ -594,7 +594,7 @@ fn reset_env(slot: &mut EnvSlot, shared: &Shared, buffers: &mut StepBuffers, env
 
 /// The dims of the scan buffers per environment.
 fn shared_view_dims(shared: &Shared) -> (usize, usize) {
-    shared.view.map_or((0, 0), view_dims)
+    shared.view.map_or((0, 0), PrivilegedView::half_dims)
 }
 
 /// One policy step of one environment (see the module docs for the order).
@@ -803,7 +803,6 @@ mod tests {
     use crate::env::curriculum::LevelChange;
     use crate::env::reset::{standing_base_height_m, RESET_DROP_HEIGHT_M};
     use crate::env::reward::RewardTerm;
-    use common::config::PrivilegedView;
     use common::layout::{PRIVILEGED_COLLISION, PRIVILEGED_SEGMENTS, PROPRIO_SEGMENTS};
 
     fn batch(num_envs: usize, sim: SimConfig, seed: u64) -> BatchedEnv {

@@ -5,7 +5,7 @@ use super::batch::BatchedEnv;
 use super::scan::ScanPattern;
 use crate::sim::{Go2World, RobotDescription};
 use crate::terrain::{LevelScale, TerrainCourse, TerrainKind};
-use common::config::{RewardConfig, SimConfig, TerrainPreset};
+use common::config::{PrivilegedView, RewardConfig, SimConfig, TerrainPreset};
 use common::layout::{NUM_JOINTS, SCAN_HALF_DIM};
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
@@ -30,10 +30,28 @@ pub fn env_steps_per_s(num_envs: usize, policy_steps: usize, seed: u64) -> f64 {
 /// reset, polar scans every step), one thread. Domain randomization stays off, as in the
 /// flat figure, so the two differ by the terrain and the scans only.
 pub fn env_steps_per_s_crawl(num_envs: usize, policy_steps: usize, seed: u64) -> f64 {
+    env_steps_per_s_crawl_view(
+        num_envs,
+        policy_steps,
+        seed,
+        PrivilegedView::PolarPointCloud,
+    )
+}
+
+/// [`env_steps_per_s_crawl`] with `view` as the privileged view written every step: the
+/// collection cost of the paper's variants (Fig. 5B; the Cartesian view casts the same
+/// rays as the polar one and converts them, the elevation map casts none).
+pub fn env_steps_per_s_crawl_view(
+    num_envs: usize,
+    policy_steps: usize,
+    seed: u64,
+    view: PrivilegedView,
+) -> f64 {
     let sim_config = SimConfig {
         threads: 1,
         terrain: TerrainPreset::CrawlMix,
         curriculum_initial_max_level: 9,
+        privileged_view: view,
         ..SimConfig::default()
     };
     steps_per_s_with(&sim_config, num_envs, policy_steps, seed)

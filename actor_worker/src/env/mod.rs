@@ -10,7 +10,8 @@
 //! - [`EpisodeSummary`]: per-term episode statistics for the trainer's logs.
 //! - [`scan`]: the privileged views (polar point clouds eq. 4–6, Cartesian points, elevation
 //!   map); [`curriculum`]: the terrain curriculum; [`randomize`]: Table III and pushes.
-//! - [`env_steps_per_s`], [`env_steps_per_s_crawl`], [`scan_us`]: single-thread benchmarks.
+//! - [`env_steps_per_s`], [`env_steps_per_s_crawl`], [`env_steps_per_s_crawl_view`],
+//!   [`scan_us`]: single-thread benchmarks.
 
 mod batch;
 mod bench;
@@ -28,7 +29,7 @@ mod symmetry_tests;
 mod termination;
 
 pub use batch::{BatchedEnv, StepOutput};
-pub use bench::{env_steps_per_s, env_steps_per_s_crawl, scan_us};
+pub use bench::{env_steps_per_s, env_steps_per_s_crawl, env_steps_per_s_crawl_view, scan_us};
 pub use command::HEADING_GAIN;
 pub use command::{Command, CommandSampler};
 pub use common::proprioception::{ProprioHistory, ACTION_CLIP};

@@ -28,6 +28,7 @@
 use crate::sim::Go2World;
 use crate::terrain::GroundProfile;
 use common::config::PrivilegedView;
+pub use common::layout::{CARTESIAN_HALF_DIM, ELEVATION_MAP_DIM};
 use common::layout::{SCAN_AZIMUTH_STEPS, SCAN_HALF_DIM, SCAN_MAX_RANGE_M, SCAN_POLAR_STEPS};
 use parry3d::math::Vec4;
 use rapier3d::prelude::*;
@@ -36,8 +37,6 @@ use rapier3d::prelude::*;
 pub const POLAR_STEP_RAD: f32 = 3.0 * std::f32::consts::PI / 180.0;
 /// Azimuth step (rad).
 pub const AZIMUTH_STEP_RAD: f32 = 15.0 * std::f32::consts::PI / 180.0;
-/// Values per Cartesian half: x, y, z of each of the 720 rays' points.
-pub const CARTESIAN_HALF_DIM: usize = 3 * SCAN_HALF_DIM;
 /// x offsets of the elevation-map points in the yaw frame (legged_gym `measured_points_x`).
 pub const ELEVATION_POINTS_X_M: [f32; 17] = [
     -0.8, -0.7, -0.6, -0.5, -0.4, -0.3, -0.2, -0.1, 0.0, 0.1, 0.2, 0.3, 0.4, 0.5, 0.6, 0.7, 0.8,
@@ -45,8 +44,6 @@ pub const ELEVATION_POINTS_X_M: [f32; 17] = [
 /// y offsets of the elevation-map points (legged_gym `measured_points_y`).
 pub const ELEVATION_POINTS_Y_M: [f32; 11] =
     [-0.5, -0.4, -0.3, -0.2, -0.1, 0.0, 0.1, 0.2, 0.3, 0.4, 0.5];
-/// Heights in the elevation map (17 × 11 = 187, the size of z_g).
-pub const ELEVATION_MAP_DIM: usize = 187;
 /// At most this many terrain colliders of one form (boxes, rotated boxes, …) near the base
 /// are cast against directly; a scene with more falls back to rapier's query pipeline.
 const MAX_NEAR_COLLIDERS: usize = 48;
@@ -371,17 +368,8 @@ pub fn elevation_map(
     }
 }
 
-/// Lengths of the two scan buffers per environment for a view: (ground, space).
-pub const fn view_dims(view: PrivilegedView) -> (usize, usize) {
-    match view {
-        PrivilegedView::PolarPointCloud => (SCAN_HALF_DIM, SCAN_HALF_DIM),
-        PrivilegedView::CartesianPointCloud => (CARTESIAN_HALF_DIM, CARTESIAN_HALF_DIM),
-        PrivilegedView::ElevationMap => (ELEVATION_MAP_DIM, 0),
-    }
-}
-
 /// Writes the privileged view of `world`'s robot as it is now (its last state): `ground_out`
-/// and `space_out` have the lengths of [`view_dims`]; `ground` is the course's ground
+/// and `space_out` have the lengths of [`PrivilegedView::half_dims`]; `ground` is the course's ground
 /// profile (the elevation map's heights).
 pub fn write_view(
     view: PrivilegedView,
@@ -596,7 +584,10 @@ mod tests {
                 assert!((point[2] + 0.2).abs() < 1e-4, "{point:?}");
             }
         }
-        assert_eq!(view_dims(PrivilegedView::CartesianPointCloud), (2160, 2160));
+        assert_eq!(
+            PrivilegedView::CartesianPointCloud.half_dims(),
+            (2160, 2160)
+        );
     }
 
     #[test]

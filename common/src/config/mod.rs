@@ -219,14 +219,24 @@ impl RunConfig {
         self.sim.validate()?;
         self.network.validate()?;
         if self.sim.privileged_view != PrivilegedView::PolarPointCloud {
-            // The worker can take these views, but the wire and the networks' ground and
-            // space encoders carry the polar one only; a run on them would train blind.
-            return bad(
-                "sim.privileged_view",
-                "the [network] ground and space encoders take the polar point cloud \
-                 (720 + 720 ranges) only; cartesian_point_cloud and elevation_map do not reach \
-                 the learner yet (issue 18): use polar_point_cloud",
-            );
+            // Without scans the learner reads "nothing within range" in the polar layout;
+            // another view has no such reading, and its encoders would train blind.
+            if !self.sim.takes_scans() {
+                return bad(
+                    "sim.privileged_view",
+                    "cartesian_point_cloud and elevation_map need the scans taken \
+                     (sim.terrain = \"crawl_mix\" or sim.scans = true)",
+                );
+            }
+            // The batch's mirror image permutes the polar scan; no other view's is written.
+            if self.ppo.symmetry_augmentation {
+                return bad(
+                    "ppo.symmetry_augmentation",
+                    "the mirror image of the batch is written for sim.privileged_view = \
+                     \"polar_point_cloud\" only; turn it off for cartesian_point_cloud and \
+                     elevation_map",
+                );
+            }
         }
         self.reward.validate()?;
         self.ppo.validate()?;
@@ -321,13 +331,23 @@ mod tests {
     }
 
     #[test]
-    fn views_the_learner_does_not_take_are_refused_naming_the_key() {
+    fn every_view_is_taken_with_scans_and_refused_where_it_cannot_train() {
         for view in ["elevation_map", "cartesian_point_cloud"] {
-            let text = format!("[sim]\nprivileged_view = \"{view}\"\n");
-            let err = RunConfig::from_toml_str(&text, "").expect_err("refused");
-            let message = err.to_string();
+            let crawl = format!("[sim]\nterrain = \"crawl_mix\"\nprivileged_view = \"{view}\"\n");
+            RunConfig::from_toml_str(&crawl, "").expect("taken on the crawl mix");
+            // Flat ground without scans: nothing to feed its encoders.
+            let flat = format!("[sim]\nprivileged_view = \"{view}\"\n");
+            let message = RunConfig::from_toml_str(&flat, "")
+                .expect_err("refused without scans")
+                .to_string();
             assert!(message.contains("sim.privileged_view"), "{message}");
-            assert!(message.contains("polar_point_cloud"), "{message}");
+            assert!(message.contains("sim.scans"), "{message}");
+            // Symmetry augmentation mirrors the polar scan only.
+            let mirrored = format!("{crawl}[ppo]\nsymmetry_augmentation = true\n");
+            let message = RunConfig::from_toml_str(&mirrored, "")
+                .expect_err("refused with the mirror image")
+                .to_string();
+            assert!(message.contains("ppo.symmetry_augmentation"), "{message}");
         }
         RunConfig::from_toml_str("[sim]\nprivileged_view = \"polar_point_cloud\"\n", "")
             .expect("the polar view is taken");

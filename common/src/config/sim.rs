@@ -29,6 +29,26 @@ pub enum PrivilegedView {
     ElevationMap,
 }
 
+impl PrivilegedView {
+    /// Every view, in the order of the enum.
+    pub const ALL: [Self; 3] = [
+        Self::PolarPointCloud,
+        Self::CartesianPointCloud,
+        Self::ElevationMap,
+    ];
+
+    /// Values per environment and step in the view's two halves, (ground, space): what the
+    /// worker writes, the chunk carries and the ground and space encoders take.
+    pub const fn half_dims(self) -> (usize, usize) {
+        use crate::layout::{CARTESIAN_HALF_DIM, ELEVATION_MAP_DIM, SCAN_HALF_DIM};
+        match self {
+            Self::PolarPointCloud => (SCAN_HALF_DIM, SCAN_HALF_DIM),
+            Self::CartesianPointCloud => (CARTESIAN_HALF_DIM, CARTESIAN_HALF_DIM),
+            Self::ElevationMap => (ELEVATION_MAP_DIM, 0),
+        }
+    }
+}
+
 /// How joint PD torques are applied (issue 3 measures both).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
@@ -204,13 +224,14 @@ impl SimConfig {
         self.scans || self.terrain == TerrainPreset::CrawlMix
     }
 
-    /// Scan values per half and step that the run's chunks carry: the polar view's 720 when
-    /// the environments take scans, else none. Worker and learner both hold chunks to it.
-    pub fn scan_dim_per_half(&self) -> usize {
+    /// Privileged-view values per environment and step that the run's chunks carry,
+    /// (ground, space): the view's [`PrivilegedView::half_dims`] when the environments take
+    /// scans, else none. Worker and learner both hold chunks to it.
+    pub fn scan_dims(&self) -> (usize, usize) {
         if self.takes_scans() {
-            crate::layout::SCAN_HALF_DIM
+            self.privileged_view.half_dims()
         } else {
-            0
+            (0, 0)
         }
     }
 

@@ -111,6 +111,14 @@ pub fn gemm<T: Scalar>(
     rhs: MatRef<'_, T>,
     accumulate: bool,
 ) {
+    if lhs.ncols() == 0 {
+        // An empty inner dimension (an encoder of a view without that half): the product is
+        // zero, whatever a kernel would make of k = 0.
+        if !accumulate {
+            dst.fill(T::ZERO);
+        }
+        return;
+    }
     if T::reduced_precision_gemm(dst.rb_mut(), lhs, rhs, accumulate) {
         return;
     }

@@ -120,7 +120,8 @@ impl MlpShape {
     }
 
     /// Fills `parameters` with PyTorch's default `nn.Linear` initialisation (weight and bias
-    /// uniform in ±1/√in), as rsl_rl uses it.
+    /// uniform in ±1/√in), as rsl_rl uses it; a layer without inputs gets a zero bias, as
+    /// PyTorch gives it (bound 0 for fan-in 0).
     ///
     /// # Panics
     /// If `parameters` is not [`MlpShape::parameter_count`] long.
@@ -128,8 +129,12 @@ impl MlpShape {
         assert_eq!(parameters.len(), self.parameter_count());
         for layer in 0..self.num_layers() {
             let (input, _) = self.layer_dims(layer);
-            let bound = 1.0 / (input as f64).sqrt();
             let range = self.weight_range(layer).start..self.bias_range(layer).end;
+            if input == 0 {
+                parameters[range].fill(T::ZERO);
+                continue;
+            }
+            let bound = 1.0 / (input as f64).sqrt();
             for value in &mut parameters[range] {
                 *value = T::from_f64(rng.random_range(-bound..bound));
             }

@@ -23,12 +23,13 @@ pub use mlp::{dense_forward, elu, elu_derivative_from_output, Mlp, MlpShape, Mlp
 pub use networks::{
     assemble_actor_input, assemble_critic_input, assemble_decoder_input, critic_input, Network,
     PolicyNetworks, PolicyOutput, PolicyWorkspace, PplLayout, PplNetworks, TerrainLatentWorkspace,
-    ACTOR_INPUT_ESTIMATE,
+    ACTOR_INPUT_ESTIMATE, POLAR_SCAN_DIMS,
 };
 pub use normalizer::{ProprioNormalizer, NORMALIZER_EPSILON};
 pub use scalar::Scalar;
 pub use weights::{
     curriculum_in_weights, incarnation_in_weights, tensor_checksum, Tensor, TensorFile,
     WeightsError, CONTENTS_POLICY, CONTENTS_PPL_NETWORKS, CURRICULUM_METADATA_KEY,
-    INCARNATION_METADATA_KEY, LOG_STD_TENSOR, WEIGHTS_FORMAT, WEIGHTS_FORMAT_VERSION,
+    INCARNATION_METADATA_KEY, LOG_STD_TENSOR, SCAN_DIMS_METADATA_KEY, WEIGHTS_FORMAT,
+    WEIGHTS_FORMAT_VERSION,
 };

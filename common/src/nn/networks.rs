@@ -69,13 +69,15 @@ impl Network {
         }
     }
 
-    /// Input and output widths, fixed by [`crate::layout`].
-    pub fn io_dims(self) -> (usize, usize) {
+    /// Input and output widths, fixed by [`crate::layout`] but for the ground and space
+    /// encoders' inputs, which are the privileged view's `scan_dims` (ground, space:
+    /// [`crate::config::PrivilegedView::half_dims`]).
+    pub fn io_dims(self, (ground_dim, space_dim): (usize, usize)) -> (usize, usize) {
         match self {
             Network::Estimator => (HISTORY_DIM, ESTIMATE_DIM),
             Network::Decoder => (ESTIMATE_DIM, PROPRIO_DIM),
-            Network::GroundEncoder => (SCAN_HALF_DIM, GROUND_LATENT_DIM),
-            Network::SpaceEncoder => (SCAN_HALF_DIM, SPACE_LATENT_DIM),
+            Network::GroundEncoder => (ground_dim, GROUND_LATENT_DIM),
+            Network::SpaceEncoder => (space_dim, SPACE_LATENT_DIM),
             Network::FeatureEncoder => (GROUND_LATENT_DIM + SPACE_LATENT_DIM, LATENT_DIM),
             Network::Actor => (ACTOR_INPUT_DIM, NUM_JOINTS),
             Network::Critic => (CRITIC_INPUT_DIM, 1),
@@ -95,25 +97,39 @@ impl Network {
         }
     }
 
-    /// The MLP shape of this network under `config`.
-    pub fn shape(self, config: &NetworkConfig) -> MlpShape {
-        let (input, output) = self.io_dims();
+    /// The MLP shape of this network under `config`, its encoders taking `scan_dims`.
+    pub fn shape(self, config: &NetworkConfig, scan_dims: (usize, usize)) -> MlpShape {
+        let (input, output) = self.io_dims(scan_dims);
         MlpShape::new(input, self.hidden(config), output)
     }
 }
+
+/// The encoders' inputs of PPL itself: the polar point cloud, 720 ground + 720 space ranges.
+pub const POLAR_SCAN_DIMS: (usize, usize) = (SCAN_HALF_DIM, SCAN_HALF_DIM);
 
 /// Where each network's parameters sit in the flat parameter vector; log σ comes last.
 #[derive(Debug, Clone, PartialEq)]
 pub struct PplLayout {
     config: NetworkConfig,
+    scan_dims: (usize, usize),
     shapes: Vec<MlpShape>,
     offsets: Vec<usize>,
 }
 
 impl PplLayout {
-    /// The layout of `config`'s hidden widths.
+    /// The layout of `config`'s hidden widths with PPL's polar encoders ([`POLAR_SCAN_DIMS`]).
     pub fn new(config: &NetworkConfig) -> Self {
-        let shapes: Vec<MlpShape> = Network::ALL.iter().map(|n| n.shape(config)).collect();
+        Self::with_scan_dims(config, POLAR_SCAN_DIMS)
+    }
+
+    /// The layout of `config`'s hidden widths with ground and space encoders that take
+    /// `scan_dims` values (a privileged view's [`crate::config::PrivilegedView::half_dims`];
+    /// a width of 0, the elevation map's space half, makes that encoder a learned constant).
+    pub fn with_scan_dims(config: &NetworkConfig, scan_dims: (usize, usize)) -> Self {
+        let shapes: Vec<MlpShape> = Network::ALL
+            .iter()
+            .map(|n| n.shape(config, scan_dims))
+            .collect();
         let mut offsets = Vec::with_capacity(shapes.len() + 1);
         let mut next = 0;
         for shape in &shapes {
@@ -123,6 +139,7 @@ impl PplLayout {
         offsets.push(next);
         Self {
             config: config.clone(),
+            scan_dims,
             shapes,
             offsets,
         }
@@ -131,6 +148,11 @@ impl PplLayout {
     /// The hidden widths this layout was made from.
     pub fn config(&self) -> &NetworkConfig {
         &self.config
+    }
+
+    /// The ground and space encoders' input widths.
+    pub fn scan_dims(&self) -> (usize, usize) {
+        self.scan_dims
     }
 
     /// Shape of one network.
@@ -164,13 +186,22 @@ pub struct PplNetworks<T> {
 }
 
 impl<T: Scalar> PplNetworks<T> {
-    /// PyTorch-initialised networks with log σ = ln(`initial_action_std`).
+    /// PyTorch-initialised networks with log σ = ln(`initial_action_std`), PPL's polar
+    /// encoders.
     pub fn new<R: Rng + ?Sized>(
         config: &NetworkConfig,
         initial_action_std: f64,
         rng: &mut R,
     ) -> Self {
-        let layout = PplLayout::new(config);
+        Self::with_layout(PplLayout::new(config), initial_action_std, rng)
+    }
+
+    /// PyTorch-initialised networks of `layout` with log σ = ln(`initial_action_std`).
+    pub fn with_layout<R: Rng + ?Sized>(
+        layout: PplLayout,
+        initial_action_std: f64,
+        rng: &mut R,
+    ) -> Self {
         let mut parameters = vec![T::ZERO; layout.parameter_count()];
         for network in Network::ALL {
             layout
@@ -184,9 +215,15 @@ impl<T: Scalar> PplNetworks<T> {
         Self { layout, parameters }
     }
 
-    /// Networks from a flat parameter vector, or `None` if its length does not fit `config`.
+    /// Networks from a flat parameter vector, or `None` if its length does not fit `config`
+    /// with PPL's polar encoders.
     pub fn from_parameters(config: &NetworkConfig, parameters: Vec<T>) -> Option<Self> {
-        let layout = PplLayout::new(config);
+        Self::from_layout_parameters(PplLayout::new(config), parameters)
+    }
+
+    /// Networks of `layout` from a flat parameter vector, or `None` if its length does not
+    /// fit.
+    pub fn from_layout_parameters(layout: PplLayout, parameters: Vec<T>) -> Option<Self> {
         (parameters.len() == layout.parameter_count()).then_some(Self { layout, parameters })
     }
 

@@ -10,6 +10,9 @@
 //! - `format` = `ppl-rs`, `format_version` = [`WEIGHTS_FORMAT_VERSION`];
 //! - `contents` = `ppl_networks` (all seven networks) or `policy` (estimator, actor, log σ);
 //! - `network` = the hidden widths as JSON (a [`NetworkConfig`]);
+//! - `scan_dims` on a `ppl_networks` file: the ground and space encoders' input widths,
+//!   `"ground,space"` (the run's privileged view: `720,720` polar, `2160,2160` Cartesian,
+//!   `187,0` elevation map); absent means `720,720`, what files before it always held;
 //! - `crc32` = CRC-32 (hex) over every tensor's name, shape and bytes, in name order;
 //! - `proprio_normalizer_count` when a normaliser is stored;
 //! - `training_curriculum` on the learner's weights messages: the run's curriculum levels
@@ -39,8 +42,9 @@
 //! policy.estimator = mlp([210, *hidden["proprio_encoder_hidden"], 29])
 //! policy.actor = mlp([74, *hidden["actor_hidden"], 12])
 //! policy.log_std = torch.nn.Parameter(torch.zeros(12))
-//! # A full `ppl_networks` file also holds decoder [29 → 42], ground_encoder [720 → 187],
-//! # space_encoder [720 → 90], feature_encoder [277 → 20] and critic [350 → 1].
+//! # A full `ppl_networks` file also holds decoder [29 → 42], ground_encoder [G → 187],
+//! # space_encoder [S → 90], feature_encoder [277 → 20] and critic [350 → 1], with G, S
+//! # from its `scan_dims` (720, 720 for PPL).
 //! state = {k: v for k, v in load_file(path).items() if not k.startswith("proprio_normalizer")}
 //! policy.load_state_dict(state, strict=True)  # a `policy` file; a full file needs all seven
 //! ```
@@ -69,6 +73,8 @@ pub const CONTENTS_PPL_NETWORKS: &str = "ppl_networks";
 pub const CONTENTS_POLICY: &str = "policy";
 /// Name of the actor's log σ tensor.
 pub const LOG_STD_TENSOR: &str = "log_std";
+/// Metadata key of a `ppl_networks` file's encoder input widths, `"ground,space"`.
+pub const SCAN_DIMS_METADATA_KEY: &str = "scan_dims";
 /// Metadata key of the curriculum a weights message carries (JSON of a
 /// [`CurriculumLevels`]): the run's level distribution, which a joining worker starts from.
 pub const CURRICULUM_METADATA_KEY: &str = "training_curriculum";
@@ -308,6 +314,26 @@ impl TensorFile {
             .ok_or_else(|| WeightsError::MissingTensor(name.to_owned()))
     }
 
+    /// The ground and space encoders' input widths stored in the `scan_dims` metadata;
+    /// PPL's polar 720 + 720 where the key is absent (files written before it).
+    ///
+    /// # Errors
+    /// [`WeightsError::InvalidMetadata`] for a value that is not two counts `"ground,space"`.
+    pub fn scan_dims(&self) -> Result<(usize, usize), WeightsError> {
+        let Some(text) = self.metadata.get(SCAN_DIMS_METADATA_KEY) else {
+            return Ok(super::POLAR_SCAN_DIMS);
+        };
+        let invalid = || WeightsError::InvalidMetadata {
+            key: SCAN_DIMS_METADATA_KEY.into(),
+            message: format!("{text:?} is not two counts \"ground,space\""),
+        };
+        let (ground, space) = text.split_once(',').ok_or_else(invalid)?;
+        Ok((
+            ground.trim().parse().map_err(|_| invalid())?,
+            space.trim().parse().map_err(|_| invalid())?,
+        ))
+    }
+
     /// The network layout stored in the `network` metadata.
     ///
     /// # Errors
@@ -460,6 +486,9 @@ impl PplNetworks<f32> {
             self.log_std(),
             normalizer,
         );
+        let (ground, space) = layout.scan_dims();
+        file.metadata
+            .insert(SCAN_DIMS_METADATA_KEY.into(), format!("{ground},{space}"));
         file
     }
 
@@ -483,7 +512,7 @@ impl PplNetworks<f32> {
         file: &mut TensorFile,
     ) -> Result<(Self, Option<ProprioNormalizer>), WeightsError> {
         let config = file.network_config()?;
-        let layout = PplLayout::new(&config);
+        let layout = PplLayout::with_scan_dims(&config, file.scan_dims()?);
         for network in Network::ALL {
             file.check_mlp(network.name(), layout.shape(network))?;
         }
@@ -498,7 +527,7 @@ impl PplNetworks<f32> {
         parameters[layout.log_std_range()]
             .copy_from_slice(&file.take(LOG_STD_TENSOR, &[NUM_JOINTS])?);
         let normalizer = file.take_normalizer()?;
-        let networks = PplNetworks::from_parameters(&config, parameters)
+        let networks = PplNetworks::from_layout_parameters(layout, parameters)
             .ok_or_else(|| WeightsError::Serialize("layout size".into()))?;
         Ok((networks, normalizer))
     }
@@ -640,7 +669,8 @@ impl PolicyNetworks {
         let mut file = TensorFile::from_bytes(bytes)?;
         let config = file.network_config()?;
         let mut mlp = |network: Network| -> Result<_, WeightsError> {
-            let shape = network.shape(&config);
+            // The acting networks do not depend on the privileged view.
+            let shape = network.shape(&config, super::POLAR_SCAN_DIMS);
             file.check_mlp(network.name(), &shape)?;
             let mut parameters = vec![0.0; shape.parameter_count()];
             file.take_mlp(network.name(), &shape, &mut parameters)?;
