@@ -298,6 +298,43 @@ mod tests {
         assert_eq!(crawl.ppo.latent_loss_coef, 20.0);
     }
 
+    /// Each variant preset of the paper's Fig. 5 is the crawl preset with exactly what the
+    /// paper changes: its run name and its privileged view.
+    #[test]
+    fn variant_presets_are_the_crawl_preset_but_for_their_view() {
+        let crawl = RunConfig::from_toml_str(
+            include_str!("../../../config/crawl.toml"),
+            "config/crawl.toml",
+        )
+        .expect("crawl preset");
+        for (file, text, view) in [
+            (
+                "config/variants/w-o-pcs.toml",
+                include_str!("../../../config/variants/w-o-pcs.toml"),
+                PrivilegedView::ElevationMap,
+            ),
+            (
+                "config/variants/w-o-pct.toml",
+                include_str!("../../../config/variants/w-o-pct.toml"),
+                PrivilegedView::CartesianPointCloud,
+            ),
+        ] {
+            let variant = RunConfig::from_toml_str(text, file).expect("variant preset");
+            assert_eq!(variant.sim.privileged_view, view, "{file}");
+            assert_ne!(
+                variant.run.name, crawl.run.name,
+                "{file}: a run name of its own"
+            );
+            let mut as_crawl = variant.clone();
+            as_crawl.sim.privileged_view = crawl.sim.privileged_view;
+            as_crawl.run.name = crawl.run.name.clone();
+            assert_eq!(
+                as_crawl, crawl,
+                "{file} differs from config/crawl.toml elsewhere"
+            );
+        }
+    }
+
     #[test]
     fn two_core_crawl_preset_is_the_crawl_preset_at_the_flat_walkers_widths() {
         let paper = RunConfig::from_toml_str(
