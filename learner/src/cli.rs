@@ -101,6 +101,12 @@ struct TrainArgs {
     /// `runs/flat`; same `[network]` shapes): fresh optimiser, iteration 0.
     #[arg(long)]
     init_from: Option<std::path::PathBuf>,
+    /// With --init-from: take only the acting networks (estimator, decoder, actor, log σ)
+    /// and the normaliser; the scan encoders, the feature encoder and the critic start
+    /// fresh. Runs of different `sim.privileged_view` (the paper's variants) then start
+    /// alike from one walker.
+    #[arg(long, requires = "init_from")]
+    init_acting_only: bool,
     /// Worker processes to start with --local; overrides `bus.local_workers`.
     #[arg(long)]
     workers: Option<usize>,
@@ -139,6 +145,7 @@ fn run(cli: Cli) -> anyhow::Result<()> {
                 max_minutes: args.max_minutes,
                 resume: args.resume,
                 init_from: args.init_from,
+                init_acting_only: args.init_acting_only,
                 live_view: args.live_view,
             })
         }

@@ -35,8 +35,8 @@ use common::config::{NetworkConfig, PpoConfig, Precision};
 use common::layout::{COMMAND_DIM, HISTORY_DIM, NUM_JOINTS, PRIVILEGED_DIM, PROPRIO_DIM};
 use common::nn::matrix::{set_thread_gemm_mode, GemmMode};
 use common::nn::{
-    gaussian_log_prob, PolicyNetworks, PolicyWorkspace, PplLayout, PplNetworks, ProprioNormalizer,
-    WeightsError,
+    gaussian_log_prob, Network, PolicyNetworks, PolicyWorkspace, PplLayout, PplNetworks,
+    ProprioNormalizer, WeightsError,
 };
 use common::symmetry::Mirror;
 use rand::seq::SliceRandom;
@@ -86,8 +86,9 @@ pub enum TrainerError {
     ThreadPool(String),
     /// Networks to start from have another shape than the run's `[network]`.
     #[error(
-        "the networks to start from do not match this run's [network] section: \
-         theirs {theirs}, this run's {ours}"
+        "the networks to start from do not match this run's [network] section and \
+         sim.privileged_view: theirs {theirs}, this run's {ours} (--init-acting-only takes \
+         only the acting networks, whatever the view)"
     )]
     NetworkMismatch {
         /// The source networks' config.
@@ -219,9 +220,12 @@ struct ChunkOutput {
     terms: LossTerms,
 }
 
+/// Fields of [`ChunkWorker::gathered`]: the 14 inputs of [`MinibatchInputs::from_fields`].
+const GATHERED_FIELDS: usize = 14;
+
 /// Widths of the fields of [`ChunkWorker::gathered`], in order, for a batch whose
 /// privileged view has `(ground, space)` values per row.
-fn gathered_widths((ground, space): (usize, usize)) -> [usize; 14] {
+fn gathered_widths((ground, space): (usize, usize)) -> [usize; GATHERED_FIELDS] {
     [
         HISTORY_DIM,
         PROPRIO_DIM,
@@ -271,7 +275,7 @@ impl ChunkWorker {
         normalizer: Option<&ProprioNormalizer>,
         mirror: Option<&Mirror>,
     ) {
-        let sources: [&[f32]; 14] = [
+        let sources: [&[f32]; GATHERED_FIELDS] = [
             &batch.history,
             &batch.proprio,
             &batch.command,
@@ -395,16 +399,7 @@ impl PplTrainer {
         let normalizer = config
             .observation_normalizer
             .then(ProprioNormalizer::default);
-        Self::from_parts(
-            config,
-            networks,
-            AdamState::new(0),
-            f64::from(config.learning_rate),
-            0,
-            rng,
-            normalizer,
-            compute,
-        )
+        Self::starting(config, networks, rng, normalizer, compute)
     }
 
     /// A fresh trainer whose networks, action σ and observation normaliser are `source`'s
@@ -436,15 +431,76 @@ impl PplTrainer {
                 ),
             });
         }
-        Self::from_parts(
+        Self::starting(
             config,
             source.networks.clone(),
-            AdamState::new(0),
-            f64::from(config.learning_rate),
-            0,
             ChaCha8Rng::seed_from_u64(seed),
             source.normalizer.clone(),
             source.compute,
+        )
+    }
+
+    /// As [`PplTrainer::warm_started`], taking only `source`'s acting networks (estimator,
+    /// decoder, actor, log σ) and normaliser: the ground, space and feature encoders and
+    /// the critic are freshly initialised for `layout`, whose encoders may take another
+    /// privileged view than `source`'s. The paper's variants (Fig. 5A) start alike this way
+    /// from one walker, PPL included.
+    ///
+    /// # Errors
+    /// [`TrainerError::NetworkMismatch`] when the hidden widths differ;
+    /// [`TrainerError::ThreadPool`] if the pool cannot start.
+    pub fn warm_started_acting(
+        layout: &PplLayout,
+        config: &PpoConfig,
+        seed: u64,
+        source: &PplTrainer,
+    ) -> Result<Self, TrainerError> {
+        let theirs = source.networks.layout();
+        if theirs.config() != layout.config() {
+            return Err(TrainerError::NetworkMismatch {
+                theirs: format!("{:?}", theirs.config()),
+                ours: format!("{:?}", layout.config()),
+            });
+        }
+        let mut rng = ChaCha8Rng::seed_from_u64(seed);
+        let mut networks = PplNetworks::with_layout(
+            layout.clone(),
+            f64::from(config.initial_action_std),
+            &mut rng,
+        );
+        for network in [Network::Estimator, Network::Decoder, Network::Actor] {
+            let ours = networks.layout().range(network);
+            networks.parameters_mut()[ours].copy_from_slice(source.networks.network(network));
+        }
+        let log_std = networks.layout().log_std_range();
+        networks.parameters_mut()[log_std].copy_from_slice(source.networks.log_std());
+        Self::starting(
+            config,
+            networks,
+            rng,
+            source.normalizer.clone(),
+            source.compute,
+        )
+    }
+
+    /// A trainer at iteration 0 with fresh Adam state and `config`'s learning rate: what a
+    /// new run and a warm start share.
+    fn starting(
+        config: &PpoConfig,
+        networks: PplNetworks<f32>,
+        rng: ChaCha8Rng,
+        normalizer: Option<ProprioNormalizer>,
+        compute: ComputeOptions,
+    ) -> Result<Self, TrainerError> {
+        Self::from_parts(
+            config,
+            networks,
+            AdamState::new(0),
+            f64::from(config.learning_rate),
+            0,
+            rng,
+            normalizer,
+            compute,
         )
     }
 
@@ -501,7 +557,7 @@ impl PplTrainer {
         let workers = (0..threads)
             .map(|_| {
                 Mutex::new(ChunkWorker {
-                    gathered: vec![Vec::new(); 14],
+                    gathered: vec![Vec::new(); GATHERED_FIELDS],
                     mirrored: Default::default(),
                     workspace: LossWorkspace::new(networks.layout(), 1),
                 })
@@ -1390,6 +1446,29 @@ mod tests {
         let elevation = PplLayout::with_scan_dims(&small_networks(), (187, 0));
         assert!(matches!(
             PplTrainer::warm_started(&elevation, &config, 9, &source),
+            Err(TrainerError::NetworkMismatch { .. })
+        ));
+
+        // Taking the acting networks only: they are the source's, under any view; the
+        // encoders and the critic are new, and other hidden widths are still refused.
+        let acting = PplTrainer::warm_started_acting(&elevation, &config, 9, &source)
+            .expect("acting networks of a polar run into an elevation-map run");
+        for network in [Network::Estimator, Network::Decoder, Network::Actor] {
+            assert_eq!(
+                acting.networks().network(network),
+                source.networks().network(network),
+                "{network:?}"
+            );
+        }
+        assert_eq!(acting.networks().log_std(), source.networks().log_std());
+        assert_eq!(acting.normalizer(), source.normalizer());
+        assert_eq!(acting.networks().layout().scan_dims(), (187, 0));
+        assert_ne!(
+            acting.networks().network(Network::Critic),
+            source.networks().network(Network::Critic)
+        );
+        assert!(matches!(
+            PplTrainer::warm_started_acting(&PplLayout::new(&other), &config, 9, &source),
             Err(TrainerError::NetworkMismatch { .. })
         ));
     }

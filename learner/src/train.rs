@@ -44,6 +44,9 @@ pub struct TrainOptions {
     /// Start a new run from the networks of another run's latest checkpoint (its folder,
     /// e.g. `runs/flat`): warm start, see [`PplTrainer::warm_started`].
     pub init_from: Option<std::path::PathBuf>,
+    /// With `init_from`, take the acting networks only
+    /// ([`PplTrainer::warm_started_acting`]): fresh scan encoders, feature encoder and critic.
+    pub init_acting_only: bool,
     /// Serve the training log's channels live on a Foxglove WebSocket at this `HOST:PORT`.
     pub live_view: Option<String>,
 }
@@ -65,6 +68,7 @@ pub fn run(options: TrainOptions) -> anyhow::Result<()> {
         max_minutes,
         resume,
         init_from,
+        init_acting_only,
         live_view,
     } = options;
     if resume && init_from.is_some() {
@@ -131,9 +135,15 @@ pub fn run(options: TrainOptions) -> anyhow::Result<()> {
                 tracing::info!(
                     from = %source_dir.display(),
                     iteration = source.iteration,
+                    acting_only = init_acting_only,
                     "starting from another run's networks"
                 );
-                PplTrainer::warm_started(
+                let start = if init_acting_only {
+                    PplTrainer::warm_started_acting
+                } else {
+                    PplTrainer::warm_started
+                };
+                start(
                     &run_layout(&config),
                     &config.ppo,
                     config.run.seed,
