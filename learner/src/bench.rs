@@ -106,13 +106,8 @@ pub fn flops_per_sample(config: &NetworkConfig) -> f64 {
 /// # Errors
 /// If the trainer's thread pool cannot start or an update fails.
 pub fn run_bench() -> anyhow::Result<serde_json::Value> {
-    let network = NetworkConfig::paper();
     // The f32 figures are f32 whatever the default precision (the bf16 ones follow below).
-    let config = PpoConfig {
-        precision: Precision::F32,
-        ..PpoConfig::default()
-    };
-    let compute = ComputeOptions::default();
+    let (network, config, compute) = paper_f32_setup();
     let mut trainer = PplTrainer::with_compute(&network, &config, 1, compute)?;
     let batch = synthetic_batch(BENCH_ENVS, BENCH_STEPS, 2);
     // On stderr, so that the figures and the JSON line on stdout stay as they are.
@@ -223,6 +218,16 @@ pub fn run_bench() -> anyhow::Result<serde_json::Value> {
     }))
 }
 
+/// The benchmarks' setting: the paper's network sizes, default PPO settings in f32, the
+/// trainer's default compute options.
+fn paper_f32_setup() -> (NetworkConfig, PpoConfig, ComputeOptions) {
+    let config = PpoConfig {
+        precision: Precision::F32,
+        ..PpoConfig::default()
+    };
+    (NetworkConfig::paper(), config, ComputeOptions::default())
+}
+
 /// Environments and policy steps of the variants' collection benchmark (one worker core).
 const VARIANT_BENCH_ENVS: usize = 64;
 const VARIANT_BENCH_POLICY_STEPS: usize = 200;
@@ -246,12 +251,7 @@ fn variant_name(view: PrivilegedView) -> &'static str {
 /// # Errors
 /// If a trainer cannot start or an update fails.
 pub fn run_variants_bench() -> anyhow::Result<serde_json::Value> {
-    let network = NetworkConfig::paper();
-    let config = PpoConfig {
-        precision: Precision::F32,
-        ..PpoConfig::default()
-    };
-    let compute = ComputeOptions::default();
+    let (network, config, compute) = paper_f32_setup();
     let progress = common::cli::Progress::new(
         "bench: per privileged view, collection then learning",
         2 * PrivilegedView::ALL.len() as u64,

@@ -298,11 +298,10 @@ impl ChunkWorker {
             .zip(&gathered_widths(batch.scan_dims))
         {
             buffer.resize(indices.len() * width, 0.0);
-            if width == 0 {
-                continue; // the elevation map's space half
-            }
-            for (row, &index) in buffer.chunks_exact_mut(width).zip(indices) {
-                row.copy_from_slice(&source[index * width..][..width]);
+            // By offset, not `chunks_exact`: a field may be empty (the elevation map's space
+            // half, width 0).
+            for (row, &index) in indices.iter().enumerate() {
+                buffer[row * width..][..width].copy_from_slice(&source[index * width..][..width]);
             }
         }
         // Mirrored before normalising: the normaliser's statistics need not be symmetric.
