@@ -232,56 +232,66 @@ fn paper_f32_setup() -> (NetworkConfig, PpoConfig, ComputeOptions) {
 const VARIANT_BENCH_ENVS: usize = 64;
 const VARIANT_BENCH_POLICY_STEPS: usize = 200;
 
-/// The paper's name of the variant whose privileged input `view` is (Fig. 5; the baseline
-/// shares the elevation map with "w/o PCS" but not its estimator, which is not built yet).
-fn variant_name(view: PrivilegedView) -> &'static str {
-    match view {
-        PrivilegedView::PolarPointCloud => "PPL",
-        PrivilegedView::CartesianPointCloud => "PPL w/o PCT",
-        PrivilegedView::ElevationMap => "PPL w/o PCS",
-    }
-}
+/// The paper's variants built so far (Fig. 5), each as its privileged view and whether it
+/// has the collision estimator: (name, view, collision estimator).
+const VARIANTS: [(&str, PrivilegedView, bool); 5] = [
+    ("PPL", PrivilegedView::PolarPointCloud, true),
+    ("baseline", PrivilegedView::ElevationMap, false),
+    ("PPL w/o PCS", PrivilegedView::ElevationMap, true),
+    ("PPL w/o CE", PrivilegedView::PolarPointCloud, false),
+    ("PPL w/o PCT", PrivilegedView::CartesianPointCloud, true),
+];
 
-/// `learner bench --variants` (issue 18, the paper's Fig. 5B on this machine): per
-/// privileged view, the collection time of one crawl batch (24,576 env steps) on one worker
-/// core (`actor_worker`'s crawl-mix environment benchmark with that view, levels 0–9, no
-/// domain randomization), the learning time of one update of such a batch (paper sizes,
-/// f32, the trainer's two threads, after a warm-up update), and their sum.
+/// `learner bench --variants` (issue 18, the paper's Fig. 5B on this machine): per variant,
+/// the collection time of one crawl batch (24,576 env steps) on one worker core
+/// (`actor_worker`'s crawl-mix environment benchmark with the variant's view, levels 0–9,
+/// no domain randomization; measured once per view, since the variants of one view simulate
+/// alike), the learning time of one update of such a batch (paper sizes, f32, the trainer's
+/// two threads, after a warm-up update), and their sum.
 ///
 /// # Errors
 /// If a trainer cannot start or an update fails.
 pub fn run_variants_bench() -> anyhow::Result<serde_json::Value> {
     let (network, config, compute) = paper_f32_setup();
     let progress = common::cli::Progress::new(
-        "bench: per privileged view, collection then learning",
-        2 * PrivilegedView::ALL.len() as u64,
+        "bench: per variant, collection then learning",
+        (PrivilegedView::ALL.len() + VARIANTS.len()) as u64,
     );
-    let mut figures = serde_json::Map::new();
-    for (i, view) in PrivilegedView::ALL.into_iter().enumerate() {
-        let env_steps_per_s = actor_worker::env::env_steps_per_s_crawl_view(
+    let mut env_steps_per_s = std::collections::BTreeMap::new();
+    for view in PrivilegedView::ALL {
+        let rate = actor_worker::env::env_steps_per_s_crawl_view(
             VARIANT_BENCH_ENVS,
             VARIANT_BENCH_POLICY_STEPS,
             7,
             view,
         );
-        progress.set(2 * i as u64 + 1);
+        env_steps_per_s.insert(view.half_dims(), rate);
+        progress.set(env_steps_per_s.len() as u64);
+    }
+    let mut figures = serde_json::Map::new();
+    for (i, (variant, view, collision_estimator)) in VARIANTS.into_iter().enumerate() {
+        let config = PpoConfig {
+            collision_estimator,
+            ..config.clone()
+        };
         let batch = synthetic_batch_with_scan_dims(CRAWL_ENVS, BENCH_STEPS, 3, view.half_dims());
         let layout = PplLayout::with_scan_dims(&network, view.half_dims());
         let mut trainer = PplTrainer::with_layout(layout, &config, 1, compute)?;
         trainer.update(&batch)?;
         let (learn_s, _) = timed_update(&mut trainer, &batch)?;
-        progress.set(2 * i as u64 + 2);
-        let collect_s = batch.len() as f64 / env_steps_per_s.max(1e-9);
-        let name = serde_json::to_value(view)?
-            .as_str()
-            .unwrap_or("view")
-            .to_owned();
+        progress.set((PrivilegedView::ALL.len() + i + 1) as u64);
+        let rate = env_steps_per_s
+            .get(&view.half_dims())
+            .copied()
+            .unwrap_or_default();
+        let collect_s = batch.len() as f64 / rate.max(1e-9);
         figures.insert(
-            name,
+            variant.to_owned(),
             serde_json::json!({
-                "variant": variant_name(view),
+                "privileged_view": view,
+                "collision_estimator": collision_estimator,
                 "scan_values_per_step": view.half_dims().0 + view.half_dims().1,
-                "env_steps_per_s_one_core": env_steps_per_s,
+                "env_steps_per_s_one_core": rate,
                 "collect_s": collect_s,
                 "learn_s": learn_s,
                 "iteration_s": collect_s + learn_s,

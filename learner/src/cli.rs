@@ -30,7 +30,7 @@ enum Command {
         /// Seconds of trajectory publishing per chunk kind (with `--transport`).
         #[arg(long, default_value_t = 10.0)]
         transport_s: f64,
-        /// Benchmark the paper's variants instead (Fig. 5B): per privileged view, the
+        /// Benchmark the paper's variants instead (Fig. 5B): per variant, the
         /// collection time of one crawl batch on one worker core and the learning time of
         /// one update of it at paper sizes.
         #[arg(long, conflicts_with = "transport")]

@@ -56,6 +56,8 @@ pub struct LossSettings {
     pub latent_loss_coef: f64,
     /// How the feature encoder learns.
     pub feature_encoder_training: FeatureEncoderTraining,
+    /// L_c on (PPL); off for the w/o CE and baseline variants, whose ĉ is held at zero.
+    pub collision_estimator: bool,
 }
 
 impl LossSettings {
@@ -69,6 +71,7 @@ impl LossSettings {
             estimator_coef: f64::from(config.estimator_loss_coef),
             latent_loss_coef: f64::from(config.latent_loss_coef),
             feature_encoder_training: config.feature_encoder_training,
+            collision_estimator: config.collision_estimator,
         }
     }
 }
@@ -792,12 +795,16 @@ pub fn loss_and_gradient<T: Scalar>(
         let e = &estimate[i * ESTIMATE_DIM..][..ESTIMATE_DIM];
         let privileged = &inputs.privileged[i * PRIVILEGED_DIM..][..PRIVILEGED_DIM];
         let e_grad = &mut estimate_grad[i * ESTIMATE_DIM..][..ESTIMATE_DIM];
-        bce += collision_term(
-            &e[ESTIMATE_COLLISION_LOGITS],
-            &privileged[PRIVILEGED_COLLISION],
-            collision_weight,
-            &mut e_grad[ESTIMATE_COLLISION_LOGITS],
-        );
+        if settings.collision_estimator {
+            bce += collision_term(
+                &e[ESTIMATE_COLLISION_LOGITS],
+                &privileged[PRIVILEGED_COLLISION],
+                collision_weight,
+                &mut e_grad[ESTIMATE_COLLISION_LOGITS],
+            );
+        } else {
+            e_grad[ESTIMATE_COLLISION_LOGITS].fill(T::ZERO);
+        }
         velocity_se += squared_error_term(
             &e[ESTIMATE_VELOCITY],
             &privileged[PRIVILEGED_BASE_LIN_VEL],
@@ -1206,6 +1213,7 @@ mod tests {
             // Not 1, so that the check sees the weight.
             latent_loss_coef: 3.0,
             feature_encoder_training,
+            collision_estimator: true,
         }
     }
 
@@ -1511,6 +1519,46 @@ mod tests {
                 view.half_dims(),
             );
         }
+    }
+
+    /// w/o CE and the baseline (`collision_estimator = false`): the loss has no L_c, and its
+    /// gradient is still exact, the actor's and decoder's dependence on ĉ included (the
+    /// trainer, not the loss, holds ĉ's parameters at zero).
+    #[test]
+    fn composite_loss_without_the_collision_estimator() {
+        let no_collision = LossSettings {
+            collision_estimator: false,
+            ..settings(FeatureEncoderTraining::Joint, true)
+        };
+        check_composite_gradient(no_collision, 15, &Network::ALL);
+
+        let mut rng = ChaCha8Rng::seed_from_u64(16);
+        let networks: PplNetworks<f64> = PplNetworks::new(&tiny_config(), 0.8, &mut rng);
+        let data = Data::random(&networks, 6, &mut rng);
+        let mut workspace = LossWorkspace::new(networks.layout(), 6);
+        let mut gradient = vec![0.0; networks.parameters().len()];
+        let mut terms_of = |settings: &LossSettings| {
+            loss_and_gradient(
+                &networks,
+                &data.inputs(),
+                settings,
+                6,
+                &mut workspace,
+                &mut gradient,
+            )
+        };
+        let with = terms_of(&settings(FeatureEncoderTraining::Joint, true));
+        let without = terms_of(&no_collision);
+        assert!(with.collision_bce > 0.0);
+        assert_eq!(without.collision_bce, 0.0);
+        assert!(
+            (with.total - without.total - with.collision_bce).abs() < 1e-12,
+            "the totals differ by c_e · L_c and nothing else: {} against {}",
+            with.total,
+            without.total
+        );
+        assert_eq!(with.velocity_mse, without.velocity_mse);
+        assert_eq!(with.surrogate, without.surrogate);
     }
 
     #[test]

@@ -528,7 +528,7 @@ impl PplTrainer {
     #[allow(clippy::too_many_arguments)]
     pub(crate) fn from_parts(
         config: &PpoConfig,
-        networks: PplNetworks<f32>,
+        mut networks: PplNetworks<f32>,
         adam_state: AdamState,
         learning_rate: f64,
         iteration: u64,
@@ -548,11 +548,20 @@ impl PplTrainer {
             .build()
             .map_err(|e| TrainerError::ThreadPool(e.to_string()))?;
         let count = networks.parameters().len();
-        let adam_state = if adam_state.first_moment.len() == count {
+        let mut adam_state = if adam_state.first_moment.len() == count {
             adam_state
         } else {
             AdamState::new(count)
         };
+        if !config.collision_estimator {
+            // w/o CE and the baseline: ĉ is 0 from the start, whatever the networks were
+            // trained as, and Adam's moments there cannot move it.
+            networks.zero_collision_estimate();
+            for range in networks.layout().collision_estimate_ranges() {
+                adam_state.first_moment[range.clone()].fill(0.0);
+                adam_state.second_moment[range].fill(0.0);
+            }
+        }
         let workers = (0..threads)
             .map(|_| {
                 Mutex::new(ChunkWorker {
@@ -899,6 +908,12 @@ impl PplTrainer {
             for minibatch in order.chunks_exact(minibatch_size).take(minibatches) {
                 let terms =
                     self.minibatch_gradient(batch, &derived, minibatch, chunk_size, &settings);
+                if !self.config.collision_estimator {
+                    // ĉ's parameters are frozen at zero (PyTorch's `requires_grad = False`).
+                    for range in self.networks.layout().collision_estimate_ranges() {
+                        self.gradient[range].fill(0.0);
+                    }
+                }
                 let grad_norm = clip_gradient_norm(&mut self.gradient, self.config.max_grad_norm);
                 let kl = terms.kl_sum / minibatch_size as f64;
                 if !(grad_norm.is_finite() && kl.is_finite()) {
@@ -1106,7 +1121,10 @@ pub fn explained_variance(values: &[f32], returns: &[f32]) -> f64 {
 mod tests {
     use super::*;
     use common::config::MirrorLossSamples;
-    use common::layout::{HISTORY_LEN, PRIVILEGED_BASE_LIN_VEL, SCAN_HALF_DIM};
+    use common::layout::{
+        ESTIMATE_COLLISION_LOGITS, ESTIMATE_VELOCITY, HISTORY_LEN, PRIVILEGED_BASE_LIN_VEL,
+        SCAN_HALF_DIM,
+    };
     use common::nn::{sample_gaussian_actions, PolicyWorkspace, TensorFile};
     use rand::Rng;
 
@@ -1413,6 +1431,67 @@ mod tests {
             PplTrainer::from_checkpoint(&damaged, &config, ComputeOptions::default()),
             Err(TrainerError::Weights(_))
         ));
+    }
+
+    /// w/o CE and the baseline: ĉ's parameters are zero from the start (also when warm
+    /// started from a run that learned them) and stay zero through updates, while the rest
+    /// of the estimator trains; with the estimator on, the same update moves them.
+    #[test]
+    fn without_the_collision_estimator_its_outputs_stay_zero_and_the_rest_trains() {
+        let with = PpoConfig::default();
+        let without = PpoConfig {
+            collision_estimator: false,
+            ..PpoConfig::default()
+        };
+        let collision_parameters = |trainer: &PplTrainer| -> Vec<f32> {
+            trainer
+                .networks()
+                .layout()
+                .collision_estimate_ranges()
+                .into_iter()
+                .flat_map(|range| trainer.networks().parameters()[range].to_vec())
+                .collect()
+        };
+        let mut rng = ChaCha8Rng::seed_from_u64(5);
+        let mut env = PointMass::new(8, &mut rng);
+        let mut source = PplTrainer::new(&small_networks(), &with, 3).expect("trainer");
+        let batch = collect(&mut env, &source.to_policy_networks(), 6, &mut rng);
+        let before = collision_parameters(&source);
+        assert!(before.iter().any(|p| *p != 0.0));
+        source.update(&batch).expect("update");
+        assert_ne!(collision_parameters(&source), before, "L_c trains ĉ");
+
+        let layout = PplLayout::new(&small_networks());
+        let mut trainer =
+            PplTrainer::warm_started(&layout, &without, 9, &source).expect("warm start");
+        assert!(collision_parameters(&trainer).iter().all(|p| *p == 0.0));
+        let estimator_before = trainer.networks().network(Network::Estimator).to_vec();
+        for _ in 0..2 {
+            trainer.update(&batch).expect("update");
+        }
+        assert!(collision_parameters(&trainer).iter().all(|p| *p == 0.0));
+        assert_ne!(
+            trainer.networks().network(Network::Estimator),
+            &estimator_before[..],
+            "v̂ and ẑ still train"
+        );
+        let policy = trainer.to_policy_networks();
+        let mut workspace = PolicyWorkspace::new(&policy, 1);
+        let output = policy.forward(
+            &vec![0.3; HISTORY_DIM],
+            &[0.3; PROPRIO_DIM],
+            &[0.5, 0.0, 0.0],
+            1,
+            &mut workspace,
+        );
+        let estimate = output.estimate;
+        assert!(estimate[ESTIMATE_COLLISION_LOGITS]
+            .iter()
+            .all(|c| *c == 0.0));
+        assert!(estimate[ESTIMATE_VELOCITY].iter().any(|v| *v != 0.0));
+
+        let fresh = PplTrainer::new(&small_networks(), &without, 3).expect("trainer");
+        assert!(collision_parameters(&fresh).iter().all(|p| *p == 0.0));
     }
 
     #[test]

@@ -307,26 +307,47 @@ mod tests {
             "config/crawl.toml",
         )
         .expect("crawl preset");
-        for (file, text, view) in [
+        assert!(crawl.ppo.collision_estimator);
+        // (file, text, view, collision estimator): what the paper's Fig. 5 changes.
+        for (file, text, view, collision_estimator) in [
             (
                 "config/variants/w-o-pcs.toml",
                 include_str!("../../../config/variants/w-o-pcs.toml"),
                 PrivilegedView::ElevationMap,
+                true,
             ),
             (
                 "config/variants/w-o-pct.toml",
                 include_str!("../../../config/variants/w-o-pct.toml"),
                 PrivilegedView::CartesianPointCloud,
+                true,
+            ),
+            (
+                "config/variants/w-o-ce.toml",
+                include_str!("../../../config/variants/w-o-ce.toml"),
+                PrivilegedView::PolarPointCloud,
+                false,
+            ),
+            (
+                "config/variants/baseline.toml",
+                include_str!("../../../config/variants/baseline.toml"),
+                PrivilegedView::ElevationMap,
+                false,
             ),
         ] {
             let variant = RunConfig::from_toml_str(text, file).expect("variant preset");
             assert_eq!(variant.sim.privileged_view, view, "{file}");
+            assert_eq!(
+                variant.ppo.collision_estimator, collision_estimator,
+                "{file}"
+            );
             assert_ne!(
                 variant.run.name, crawl.run.name,
                 "{file}: a run name of its own"
             );
             let mut as_crawl = variant.clone();
             as_crawl.sim.privileged_view = crawl.sim.privileged_view;
+            as_crawl.ppo.collision_estimator = crawl.ppo.collision_estimator;
             as_crawl.run.name = crawl.run.name.clone();
             assert_eq!(
                 as_crawl, crawl,

@@ -123,6 +123,14 @@ pub struct PpoConfig {
     /// against f32's 18.1 min, at 1.10× the env steps per second (BENCHMARKS.md, thirteenth
     /// session); a CPU without bf16 instructions runs f32 and says so.
     pub precision: Precision,
+    /// The collision estimator (eq. 7's L_c): the estimator predicts the collision states ĉ
+    /// and the actor and decoder see sigmoid(ĉ). `false` is the paper's "w/o CE" and
+    /// baseline variants (Fig. 5): no L_c, and the estimator's ĉ outputs are held at zero
+    /// (their last-layer weights and biases zero, their gradient masked), so the actor and
+    /// decoder see a constant 0.5 there, which carries nothing and folds into their first
+    /// layers' biases. The acting networks keep their shapes, so deploy, ONNX and eval run
+    /// either kind unchanged. Default true.
+    pub collision_estimator: bool,
 }
 
 impl Default for PpoConfig {
@@ -153,6 +161,7 @@ impl Default for PpoConfig {
             mirror_loss_coef: 0.0,
             mirror_loss_samples: MirrorLossSamples::All,
             precision: Precision::Bf16,
+            collision_estimator: true,
         }
     }
 }

@@ -176,6 +176,24 @@ impl PplLayout {
     pub fn parameter_count(&self) -> usize {
         self.log_std_range().end
     }
+
+    /// The parameters that produce the collision logits ĉ, as ranges of the flat vector: the
+    /// rows [`ESTIMATE_COLLISION_LOGITS`] of the estimator's last weight `[out, in]` and
+    /// bias. A run without the collision estimator (`ppo.collision_estimator = false`, the
+    /// paper's w/o CE and baseline) holds them at zero.
+    pub fn collision_estimate_ranges(&self) -> [Range<usize>; 2] {
+        let shape = self.shape(Network::Estimator);
+        let last = shape.num_layers() - 1;
+        let (input, _) = shape.layer_dims(last);
+        let offset = self.range(Network::Estimator).start;
+        let weight = shape.weight_range(last).start + offset;
+        let bias = shape.bias_range(last).start + offset;
+        let rows = ESTIMATE_COLLISION_LOGITS;
+        [
+            weight + rows.start * input..weight + rows.end * input,
+            bias + rows.start..bias + rows.end,
+        ]
+    }
 }
 
 /// All PPL parameters: seven MLPs and log σ, in one flat vector laid out by [`PplLayout`].
@@ -250,6 +268,16 @@ impl<T: Scalar> PplNetworks<T> {
     /// The actor's log σ.
     pub fn log_std(&self) -> &[T] {
         &self.parameters[self.layout.log_std_range()]
+    }
+
+    /// Sets the parameters of the collision logits ĉ to zero
+    /// ([`PplLayout::collision_estimate_ranges`]): ĉ is then 0 for every input and the
+    /// actor and decoder see sigmoid(0) = 0.5, a constant. What a run without the collision
+    /// estimator starts from.
+    pub fn zero_collision_estimate(&mut self) {
+        for range in self.layout.collision_estimate_ranges() {
+            self.parameters[range].fill(T::ZERO);
+        }
     }
 
     /// The same networks in another precision.
