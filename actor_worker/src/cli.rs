@@ -38,6 +38,51 @@ enum Command {
     /// and traversal, how episodes end, distance walked against course length, promotions
     /// and demotions.
     Mix(MixArgs),
+    /// Several policies' `eval` reports side by side (the paper's Fig. 5A): per terrain and
+    /// relative height, each method's success rate averaged over directions, as a table and
+    /// one bar plot per terrain.
+    Compare(CompareArgs),
+}
+
+/// Arguments of `compare`.
+#[derive(Debug, Clone, Args)]
+pub struct CompareArgs {
+    /// A method's report, `NAME=PATH`: PATH an `eval.json` or the folder `eval --out` wrote.
+    /// Repeat per method; repeat a NAME to merge its reports (e.g. flat and stairs runs).
+    #[arg(long = "report", required = true)]
+    pub reports: Vec<String>,
+    /// Where to write `compare.md` and `compare_<terrain>.png`.
+    #[arg(long, default_value = "compare")]
+    pub out: PathBuf,
+}
+
+fn compare(args: CompareArgs) -> anyhow::Result<()> {
+    use crate::offline::compare::{parse_report_argument, read_report, Comparison};
+    use anyhow::Context;
+    let mut reports = Vec::with_capacity(args.reports.len());
+    for argument in &args.reports {
+        let (name, path) = parse_report_argument(argument)?;
+        let report = read_report(&path)?;
+        reports.push((name, path, report));
+    }
+    let comparison = Comparison::new(reports)?;
+    std::fs::create_dir_all(&args.out)
+        .with_context(|| format!("creating {}", args.out.display()))?;
+    let markdown = comparison.to_markdown();
+    std::fs::write(args.out.join("compare.md"), &markdown)?;
+    let font = plot_font();
+    let plots = comparison.write_plots(&args.out, font.as_ref())?;
+    println!("{markdown}");
+    println!(
+        "written: {}, {}",
+        args.out.join("compare.md").display(),
+        plots
+            .iter()
+            .map(|p| p.display().to_string())
+            .collect::<Vec<_>>()
+            .join(", ")
+    );
+    Ok(())
 }
 
 /// Arguments of `mix`.
@@ -430,6 +475,7 @@ pub fn main() -> ExitCode {
         Command::Eval(args) => eval(args),
         Command::Record(args) => record(args),
         Command::Mix(args) => mix(args),
+        Command::Compare(args) => compare(args),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,

@@ -29,7 +29,7 @@ use common::nn::{sample_gaussian_actions, PolicyNetworks, PolicyWorkspace};
 use common::plot::{bar_panel, Bar, Canvas, FontVec, PngWriteError, BLACK};
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
-use serde::Serialize;
+use serde::{Deserialize, Serialize};
 
 /// The crouch height that relative heights refer to (m), the paper's 0.20 m.
 pub const CROUCH_HEIGHT_M: f32 = 0.20;
@@ -65,7 +65,7 @@ pub enum EvalError {
 }
 
 /// An evaluation terrain.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
 pub enum EvalTerrain {
     /// A low ceiling over flat ground.
@@ -149,7 +149,7 @@ impl EvalTerrain {
 }
 
 /// A direction of travel through the tunnel.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
 pub enum EvalDirection {
     /// Head first.
@@ -248,7 +248,7 @@ impl Default for EvalOptions {
 }
 
 /// One cell of the table.
-#[derive(Debug, Clone, PartialEq, Serialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct EvalCell {
     /// The terrain.
     pub terrain: EvalTerrain,
@@ -267,7 +267,7 @@ pub struct EvalCell {
 }
 
 /// The whole evaluation.
-#[derive(Debug, Clone, PartialEq, Serialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct EvalReport {
     /// Robots per cell and seed.
     pub robots: usize,
