@@ -56,7 +56,7 @@ pub struct LossSettings {
     pub latent_loss_coef: f64,
     /// How the feature encoder learns.
     pub feature_encoder_training: FeatureEncoderTraining,
-    /// L_c on (PPL); off for the w/o CE and baseline variants, whose ĉ is held at zero.
+    /// L_c on (PPL); off for the w/o CE and baseline variants, whose ĉ is taken out.
     pub collision_estimator: bool,
 }
 
@@ -1523,7 +1523,7 @@ mod tests {
 
     /// w/o CE and the baseline (`collision_estimator = false`): the loss has no L_c, and its
     /// gradient is still exact, the actor's and decoder's dependence on ĉ included (the
-    /// trainer, not the loss, holds ĉ's parameters at zero).
+    /// trainer, not the loss, holds ĉ's parameters fixed).
     #[test]
     fn composite_loss_without_the_collision_estimator() {
         let no_collision = LossSettings {

@@ -554,9 +554,9 @@ impl PplTrainer {
             AdamState::new(count)
         };
         if !config.collision_estimator {
-            // w/o CE and the baseline: ĉ is 0 from the start, whatever the networks were
-            // trained as, and Adam's moments there cannot move it.
-            networks.zero_collision_estimate();
+            // w/o CE and the baseline: ĉ is out of the policy from the start, whatever the
+            // networks were trained as, and Adam's moments there cannot move it.
+            networks.remove_collision_estimate();
             for range in networks.layout().collision_estimate_ranges() {
                 adam_state.first_moment[range.clone()].fill(0.0);
                 adam_state.second_moment[range].fill(0.0);
@@ -909,7 +909,7 @@ impl PplTrainer {
                 let terms =
                     self.minibatch_gradient(batch, &derived, minibatch, chunk_size, &settings);
                 if !self.config.collision_estimator {
-                    // ĉ's parameters are frozen at zero (PyTorch's `requires_grad = False`).
+                    // ĉ's parameters are frozen (PyTorch's `requires_grad = False`).
                     for range in self.networks.layout().collision_estimate_ranges() {
                         self.gradient[range].fill(0.0);
                     }
@@ -1125,7 +1125,9 @@ mod tests {
         ESTIMATE_COLLISION_LOGITS, ESTIMATE_VELOCITY, HISTORY_LEN, PRIVILEGED_BASE_LIN_VEL,
         SCAN_HALF_DIM,
     };
-    use common::nn::{sample_gaussian_actions, PolicyWorkspace, TensorFile};
+    use common::nn::{
+        sample_gaussian_actions, PolicyWorkspace, TensorFile, ABSENT_COLLISION_LOGIT,
+    };
     use rand::Rng;
 
     /// A point mass on a plane whose velocity is set by the first two action dimensions,
@@ -1433,43 +1435,46 @@ mod tests {
         ));
     }
 
-    /// w/o CE and the baseline: ĉ's parameters are zero from the start (also when warm
-    /// started from a run that learned them) and stay zero through updates, while the rest
-    /// of the estimator trains; with the estimator on, the same update moves them.
+    /// w/o CE and the baseline: ĉ is out of the policy from the start (also when warm
+    /// started from a run that learned it), weights zero and biases at the absent logit,
+    /// and stays so through updates while the rest of the estimator trains; with the
+    /// estimator on, the same update moves those parameters.
     #[test]
-    fn without_the_collision_estimator_its_outputs_stay_zero_and_the_rest_trains() {
+    fn without_the_collision_estimator_its_outputs_stay_absent_and_the_rest_trains() {
         let with = PpoConfig::default();
         let without = PpoConfig {
             collision_estimator: false,
             ..PpoConfig::default()
         };
-        let collision_parameters = |trainer: &PplTrainer| -> Vec<f32> {
+        let collision_parameters = |trainer: &PplTrainer| -> [Vec<f32>; 2] {
             trainer
                 .networks()
                 .layout()
                 .collision_estimate_ranges()
-                .into_iter()
-                .flat_map(|range| trainer.networks().parameters()[range].to_vec())
-                .collect()
+                .map(|range| trainer.networks().parameters()[range].to_vec())
+        };
+        let removed = |trainer: &PplTrainer| {
+            let [weight, bias] = collision_parameters(trainer);
+            weight.iter().all(|w| *w == 0.0) && bias.iter().all(|b| *b == ABSENT_COLLISION_LOGIT)
         };
         let mut rng = ChaCha8Rng::seed_from_u64(5);
         let mut env = PointMass::new(8, &mut rng);
         let mut source = PplTrainer::new(&small_networks(), &with, 3).expect("trainer");
         let batch = collect(&mut env, &source.to_policy_networks(), 6, &mut rng);
         let before = collision_parameters(&source);
-        assert!(before.iter().any(|p| *p != 0.0));
+        assert!(!removed(&source));
         source.update(&batch).expect("update");
         assert_ne!(collision_parameters(&source), before, "L_c trains ĉ");
 
         let layout = PplLayout::new(&small_networks());
         let mut trainer =
             PplTrainer::warm_started(&layout, &without, 9, &source).expect("warm start");
-        assert!(collision_parameters(&trainer).iter().all(|p| *p == 0.0));
+        assert!(removed(&trainer));
         let estimator_before = trainer.networks().network(Network::Estimator).to_vec();
         for _ in 0..2 {
             trainer.update(&batch).expect("update");
         }
-        assert!(collision_parameters(&trainer).iter().all(|p| *p == 0.0));
+        assert!(removed(&trainer));
         assert_ne!(
             trainer.networks().network(Network::Estimator),
             &estimator_before[..],
@@ -1487,11 +1492,12 @@ mod tests {
         let estimate = output.estimate;
         assert!(estimate[ESTIMATE_COLLISION_LOGITS]
             .iter()
-            .all(|c| *c == 0.0));
+            .all(|c| *c == ABSENT_COLLISION_LOGIT));
         assert!(estimate[ESTIMATE_VELOCITY].iter().any(|v| *v != 0.0));
 
         let fresh = PplTrainer::new(&small_networks(), &without, 3).expect("trainer");
-        assert!(collision_parameters(&fresh).iter().all(|p| *p == 0.0));
+        assert!(removed(&fresh));
+        assert!(fresh.parameters_are_finite());
     }
 
     #[test]

@@ -125,11 +125,10 @@ pub struct PpoConfig {
     pub precision: Precision,
     /// The collision estimator (eq. 7's L_c): the estimator predicts the collision states ĉ
     /// and the actor and decoder see sigmoid(ĉ). `false` is the paper's "w/o CE" and
-    /// baseline variants (Fig. 5): no L_c, and the estimator's ĉ outputs are held at zero
-    /// (their last-layer weights and biases zero, their gradient masked), so the actor and
-    /// decoder see a constant 0.5 there, which carries nothing and folds into their first
-    /// layers' biases. The acting networks keep their shapes, so deploy, ONNX and eval run
-    /// either kind unchanged. Default true.
+    /// baseline variants (Fig. 5): no L_c, and ĉ is taken out of the policy (its last-layer
+    /// weights zero, its biases −30, their gradient masked), so the actor and decoder see
+    /// sigmoid(−30) ≈ 0 there, as if those inputs were removed. The acting networks keep
+    /// their shapes, so deploy, ONNX and eval run either kind unchanged. Default true.
     pub collision_estimator: bool,
 }
 

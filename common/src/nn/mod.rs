@@ -23,7 +23,7 @@ pub use mlp::{dense_forward, elu, elu_derivative_from_output, Mlp, MlpShape, Mlp
 pub use networks::{
     assemble_actor_input, assemble_critic_input, assemble_decoder_input, critic_input, Network,
     PolicyNetworks, PolicyOutput, PolicyWorkspace, PplLayout, PplNetworks, TerrainLatentWorkspace,
-    ACTOR_INPUT_ESTIMATE, POLAR_SCAN_DIMS,
+    ABSENT_COLLISION_LOGIT, ACTOR_INPUT_ESTIMATE, POLAR_SCAN_DIMS,
 };
 pub use normalizer::{ProprioNormalizer, NORMALIZER_EPSILON};
 pub use scalar::Scalar;

@@ -104,6 +104,11 @@ impl Network {
     }
 }
 
+/// The collision logit of a policy without the collision estimator (the paper's w/o CE and
+/// baseline): sigmoid(−30) ≈ 9e-14, so the actor's and decoder's ĉ inputs are zero in f32
+/// arithmetic to 13 digits, while every parameter stays finite.
+pub const ABSENT_COLLISION_LOGIT: f32 = -30.0;
+
 /// The encoders' inputs of PPL itself: the polar point cloud, 720 ground + 720 space ranges.
 pub const POLAR_SCAN_DIMS: (usize, usize) = (SCAN_HALF_DIM, SCAN_HALF_DIM);
 
@@ -180,7 +185,7 @@ impl PplLayout {
     /// The parameters that produce the collision logits ĉ, as ranges of the flat vector: the
     /// rows [`ESTIMATE_COLLISION_LOGITS`] of the estimator's last weight `[out, in]` and
     /// bias. A run without the collision estimator (`ppo.collision_estimator = false`, the
-    /// paper's w/o CE and baseline) holds them at zero.
+    /// paper's w/o CE and baseline) holds them fixed ([`PplNetworks::remove_collision_estimate`]).
     pub fn collision_estimate_ranges(&self) -> [Range<usize>; 2] {
         let shape = self.shape(Network::Estimator);
         let last = shape.num_layers() - 1;
@@ -270,14 +275,15 @@ impl<T: Scalar> PplNetworks<T> {
         &self.parameters[self.layout.log_std_range()]
     }
 
-    /// Sets the parameters of the collision logits ĉ to zero
-    /// ([`PplLayout::collision_estimate_ranges`]): ĉ is then 0 for every input and the
-    /// actor and decoder see sigmoid(0) = 0.5, a constant. What a run without the collision
-    /// estimator starts from.
-    pub fn zero_collision_estimate(&mut self) {
-        for range in self.layout.collision_estimate_ranges() {
-            self.parameters[range].fill(T::ZERO);
-        }
+    /// Takes the collision estimate out of the policy: ĉ's weights become zero and its biases
+    /// [`ABSENT_COLLISION_LOGIT`], so ĉ is that constant for every input and the actor and
+    /// decoder see sigmoid(ĉ) ≈ 1e-13 there: zeros, as if those inputs were removed, and what
+    /// a walker's estimator says on open ground. What a run without the collision estimator
+    /// starts from and keeps.
+    pub fn remove_collision_estimate(&mut self) {
+        let [weight, bias] = self.layout.collision_estimate_ranges();
+        self.parameters[weight].fill(T::ZERO);
+        self.parameters[bias].fill(T::from_f64(f64::from(ABSENT_COLLISION_LOGIT)));
     }
 
     /// The same networks in another precision.
