@@ -294,15 +294,19 @@ impl Comparison {
                     (format!("{relative:.2}"), bars)
                 })
                 .collect();
-            let width = (200 + (40 * names.len() + 40) * groups.len()).max(640);
-            let height = 420;
-            let mut canvas = Canvas::new(width, height, font);
             let title = format!(
                 "{}: success rate (%), mean over directions, {} robots × {} seeds",
                 terrain.name(),
                 self.robots,
                 self.seeds
             );
+            // Wide enough for the bars and for the title.
+            let title_width = Canvas::new(1, 1, font).text_width(18.0, &title) as usize + 32;
+            let width = (200 + (40 * names.len() + 40) * groups.len())
+                .max(640)
+                .max(title_width);
+            let height = 420;
+            let mut canvas = Canvas::new(width, height, font);
             canvas.text(16.0, 8.0, 18.0, &title, BLACK);
             bar_panel(
                 &mut canvas,
