@@ -417,18 +417,7 @@ impl PplTrainer {
     ) -> Result<Self, TrainerError> {
         let theirs = source.networks.layout();
         if theirs.config() != layout.config() || theirs.scan_dims() != layout.scan_dims() {
-            return Err(TrainerError::NetworkMismatch {
-                theirs: format!(
-                    "{:?}, encoders of {:?}",
-                    theirs.config(),
-                    theirs.scan_dims()
-                ),
-                ours: format!(
-                    "{:?}, encoders of {:?}",
-                    layout.config(),
-                    layout.scan_dims()
-                ),
-            });
+            return Err(network_mismatch(theirs, layout));
         }
         Self::starting(
             config,
@@ -456,10 +445,7 @@ impl PplTrainer {
     ) -> Result<Self, TrainerError> {
         let theirs = source.networks.layout();
         if theirs.config() != layout.config() {
-            return Err(TrainerError::NetworkMismatch {
-                theirs: format!("{:?}", theirs.config()),
-                ours: format!("{:?}", layout.config()),
-            });
+            return Err(network_mismatch(theirs, layout));
         }
         let mut rng = ChaCha8Rng::seed_from_u64(seed);
         let mut networks = PplNetworks::with_layout(
@@ -1088,6 +1074,21 @@ impl PplTrainer {
                 });
         });
         terms
+    }
+}
+
+/// The warm starts' refusal, naming both sides' hidden widths and encoder inputs.
+fn network_mismatch(theirs: &PplLayout, ours: &PplLayout) -> TrainerError {
+    let describe = |layout: &PplLayout| {
+        format!(
+            "{:?}, encoders of {:?}",
+            layout.config(),
+            layout.scan_dims()
+        )
+    };
+    TrainerError::NetworkMismatch {
+        theirs: describe(theirs),
+        ours: describe(ours),
     }
 }
 
