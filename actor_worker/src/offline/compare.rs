@@ -8,8 +8,8 @@
 //! directions one by one. Reports of different protocols (robots, seeds, duration, speed,
 //! sampled actions) are refused: their rates do not compare.
 
-use super::eval::{EvalCell, EvalDirection, EvalReport, EvalTerrain};
-use common::plot::{bar_panel, Bar, Canvas, FontVec, PngWriteError, BLACK};
+use super::eval::{write_success_bar_plot, EvalCell, EvalDirection, EvalReport, EvalTerrain};
+use common::plot::{Bar, FontVec, PngWriteError};
 use std::path::{Path, PathBuf};
 
 /// Why a comparison cannot be made.
@@ -300,25 +300,15 @@ impl Comparison {
                 self.robots,
                 self.seeds
             );
-            // Wide enough for the bars and for the title.
-            let title_width = Canvas::new(1, 1, font).text_width(18.0, &title) as usize + 32;
-            let width = (200 + (40 * names.len() + 40) * groups.len())
-                .max(640)
-                .max(title_width);
-            let height = 420;
-            let mut canvas = Canvas::new(width, height, font);
-            canvas.text(16.0, 8.0, 18.0, &title, BLACK);
-            bar_panel(
-                &mut canvas,
-                (0.0, 36.0, width as f64, (height - 36) as f64),
-                "",
-                "relative height (tunnel height / 0.20 m)",
+            let path = out_dir.join(format!("compare_{}.png", terrain.name()));
+            write_success_bar_plot(
+                &path,
+                &title,
+                200 + (40 * names.len() + 40) * groups.len(),
                 &names,
                 &groups,
-                (0.0, 100.0),
-            );
-            let path = out_dir.join(format!("compare_{}.png", terrain.name()));
-            canvas.write_png(&path)?;
+                font,
+            )?;
             written.push(path);
         }
         Ok(written)

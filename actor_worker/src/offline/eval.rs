@@ -624,32 +624,54 @@ impl EvalReport {
                     (format!("{relative:.2}"), bars)
                 })
                 .collect();
-            let width = 260 + 110 * groups.len();
-            let (width, height) = (width.max(640), 420);
-            let mut canvas = Canvas::new(width, height, font);
             let title = format!(
                 "{}: success rate (%), mean ± std over {} seeds of {} robots",
                 terrain.name(),
                 self.seeds.len(),
                 self.robots
             );
-            canvas.text(16.0, 8.0, 18.0, &title, BLACK);
-            let rect = (0.0, 36.0, width as f64, (height - 36) as f64);
-            bar_panel(
-                &mut canvas,
-                rect,
-                "",
-                "relative height (tunnel height / 0.20 m)",
+            let path = out_dir.join(format!("success_{}.png", terrain.name()));
+            write_success_bar_plot(
+                &path,
+                &title,
+                260 + 110 * groups.len(),
                 &names,
                 &groups,
-                (0.0, 100.0),
-            );
-            let path = out_dir.join(format!("success_{}.png", terrain.name()));
-            canvas.write_png(&path)?;
+                font,
+            )?;
             written.push(path);
         }
         Ok(written)
     }
+}
+
+/// One success-rate bar plot (%, 0–100, against relative height) under `title`, at least
+/// `min_width` pixels wide and as wide as its title: what `eval` and `compare` draw.
+///
+/// # Errors
+/// [`PngWriteError`] when the file cannot be written.
+pub(crate) fn write_success_bar_plot(
+    path: &std::path::Path,
+    title: &str,
+    min_width: usize,
+    series: &[&str],
+    groups: &[(String, Vec<Option<Bar>>)],
+    font: Option<&FontVec>,
+) -> Result<(), PngWriteError> {
+    let title_width = Canvas::new(1, 1, font).text_width(18.0, title) as usize + 32;
+    let (width, height) = (min_width.max(640).max(title_width), 420);
+    let mut canvas = Canvas::new(width, height, font);
+    canvas.text(16.0, 8.0, 18.0, title, BLACK);
+    bar_panel(
+        &mut canvas,
+        (0.0, 36.0, width as f64, (height - 36) as f64),
+        "",
+        "relative height (tunnel height / 0.20 m)",
+        series,
+        groups,
+        (0.0, 100.0),
+    );
+    canvas.write_png(path)
 }
 
 #[cfg(test)]
