@@ -208,6 +208,10 @@ fn malformed_and_foreign_messages_are_refused_and_counted() {
     let keys = common::keys::RunKeys::new(&run.name);
     let publisher = session
         .declare_publisher(keys.trajectory(99))
+        // As the workers publish: a full send queue waits instead of dropping. With the
+        // default (drop), the 150 kB scanned chunk below was once lost in CI while the
+        // learner was busy, and its refusal never counted.
+        .congestion_control(zenoh::qos::CongestionControl::Block)
         .wait()
         .expect("publisher");
     std::thread::sleep(Duration::from_millis(500));
