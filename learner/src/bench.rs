@@ -22,7 +22,7 @@
 
 use crate::buffer::RolloutBatch;
 use crate::ppo::{ComputeOptions, PplTrainer};
-use common::config::{NetworkConfig, PpoConfig, Precision, PrivilegedView};
+use common::config::{NetworkConfig, PpoConfig, Precision, PrivilegedView, TerrainEncoder};
 use common::nn::matrix::{
     bf16_native, gemm, row_major, row_major_mut, set_thread_gemm_mode, GemmMode,
 };
@@ -232,14 +232,46 @@ fn paper_f32_setup() -> (NetworkConfig, PpoConfig, ComputeOptions) {
 const VARIANT_BENCH_ENVS: usize = 64;
 const VARIANT_BENCH_POLICY_STEPS: usize = 200;
 
-/// The paper's variants built so far (Fig. 5), each as its privileged view and whether it
-/// has the collision estimator: (name, view, collision estimator).
-const VARIANTS: [(&str, PrivilegedView, bool); 5] = [
-    ("PPL", PrivilegedView::PolarPointCloud, true),
-    ("baseline", PrivilegedView::ElevationMap, false),
-    ("PPL w/o PCS", PrivilegedView::ElevationMap, true),
-    ("PPL w/o CE", PrivilegedView::PolarPointCloud, false),
-    ("PPL w/o PCT", PrivilegedView::CartesianPointCloud, true),
+/// The paper's variants built so far (Fig. 5), each as its privileged view, whether it has
+/// the collision estimator and its scan encoders' kind: (name, view, collision estimator,
+/// encoders).
+const VARIANTS: [(&str, PrivilegedView, bool, TerrainEncoder); 6] = [
+    (
+        "PPL",
+        PrivilegedView::PolarPointCloud,
+        true,
+        TerrainEncoder::Mlp,
+    ),
+    (
+        "baseline",
+        PrivilegedView::ElevationMap,
+        false,
+        TerrainEncoder::Mlp,
+    ),
+    (
+        "PPL w/o PCS",
+        PrivilegedView::ElevationMap,
+        true,
+        TerrainEncoder::Mlp,
+    ),
+    (
+        "PPL w/o CE",
+        PrivilegedView::PolarPointCloud,
+        false,
+        TerrainEncoder::Mlp,
+    ),
+    (
+        "PPL w/o PCT",
+        PrivilegedView::CartesianPointCloud,
+        true,
+        TerrainEncoder::Mlp,
+    ),
+    (
+        "PPL w/o MLP",
+        PrivilegedView::CartesianPointCloud,
+        true,
+        TerrainEncoder::PointNet,
+    ),
 ];
 
 /// `learner bench --variants` (issue 18, the paper's Fig. 5B on this machine): per variant,
@@ -269,10 +301,17 @@ pub fn run_variants_bench() -> anyhow::Result<serde_json::Value> {
         progress.set(env_steps_per_s.len() as u64);
     }
     let mut figures = serde_json::Map::new();
-    for (i, (variant, view, collision_estimator)) in VARIANTS.into_iter().enumerate() {
+    for (i, (variant, view, collision_estimator, terrain_encoder)) in
+        VARIANTS.into_iter().enumerate()
+    {
         let config = PpoConfig {
             collision_estimator,
             ..config.clone()
+        };
+        // The paper preset's widths; w/o MLP's PointNet is the preset's too (config/crawl.toml).
+        let network = NetworkConfig {
+            terrain_encoder,
+            ..network.clone()
         };
         let batch = synthetic_batch_with_scan_dims(CRAWL_ENVS, BENCH_STEPS, 3, view.half_dims());
         let layout = PplLayout::with_scan_dims(&network, view.half_dims());
@@ -290,6 +329,7 @@ pub fn run_variants_bench() -> anyhow::Result<serde_json::Value> {
             serde_json::json!({
                 "privileged_view": view,
                 "collision_estimator": collision_estimator,
+                "terrain_encoder": terrain_encoder,
                 "scan_values_per_step": view.half_dims().0 + view.half_dims().1,
                 "env_steps_per_s_one_core": rate,
                 "collect_s": collect_s,

@@ -26,7 +26,7 @@
 use crate::distribution::{
     accumulate_log_prob_gradient, gaussian_entropy, gaussian_kl, gaussian_log_prob,
 };
-use crate::nn::{mlp_backward, BackwardScratch};
+use crate::nn::{encoder_backward, mlp_backward, BackwardScratch, PointNetScratch};
 use common::config::FeatureEncoderTraining;
 use common::layout::{
     ACTOR_INPUT_DIM, COMMAND_DIM, CRITIC_INPUT_DIM, ESTIMATE_COLLISION_LOGITS, ESTIMATE_DIM,
@@ -35,8 +35,8 @@ use common::layout::{
     PROPRIO_DIM, SPACE_LATENT_DIM,
 };
 use common::nn::{
-    assemble_actor_input, assemble_critic_input, critic_input, MlpWorkspace, Network, PplLayout,
-    PplNetworks, Scalar, ACTOR_INPUT_ESTIMATE,
+    assemble_actor_input, assemble_critic_input, critic_input, EncoderWorkspace, MlpWorkspace,
+    Network, PplLayout, PplNetworks, Scalar, ACTOR_INPUT_ESTIMATE,
 };
 
 /// Loss coefficients and switches (from [`common::config::PpoConfig`]).
@@ -200,7 +200,8 @@ impl std::ops::AddAssign for LossTerms {
 /// all seven networks, assembled inputs and gradient buffers. Grows on demand.
 #[derive(Debug, Clone)]
 pub struct LossWorkspace<T> {
-    mlps: Vec<MlpWorkspace<T>>,
+    /// Forward caches per network, in [`Network::ALL`]'s order.
+    networks: Vec<EncoderWorkspace<T>>,
     actor_input: Vec<T>,
     decoder_input: Vec<T>,
     feature_input: Vec<T>,
@@ -217,6 +218,7 @@ pub struct LossWorkspace<T> {
     ground_grad: Vec<T>,
     space_grad: Vec<T>,
     scratch: BackwardScratch<T>,
+    point_net_scratch: PointNetScratch<T>,
     /// Dense layers of the actor: where its output is in its cache.
     actor_layers: usize,
     capacity: usize,
@@ -226,9 +228,9 @@ impl<T: Scalar> LossWorkspace<T> {
     /// Buffers for chunks of up to `capacity` samples.
     pub fn new(layout: &PplLayout, capacity: usize) -> Self {
         let mut workspace = Self {
-            mlps: Network::ALL
+            networks: Network::ALL
                 .iter()
-                .map(|&n| MlpWorkspace::new(layout.shape(n), capacity))
+                .map(|&n| EncoderWorkspace::new(layout.encoder(n), capacity))
                 .collect(),
             actor_input: Vec::new(),
             decoder_input: Vec::new(),
@@ -246,6 +248,7 @@ impl<T: Scalar> LossWorkspace<T> {
             ground_grad: Vec::new(),
             space_grad: Vec::new(),
             scratch: BackwardScratch::new(capacity, max_width(layout)),
+            point_net_scratch: PointNetScratch::default(),
             actor_layers: layout.shape(Network::Actor).num_layers(),
             capacity: 0,
         };
@@ -292,7 +295,7 @@ impl<T: Scalar> LossWorkspace<T> {
     /// If `len` exceeds that call's samples (a programming error).
     pub fn action_means(&self, len: usize) -> &[T] {
         // The caches follow `Network::ALL`, the enum's order.
-        let actor = &self.mlps[Network::Actor as usize];
+        let actor = self.networks[Network::Actor as usize].mlp();
         &actor.layer_output(self.actor_layers - 1, NUM_JOINTS)[..len * NUM_JOINTS]
     }
 }
@@ -300,7 +303,7 @@ impl<T: Scalar> LossWorkspace<T> {
 fn max_width(layout: &PplLayout) -> usize {
     Network::ALL
         .iter()
-        .map(|&n| layout.shape(n).max_width())
+        .map(|&n| layout.encoder(n).max_width())
         .max()
         .unwrap_or(1)
 }
@@ -373,16 +376,17 @@ pub fn critic_values<T: Scalar>(
 ) {
     workspace.prepare(len);
     let layout = networks.layout();
-    let [_, _, ground_ws, space_ws, _, _, critic_ws] = &mut workspace.mlps[..] else {
+    let [_, _, ground_ws, space_ws, _, _, critic_ws] = &mut workspace.networks[..] else {
         unreachable!("seven networks")
     };
-    let ground = layout.shape(Network::GroundEncoder).forward(
+    let critic_ws = critic_ws.mlp_mut();
+    let ground = layout.encoder(Network::GroundEncoder).forward(
         networks.network(Network::GroundEncoder),
         ground_scan,
         len,
         ground_ws,
     );
-    let space = layout.shape(Network::SpaceEncoder).forward(
+    let space = layout.encoder(Network::SpaceEncoder).forward(
         networks.network(Network::SpaceEncoder),
         space_scan,
         len,
@@ -656,10 +660,17 @@ pub fn loss_and_gradient<T: Scalar>(
     workspace.prepare(n);
     let layout = networks.layout();
     let ws = workspace;
-    let [est_ws, dec_ws, ground_ws, space_ws, feat_ws, actor_ws, critic_ws] = &mut ws.mlps[..]
+    let [est_ws, dec_ws, ground_ws, space_ws, feat_ws, actor_ws, critic_ws] = &mut ws.networks[..]
     else {
         unreachable!("seven networks")
     };
+    let (est_ws, dec_ws, feat_ws, actor_ws, critic_ws) = (
+        est_ws.mlp_mut(),
+        dec_ws.mlp_mut(),
+        feat_ws.mlp_mut(),
+        actor_ws.mlp_mut(),
+        critic_ws.mlp_mut(),
+    );
     let shape = |network: Network| layout.shape(network);
     let params = |network: Network| networks.network(network);
 
@@ -684,13 +695,13 @@ pub fn loss_and_gradient<T: Scalar>(
     }
     let reconstruction =
         shape(Network::Decoder).forward(params(Network::Decoder), decoder_input, n, dec_ws);
-    let ground = shape(Network::GroundEncoder).forward(
+    let ground = layout.encoder(Network::GroundEncoder).forward(
         params(Network::GroundEncoder),
         inputs.ground_scan,
         n,
         ground_ws,
     );
-    let space = shape(Network::SpaceEncoder).forward(
+    let space = layout.encoder(Network::SpaceEncoder).forward(
         params(Network::SpaceEncoder),
         inputs.space_scan,
         n,
@@ -864,6 +875,7 @@ pub fn loss_and_gradient<T: Scalar>(
         unreachable!("eight parameter groups")
     };
     let scratch = &mut ws.scratch;
+    let point_net_scratch = &mut ws.point_net_scratch;
     let decoder_input_grad = &mut ws.decoder_input_grad[..n * ESTIMATE_DIM];
     mlp_backward(
         shape(Network::Decoder),
@@ -939,30 +951,30 @@ pub fn loss_and_gradient<T: Scalar>(
             }
         }
     }
-    mlp_backward(
-        shape(Network::GroundEncoder),
+    encoder_backward(
+        layout.encoder(Network::GroundEncoder),
         params(Network::GroundEncoder),
         inputs.ground_scan,
         ground_ws,
         ground_grad,
         ground_grad_p,
-        None,
         scratch,
+        point_net_scratch,
     );
-    mlp_backward(
-        shape(Network::SpaceEncoder),
+    encoder_backward(
+        layout.encoder(Network::SpaceEncoder),
         params(Network::SpaceEncoder),
         inputs.space_scan,
         space_ws,
         space_grad,
         space_grad_p,
-        None,
         scratch,
+        point_net_scratch,
     );
     debug_assert_eq!(inputs.history.len(), n * HISTORY_DIM);
     debug_assert_eq!(
         inputs.ground_scan.len(),
-        n * shape(Network::GroundEncoder).input_dim()
+        n * layout.encoder(Network::GroundEncoder).input_dim()
     );
     terms
 }
@@ -1005,9 +1017,10 @@ pub fn mirror_loss_and_gradient<T: Scalar>(
     workspace.prepare(n);
     let layout = networks.layout();
     let ws = workspace;
-    let [est_ws, _, _, _, _, actor_ws, _] = &mut ws.mlps[..] else {
+    let [est_ws, _, _, _, _, actor_ws, _] = &mut ws.networks[..] else {
         unreachable!("seven networks")
     };
+    let (est_ws, actor_ws) = (est_ws.mlp_mut(), actor_ws.mlp_mut());
     let actor_input = &mut ws.actor_input[..n * ACTOR_INPUT_DIM];
     let (_, means) = policy_forward(
         networks,
@@ -1057,8 +1070,8 @@ pub fn mirror_loss_and_gradient<T: Scalar>(
 #[cfg(test)]
 mod tests {
     use super::*;
-    use common::config::{NetworkConfig, PrivilegedView};
-    use common::nn::POLAR_SCAN_DIMS;
+    use common::config::{NetworkConfig, PrivilegedView, TerrainEncoder};
+    use common::nn::{EncoderShape, POLAR_SCAN_DIMS};
     use rand::{Rng, SeedableRng};
     use rand_chacha::ChaCha8Rng;
 
@@ -1197,6 +1210,7 @@ mod tests {
             feature_encoder_hidden: vec![6],
             actor_hidden: vec![8, 6],
             critic_hidden: vec![5],
+            ..NetworkConfig::default()
         }
     }
 
@@ -1343,8 +1357,37 @@ mod tests {
         checked: &[Network],
         scan_dims: (usize, usize),
     ) {
+        check_composite_gradient_of_layout(
+            settings,
+            seed,
+            checked,
+            PplLayout::with_scan_dims(&tiny_config(), scan_dims),
+        );
+    }
+
+    /// The range, in the flat vector, of `network`'s output bias (where each loss term enters):
+    /// its last layer's, a PointNet's head's.
+    fn output_bias_range(layout: &PplLayout, network: Network) -> std::ops::Range<usize> {
+        let start = layout.range(network).start;
+        let (mlp, offset) = match layout.encoder(network) {
+            EncoderShape::Mlp(mlp) => (mlp, start),
+            EncoderShape::PointNet(point_net) => (
+                point_net.head(),
+                start + point_net.point_mlp().parameter_count(),
+            ),
+        };
+        let range = mlp.bias_range(mlp.num_layers() - 1);
+        range.start + offset..range.end + offset
+    }
+
+    /// [`check_composite_gradient`] for the networks of `layout`.
+    fn check_composite_gradient_of_layout(
+        settings: LossSettings,
+        seed: u64,
+        checked: &[Network],
+        layout: PplLayout,
+    ) {
         let mut rng = ChaCha8Rng::seed_from_u64(seed);
-        let layout = PplLayout::with_scan_dims(&tiny_config(), scan_dims);
         let mut networks: PplNetworks<f64> = PplNetworks::with_layout(layout, 0.8, &mut rng);
         // Larger weights than the default init, so ELUs sit on both sides of zero and the
         // latents are not negligible.
@@ -1376,12 +1419,7 @@ mod tests {
             let range = layout.range(network);
             indices.extend((0..60).map(|_| rng.random_range(range.clone())));
             // Every bias of the output layer, where each loss term enters.
-            let shape = layout.shape(network);
-            indices.extend(
-                shape
-                    .bias_range(shape.num_layers() - 1)
-                    .map(|i| i + range.start),
-            );
+            indices.extend(output_bias_range(&layout, network));
         }
         let h = 1e-6;
         let mut scratch = vec![0.0; gradient.len()];
@@ -1519,6 +1557,29 @@ mod tests {
                 view.half_dims(),
             );
         }
+    }
+
+    /// w/o MLP: PointNet scan encoders (a per-point MLP shared by the points, a max pool, a
+    /// head) through the same loss; the points are few (12 and 9) so that no finite-difference
+    /// step moves a pooled maximum from one point to another.
+    #[test]
+    fn composite_loss_gradient_matches_finite_differences_with_point_net_encoders() {
+        let config = NetworkConfig {
+            terrain_encoder: TerrainEncoder::PointNet,
+            point_mlp_hidden: vec![4],
+            point_feature_dim: 5,
+            ..tiny_config()
+        };
+        let layout = PplLayout::with_scan_dims(&config, (36, 27));
+        for network in [Network::GroundEncoder, Network::SpaceEncoder] {
+            assert!(matches!(layout.encoder(network), EncoderShape::PointNet(_)));
+        }
+        check_composite_gradient_of_layout(
+            settings(FeatureEncoderTraining::Joint, true),
+            17,
+            &Network::ALL,
+            layout,
+        );
     }
 
     /// w/o CE and the baseline (`collision_estimator = false`): the loss has no L_c, and its

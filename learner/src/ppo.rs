@@ -1330,6 +1330,7 @@ mod tests {
             feature_encoder_hidden: vec![8],
             actor_hidden: vec![64, 64],
             critic_hidden: vec![64, 64],
+            ..NetworkConfig::default()
         }
     }
 

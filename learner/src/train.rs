@@ -112,6 +112,14 @@ pub fn run(options: TrainOptions) -> anyhow::Result<()> {
                 ours.1
             );
         }
+        if trainer.networks().layout().config() != &config.network {
+            bail!(
+                "the checkpoint's networks are {:?}, but this config's [network] is {:?}: \
+                 resume with the widths and encoders the run was trained with",
+                trainer.networks().layout().config(),
+                config.network
+            );
+        }
         tracing::info!(
             iteration = checkpoint.iteration,
             curriculum_mean_level = checkpoint.training_state.curriculum.mean_level(None),
@@ -1073,6 +1081,7 @@ mod tests {
             feature_encoder_hidden: vec![16],
             actor_hidden: vec![32],
             critic_hidden: vec![32],
+            ..NetworkConfig::default()
         };
         let ppo = PpoConfig {
             epochs: 1,

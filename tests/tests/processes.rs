@@ -550,14 +550,28 @@ fn a_resumed_local_crawl_run_continues_at_its_curriculum_levels() {
 #[test]
 fn every_privileged_view_reaches_the_learner_at_its_own_size() {
     let _serial = ONE_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner());
-    for (view, widths) in [
-        ("polar_point_cloud", (720, 720)),
-        ("cartesian_point_cloud", (2160, 2160)),
-        ("elevation_map", (187, 0)),
+    // (view, encoders, scan widths): PPL, w/o PCT, the elevation map's two variants, w/o MLP.
+    for (view, encoder, widths) in [
+        ("polar_point_cloud", "mlp", (720, 720)),
+        ("cartesian_point_cloud", "mlp", (2160, 2160)),
+        ("elevation_map", "mlp", (187, 0)),
+        ("cartesian_point_cloud", "point_net", (2160, 2160)),
     ] {
-        let run = TestRun::new(&format!("view_{view}"), "local_workers = 2", LEARNER);
+        let run = TestRun::new(
+            &format!("view_{view}_{encoder}"),
+            "local_workers = 2",
+            LEARNER,
+        );
         let view_key = format!("sim.privileged_view=\"{view}\"");
-        let crawl = ["--set", "sim.terrain=\"crawl_mix\"", "--set", &view_key];
+        let encoder_key = format!("network.terrain_encoder=\"{encoder}\"");
+        let crawl = [
+            "--set",
+            "sim.terrain=\"crawl_mix\"",
+            "--set",
+            &view_key,
+            "--set",
+            &encoder_key,
+        ];
         let mut args = vec!["train", "--local", "--max-iterations", "1"];
         args.extend(crawl);
         let mut learner = run.spawn("learner", &args);
@@ -582,7 +596,27 @@ fn every_privileged_view_reaches_the_learner_at_its_own_size() {
         let (_, trainer) =
             learner::train::read_trainer(&run.run_dir(), &common::config::PpoConfig::default())
                 .expect("the run's checkpoint");
-        assert_eq!(trainer.networks().layout().scan_dims(), widths, "{view}");
+        let layout = trainer.networks().layout();
+        assert_eq!(layout.scan_dims(), widths, "{view}");
+        let point_net = matches!(
+            layout.encoder(common::nn::Network::GroundEncoder),
+            common::nn::EncoderShape::PointNet(_)
+        );
+        assert_eq!(point_net, encoder == "point_net", "{view} {encoder}");
+
+        if encoder == "point_net" {
+            // Resumed with MLP encoders (the key left out), the run is refused, naming both.
+            let mut resumed = vec!["train", "--local", "--max-iterations", "2", "--resume"];
+            resumed.extend(["--set", "sim.terrain=\"crawl_mix\"", "--set", &view_key]);
+            let mut other = run.spawn("learner-other-encoders", &resumed);
+            let status = other.wait_exit(LONG).expect("refused at start");
+            let log = other.log();
+            assert!(!status.success(), "resumed with other encoders:\n{log}");
+            assert!(
+                log.contains("PointNet") && log.contains("Mlp"),
+                "the refusal names both encoders:\n{log}"
+            );
+        }
 
         if view == "elevation_map" {
             let mut resumed = vec!["train", "--local", "--max-iterations", "2", "--resume"];

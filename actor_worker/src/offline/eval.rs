@@ -690,6 +690,7 @@ pub(crate) mod tests {
             feature_encoder_hidden: vec![8],
             actor_hidden: vec![16],
             critic_hidden: vec![8],
+            ..NetworkConfig::default()
         };
         PplNetworks::<f32>::new(&layout, 1.0, &mut ChaCha8Rng::seed_from_u64(3))
             .to_policy_networks(None)

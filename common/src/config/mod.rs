@@ -13,7 +13,7 @@ mod reward;
 mod sim;
 
 pub use bus::{BusConfig, BusMode, MAX_CHECKPOINT_GENERATIONS};
-pub use network::NetworkConfig;
+pub use network::{NetworkConfig, TerrainEncoder};
 pub use ppo::{FeatureEncoderTraining, MirrorLossSamples, PpoConfig, Precision};
 pub use reward::RewardConfig;
 pub use sim::{ActuatorModel, PrivilegedView, SimConfig, TerrainPreset, MAX_CURRICULUM_LEVELS};
@@ -218,6 +218,18 @@ impl RunConfig {
         }
         self.sim.validate()?;
         self.network.validate()?;
+        if self.network.terrain_encoder == TerrainEncoder::PointNet
+            && self.sim.privileged_view != PrivilegedView::CartesianPointCloud
+        {
+            return Err(ConfigError::OutOfRange {
+                key: "network.terrain_encoder".into(),
+                reason: format!(
+                    "\"point_net\" pools over points (x, y, z) and takes \
+                     sim.privileged_view = \"cartesian_point_cloud\", not \"{}\"",
+                    self.sim.privileged_view.name()
+                ),
+            });
+        }
         if self.sim.privileged_view != PrivilegedView::PolarPointCloud {
             // Without scans the learner reads "nothing within range" in the polar layout;
             // another view has no such reading, and its encoders would train blind.
@@ -308,31 +320,43 @@ mod tests {
         )
         .expect("crawl preset");
         assert!(crawl.ppo.collision_estimator);
-        // (file, text, view, collision estimator): what the paper's Fig. 5 changes.
-        for (file, text, view, collision_estimator) in [
+        assert_eq!(crawl.network.terrain_encoder, TerrainEncoder::Mlp);
+        // (file, text, view, collision estimator, encoders): what the paper's Fig. 5 changes.
+        for (file, text, view, collision_estimator, terrain_encoder) in [
             (
                 "config/variants/w-o-pcs.toml",
                 include_str!("../../../config/variants/w-o-pcs.toml"),
                 PrivilegedView::ElevationMap,
                 true,
+                TerrainEncoder::Mlp,
             ),
             (
                 "config/variants/w-o-pct.toml",
                 include_str!("../../../config/variants/w-o-pct.toml"),
                 PrivilegedView::CartesianPointCloud,
                 true,
+                TerrainEncoder::Mlp,
+            ),
+            (
+                "config/variants/w-o-mlp.toml",
+                include_str!("../../../config/variants/w-o-mlp.toml"),
+                PrivilegedView::CartesianPointCloud,
+                true,
+                TerrainEncoder::PointNet,
             ),
             (
                 "config/variants/w-o-ce.toml",
                 include_str!("../../../config/variants/w-o-ce.toml"),
                 PrivilegedView::PolarPointCloud,
                 false,
+                TerrainEncoder::Mlp,
             ),
             (
                 "config/variants/baseline.toml",
                 include_str!("../../../config/variants/baseline.toml"),
                 PrivilegedView::ElevationMap,
                 false,
+                TerrainEncoder::Mlp,
             ),
         ] {
             let variant = RunConfig::from_toml_str(text, file).expect("variant preset");
@@ -341,6 +365,7 @@ mod tests {
                 variant.ppo.collision_estimator, collision_estimator,
                 "{file}"
             );
+            assert_eq!(variant.network.terrain_encoder, terrain_encoder, "{file}");
             assert_ne!(
                 variant.run.name, crawl.run.name,
                 "{file}: a run name of its own"
@@ -348,10 +373,32 @@ mod tests {
             let mut as_crawl = variant.clone();
             as_crawl.sim.privileged_view = crawl.sim.privileged_view;
             as_crawl.ppo.collision_estimator = crawl.ppo.collision_estimator;
+            as_crawl.network.terrain_encoder = crawl.network.terrain_encoder;
             as_crawl.run.name = crawl.run.name.clone();
             assert_eq!(
                 as_crawl, crawl,
                 "{file} differs from config/crawl.toml elsewhere"
+            );
+        }
+    }
+
+    /// PointNet encoders pool over points; a view that has none is refused at start, and
+    /// the message names both keys.
+    #[test]
+    fn point_net_encoders_need_the_cartesian_point_cloud() {
+        let text = include_str!("../../../config/variants/w-o-mlp.toml");
+        RunConfig::from_toml_str(text, "w-o-mlp.toml").expect("w/o MLP preset");
+        for view in ["polar_point_cloud", "elevation_map"] {
+            let changed = text.replace(
+                "privileged_view = \"cartesian_point_cloud\"",
+                &format!("privileged_view = \"{view}\""),
+            );
+            let error = RunConfig::from_toml_str(&changed, "w-o-mlp.toml")
+                .expect_err("PointNet without points");
+            let message = error.to_string();
+            assert!(
+                message.contains("network.terrain_encoder") && message.contains(view),
+                "{message}"
             );
         }
     }

@@ -34,6 +34,30 @@ pub struct NetworkConfig {
     pub actor_hidden: Vec<usize>,
     /// Critic 350 → hidden → 1. Default [128, 128, 128] (paper [512, 256, 128]).
     pub critic_hidden: Vec<usize>,
+    /// The ground and space encoders' kind. Default `"mlp"` (PPL, eq. 7); `"point_net"` is
+    /// the paper's "w/o MLP" and takes `sim.privileged_view = "cartesian_point_cloud"`.
+    pub terrain_encoder: TerrainEncoder,
+    /// A PointNet encoder's shared per-point MLP, 3 → hidden → [`Self::point_feature_dim`];
+    /// unused by MLP encoders. Default [32] (paper preset [64]: the paper gives no widths,
+    /// PointNet's first layers are 64 wide).
+    pub point_mlp_hidden: Vec<usize>,
+    /// A PointNet encoder's per-point feature width, max-pooled over the points, then the
+    /// head `point_feature_dim → ground_encoder_hidden (space_encoder_hidden) → latent`.
+    /// Default 64 (paper preset 128). Either preset's PointNet costs about 25× its MLP
+    /// encoders per sample.
+    pub point_feature_dim: usize,
+}
+
+/// What the ground and space encoders are (SPEC §8's variants).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum TerrainEncoder {
+    /// An MLP over the flattened scan half: PPL's, and w/o PCT's and the baseline's.
+    #[default]
+    Mlp,
+    /// PointNet (Qi et al., 2017): a per-point MLP shared by the 720 points of a half, a max
+    /// pool, a head MLP (the paper's "w/o MLP").
+    PointNet,
 }
 
 impl Default for NetworkConfig {
@@ -46,6 +70,9 @@ impl Default for NetworkConfig {
             feature_encoder_hidden: vec![64],
             actor_hidden: vec![128, 128, 128],
             critic_hidden: vec![128, 128, 128],
+            terrain_encoder: TerrainEncoder::Mlp,
+            point_mlp_hidden: vec![32],
+            point_feature_dim: 64,
         }
     }
 }
@@ -62,11 +89,14 @@ impl NetworkConfig {
             feature_encoder_hidden: vec![128],
             actor_hidden: vec![512, 256, 128],
             critic_hidden: vec![512, 256, 128],
+            terrain_encoder: TerrainEncoder::Mlp,
+            point_mlp_hidden: vec![64],
+            point_feature_dim: 128,
         }
     }
 
     /// The hidden lists by their config keys.
-    fn hidden_by_key(&self) -> [(&'static str, &[usize]); 7] {
+    fn hidden_by_key(&self) -> [(&'static str, &[usize]); 8] {
         [
             ("proprio_encoder_hidden", &self.proprio_encoder_hidden),
             ("proprio_decoder_hidden", &self.proprio_decoder_hidden),
@@ -75,6 +105,7 @@ impl NetworkConfig {
             ("feature_encoder_hidden", &self.feature_encoder_hidden),
             ("actor_hidden", &self.actor_hidden),
             ("critic_hidden", &self.critic_hidden),
+            ("point_mlp_hidden", &self.point_mlp_hidden),
         ]
     }
 
@@ -97,6 +128,12 @@ impl NetworkConfig {
                 });
             }
         }
+        if self.point_feature_dim == 0 || self.point_feature_dim > MAX_HIDDEN_WIDTH {
+            return Err(ConfigError::OutOfRange {
+                key: "network.point_feature_dim".into(),
+                reason: format!("1 to {MAX_HIDDEN_WIDTH} units"),
+            });
+        }
         Ok(())
     }
 
@@ -111,6 +148,9 @@ impl NetworkConfig {
             feature_encoder_hidden: vec![8],
             actor_hidden: vec![32, 16],
             critic_hidden: vec![8],
+            point_mlp_hidden: vec![4],
+            point_feature_dim: 8,
+            ..Self::default()
         }
     }
 }

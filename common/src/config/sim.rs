@@ -37,6 +37,15 @@ impl PrivilegedView {
         Self::ElevationMap,
     ];
 
+    /// The view as a config spells it (`sim.privileged_view`).
+    pub const fn name(self) -> &'static str {
+        match self {
+            Self::PolarPointCloud => "polar_point_cloud",
+            Self::CartesianPointCloud => "cartesian_point_cloud",
+            Self::ElevationMap => "elevation_map",
+        }
+    }
+
     /// Values per environment and step in the view's two halves, (ground, space): what the
     /// worker writes, the chunk carries and the ground and space encoders take.
     pub const fn half_dims(self) -> (usize, usize) {

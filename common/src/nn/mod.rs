@@ -1,5 +1,6 @@
-//! Network inference on faer: dense layers with ELU, MLPs, the PPL networks of SPEC §4, the
-//! actor's Gaussian, and the safetensors weights format.
+//! Network inference on faer: dense layers with ELU, MLPs, the PointNet of the "w/o MLP"
+//! variant, the PPL networks of SPEC §4, the actor's Gaussian, and the safetensors weights
+//! format.
 //!
 //! Everything here is generic over [`Scalar`] (`f32` to run, `f64` for gradient checks) and
 //! allocation-free once its caller-owned workspace has seen the batch size; the learner adds
@@ -7,25 +8,30 @@
 
 pub mod bf16;
 mod contract;
+mod encoder;
 mod gaussian;
 pub mod matrix;
 mod mlp;
 mod networks;
 mod normalizer;
+mod pointnet;
 mod scalar;
 mod weights;
 
 pub use contract::{
     PolicyContract, PolicyProvenance, OBSERVATION_LAYOUT_KEY, OBSERVATION_LAYOUT_VERSION,
 };
+pub use encoder::{EncoderShape, EncoderWorkspace};
 pub use gaussian::{gaussian_entropy, gaussian_log_prob, sample_gaussian_actions, HALF_LN_TWO_PI};
 pub use mlp::{dense_forward, elu, elu_derivative_from_output, Mlp, MlpShape, MlpWorkspace};
 pub use networks::{
-    assemble_actor_input, assemble_critic_input, assemble_decoder_input, critic_input, Network,
-    PolicyNetworks, PolicyOutput, PolicyWorkspace, PplLayout, PplNetworks, TerrainLatentWorkspace,
-    ABSENT_COLLISION_LOGIT, ACTOR_INPUT_ESTIMATE, POLAR_SCAN_DIMS,
+    assemble_actor_input, assemble_critic_input, assemble_decoder_input, critic_input,
+    point_net_fits, Network, PolicyNetworks, PolicyOutput, PolicyWorkspace, PplLayout, PplNetworks,
+    TerrainLatentWorkspace, ABSENT_COLLISION_LOGIT, ACTOR_INPUT_ESTIMATE, POINT_DIM,
+    POLAR_SCAN_DIMS,
 };
 pub use normalizer::{ProprioNormalizer, NORMALIZER_EPSILON};
+pub use pointnet::{PointNetShape, PointNetWorkspace};
 pub use scalar::Scalar;
 pub use weights::{
     curriculum_in_weights, incarnation_in_weights, tensor_checksum, Tensor, TensorFile,

@@ -13,10 +13,12 @@
 //! - feature encoder: [z_g, z_o] (277) → z_l (20)
 //! - critic: [o_p, privileged (scaled), z_g, z_o, command] (350) → V
 
+use super::encoder::{EncoderShape, EncoderWorkspace};
 use super::mlp::{Mlp, MlpShape, MlpWorkspace};
 use super::normalizer::ProprioNormalizer;
+use super::pointnet::PointNetShape;
 use super::Scalar;
-use crate::config::NetworkConfig;
+use crate::config::{NetworkConfig, TerrainEncoder};
 use crate::layout::{
     ACTOR_INPUT_DIM, COMMAND_DIM, CRITIC_INPUT_DIM, ESTIMATE_COLLISION_LOGITS, ESTIMATE_DIM,
     GROUND_LATENT_DIM, HISTORY_DIM, LATENT_DIM, NUM_JOINTS, PRIVILEGED_DIM, PROPRIO_DIM,
@@ -102,6 +104,49 @@ impl Network {
         let (input, output) = self.io_dims(scan_dims);
         MlpShape::new(input, self.hidden(config), output)
     }
+
+    /// Whether this is one of the two scan encoders, the networks whose kind
+    /// `network.terrain_encoder` chooses.
+    pub fn is_scan_encoder(self) -> bool {
+        matches!(self, Network::GroundEncoder | Network::SpaceEncoder)
+    }
+
+    /// The shape of this network under `config`: [`Network::shape`]'s MLP, or for a scan
+    /// encoder with `terrain_encoder = "point_net"` a PointNet over `scan_dim / 3` points of
+    /// (x, y, z), its per-point MLP `3 → point_mlp_hidden → point_feature_dim` and its head
+    /// `point_feature_dim → hidden → latent`.
+    ///
+    /// # Panics
+    /// For a PointNet encoder whose scan width is not a positive multiple of 3 (the config
+    /// and the weights reader refuse such a pairing first: [`point_net_fits`]).
+    pub fn encoder_shape(self, config: &NetworkConfig, scan_dims: (usize, usize)) -> EncoderShape {
+        if self.is_scan_encoder() && config.terrain_encoder == TerrainEncoder::PointNet {
+            let (input, output) = self.io_dims(scan_dims);
+            assert!(
+                point_net_fits(input),
+                "a PointNet encoder takes points of 3 coordinates, not {input} values"
+            );
+            EncoderShape::PointNet(PointNetShape::new(
+                input / POINT_DIM,
+                POINT_DIM,
+                &config.point_mlp_hidden,
+                config.point_feature_dim,
+                self.hidden(config),
+                output,
+            ))
+        } else {
+            EncoderShape::Mlp(self.shape(config, scan_dims))
+        }
+    }
+}
+
+/// Coordinates per point of a PointNet encoder's input: x, y, z in the base frame.
+pub const POINT_DIM: usize = 3;
+
+/// Whether a scan half of `values` values is a PointNet's input: at least one point of
+/// [`POINT_DIM`] coordinates, and whole points.
+pub fn point_net_fits(values: usize) -> bool {
+    values > 0 && values.is_multiple_of(POINT_DIM)
 }
 
 /// The collision logit of a policy without the collision estimator (the paper's w/o CE and
@@ -117,7 +162,7 @@ pub const POLAR_SCAN_DIMS: (usize, usize) = (SCAN_HALF_DIM, SCAN_HALF_DIM);
 pub struct PplLayout {
     config: NetworkConfig,
     scan_dims: (usize, usize),
-    shapes: Vec<MlpShape>,
+    shapes: Vec<EncoderShape>,
     offsets: Vec<usize>,
 }
 
@@ -130,10 +175,14 @@ impl PplLayout {
     /// The layout of `config`'s hidden widths with ground and space encoders that take
     /// `scan_dims` values (a privileged view's [`crate::config::PrivilegedView::half_dims`];
     /// a width of 0, the elevation map's space half, makes that encoder a learned constant).
+    /// The encoders are `config.terrain_encoder`'s kind ([`Network::encoder_shape`]).
+    ///
+    /// # Panics
+    /// As [`Network::encoder_shape`]: PointNet encoders with scans that are not points.
     pub fn with_scan_dims(config: &NetworkConfig, scan_dims: (usize, usize)) -> Self {
-        let shapes: Vec<MlpShape> = Network::ALL
+        let shapes: Vec<EncoderShape> = Network::ALL
             .iter()
-            .map(|n| n.shape(config, scan_dims))
+            .map(|n| n.encoder_shape(config, scan_dims))
             .collect();
         let mut offsets = Vec::with_capacity(shapes.len() + 1);
         let mut next = 0;
@@ -160,8 +209,19 @@ impl PplLayout {
         self.scan_dims
     }
 
-    /// Shape of one network.
+    /// Shape of one network that is an MLP: every network but a PointNet scan encoder.
+    ///
+    /// # Panics
+    /// For a PointNet encoder (a programming error: the scan encoders go through
+    /// [`PplLayout::encoder`]).
     pub fn shape(&self, network: Network) -> &MlpShape {
+        self.shapes[network as usize]
+            .as_mlp()
+            .unwrap_or_else(|| panic!("{} is a PointNet, not an MLP", network.name()))
+    }
+
+    /// Shape of one network, of either kind (the scan encoders may be PointNets).
+    pub fn encoder(&self, network: Network) -> &EncoderShape {
         &self.shapes[network as usize]
     }
 
@@ -228,7 +288,7 @@ impl<T: Scalar> PplNetworks<T> {
         let mut parameters = vec![T::ZERO; layout.parameter_count()];
         for network in Network::ALL {
             layout
-                .shape(network)
+                .encoder(network)
                 .initialize(&mut parameters[layout.range(network)], rng);
         }
         let log_std = T::from_f64(initial_action_std.ln());
@@ -314,15 +374,15 @@ impl PplNetworks<f32> {
         batch: usize,
         workspace: &'w mut TerrainLatentWorkspace,
     ) -> &'w [f32] {
-        let ground_dim = self.layout.shape(Network::GroundEncoder).output_dim();
-        let space_dim = self.layout.shape(Network::SpaceEncoder).output_dim();
-        let ground = self.layout.shape(Network::GroundEncoder).forward(
+        let ground_dim = self.layout.encoder(Network::GroundEncoder).output_dim();
+        let space_dim = self.layout.encoder(Network::SpaceEncoder).output_dim();
+        let ground = self.layout.encoder(Network::GroundEncoder).forward(
             self.network(Network::GroundEncoder),
             ground_scan,
             batch,
             &mut workspace.ground,
         );
-        let space = self.layout.shape(Network::SpaceEncoder).forward(
+        let space = self.layout.encoder(Network::SpaceEncoder).forward(
             self.network(Network::SpaceEncoder),
             space_scan,
             batch,
@@ -436,8 +496,8 @@ pub const ACTOR_INPUT_ESTIMATE: Range<usize> = PROPRIO_DIM + COMMAND_DIM..ACTOR_
 /// Buffers for [`PplNetworks::terrain_latent`]; they grow to the largest batch seen.
 #[derive(Debug, Clone, Default)]
 pub struct TerrainLatentWorkspace {
-    ground: MlpWorkspace<f32>,
-    space: MlpWorkspace<f32>,
+    ground: EncoderWorkspace<f32>,
+    space: EncoderWorkspace<f32>,
     feature_input: Vec<f32>,
     feature: MlpWorkspace<f32>,
 }

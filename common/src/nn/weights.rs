@@ -2,7 +2,10 @@
 //!
 //! Each MLP is stored as the `nn.Sequential(Linear, ELU, …, Linear)` it would be in PyTorch,
 //! so dense layer `l` of network `actor` is `actor.{2l}.weight` `[out, in]` and
-//! `actor.{2l}.bias` `[out]` (the ELUs hold the odd indices). The actor's log σ is `log_std`
+//! `actor.{2l}.bias` `[out]` (the ELUs hold the odd indices). A PointNet scan encoder ("w/o
+//! MLP", `network.terrain_encoder = "point_net"`) is two such stacks, its per-point MLP
+//! `ground_encoder.point_mlp.{2l}.*` and its head `ground_encoder.head.{2l}.*` (the max pool
+//! between them has no parameters). The actor's log σ is `log_std`
 //! `[12]`; the optional normaliser is `proprio_normalizer.mean` and
 //! `proprio_normalizer.variance` `[42]`. All tensors are f32, little-endian.
 //!
@@ -55,10 +58,11 @@
 //! Writing from PyTorch works the same way in reverse (`safetensors.torch.save_file(state,
 //! path, metadata)`), with the checksum computed as [`tensor_checksum`] does.
 
+use super::encoder::EncoderShape;
 use super::mlp::MlpShape;
-use super::networks::{Network, PolicyNetworks, PplLayout, PplNetworks};
+use super::networks::{point_net_fits, Network, PolicyNetworks, PplLayout, PplNetworks, POINT_DIM};
 use super::normalizer::ProprioNormalizer;
-use crate::config::NetworkConfig;
+use crate::config::{NetworkConfig, TerrainEncoder};
 use crate::layout::{NUM_JOINTS, PROPRIO_DIM};
 use crate::wire::CurriculumLevels;
 use std::collections::BTreeMap;
@@ -421,6 +425,47 @@ impl TensorFile {
         Ok(())
     }
 
+    /// [`Self::check_mlp`] for a network of either kind: a PointNet's two MLPs are
+    /// `prefix.point_mlp` and `prefix.head`.
+    fn check_encoder(&self, prefix: &str, shape: &EncoderShape) -> Result<(), WeightsError> {
+        match shape {
+            EncoderShape::Mlp(mlp) => self.check_mlp(prefix, mlp),
+            EncoderShape::PointNet(point_net) => {
+                self.check_mlp(&format!("{prefix}.point_mlp"), point_net.point_mlp())?;
+                self.check_mlp(&format!("{prefix}.head"), point_net.head())
+            }
+        }
+    }
+
+    /// [`Self::put_mlp`] for a network of either kind, named as [`Self::check_encoder`].
+    fn put_encoder(&mut self, prefix: &str, shape: &EncoderShape, parameters: &[f32]) {
+        match shape {
+            EncoderShape::Mlp(mlp) => self.put_mlp(prefix, mlp, parameters),
+            EncoderShape::PointNet(point_net) => {
+                let (point, head) = parameters.split_at(point_net.point_mlp().parameter_count());
+                self.put_mlp(&format!("{prefix}.point_mlp"), point_net.point_mlp(), point);
+                self.put_mlp(&format!("{prefix}.head"), point_net.head(), head);
+            }
+        }
+    }
+
+    /// [`Self::take_mlp`] for a network of either kind, named as [`Self::check_encoder`].
+    fn take_encoder(
+        &mut self,
+        prefix: &str,
+        shape: &EncoderShape,
+        out: &mut [f32],
+    ) -> Result<(), WeightsError> {
+        match shape {
+            EncoderShape::Mlp(mlp) => self.take_mlp(prefix, mlp, out),
+            EncoderShape::PointNet(point_net) => {
+                let (point, head) = out.split_at_mut(point_net.point_mlp().parameter_count());
+                self.take_mlp(&format!("{prefix}.point_mlp"), point_net.point_mlp(), point)?;
+                self.take_mlp(&format!("{prefix}.head"), point_net.head(), head)
+            }
+        }
+    }
+
     fn put_common(
         &mut self,
         contents: &str,
@@ -478,7 +523,11 @@ impl PplNetworks<f32> {
         let mut file = TensorFile::default();
         let layout = self.layout();
         for network in Network::ALL {
-            file.put_mlp(network.name(), layout.shape(network), self.network(network));
+            file.put_encoder(
+                network.name(),
+                layout.encoder(network),
+                self.network(network),
+            );
         }
         file.put_common(
             CONTENTS_PPL_NETWORKS,
@@ -512,15 +561,28 @@ impl PplNetworks<f32> {
         file: &mut TensorFile,
     ) -> Result<(Self, Option<ProprioNormalizer>), WeightsError> {
         let config = file.network_config()?;
-        let layout = PplLayout::with_scan_dims(&config, file.scan_dims()?);
+        let scan_dims = file.scan_dims()?;
+        if config.terrain_encoder == TerrainEncoder::PointNet
+            && !(point_net_fits(scan_dims.0) && point_net_fits(scan_dims.1))
+        {
+            return Err(WeightsError::InvalidMetadata {
+                key: SCAN_DIMS_METADATA_KEY.into(),
+                message: format!(
+                    "PointNet encoders take points of {POINT_DIM} coordinates; \
+                     {},{} values are not",
+                    scan_dims.0, scan_dims.1
+                ),
+            });
+        }
+        let layout = PplLayout::with_scan_dims(&config, scan_dims);
         for network in Network::ALL {
-            file.check_mlp(network.name(), layout.shape(network))?;
+            file.check_encoder(network.name(), layout.encoder(network))?;
         }
         let mut parameters = vec![0.0_f32; layout.parameter_count()];
         for network in Network::ALL {
-            file.take_mlp(
+            file.take_encoder(
                 network.name(),
-                layout.shape(network),
+                layout.encoder(network),
                 &mut parameters[layout.range(network)],
             )?;
         }
@@ -723,6 +785,7 @@ mod tests {
             feature_encoder_hidden: vec![8],
             actor_hidden: vec![16, 8],
             critic_hidden: vec![8],
+            ..NetworkConfig::default()
         }
     }
 
@@ -792,6 +855,49 @@ mod tests {
             PplNetworks::from_safetensors(&policy_bytes),
             Err(WeightsError::MissingTensor(name)) if name.starts_with("estimator") || name.starts_with("decoder")
         ));
+    }
+
+    /// w/o MLP's PointNet encoders: each is two stacks, `point_mlp` and `head`, and the file
+    /// loads back exactly; a file that pairs PointNet encoders with scans that are not points
+    /// is refused, not a panic.
+    #[test]
+    fn point_net_encoders_round_trip_and_need_points() {
+        let config = NetworkConfig {
+            terrain_encoder: TerrainEncoder::PointNet,
+            point_mlp_hidden: vec![4],
+            point_feature_dim: 6,
+            ..small_config()
+        };
+        let layout = PplLayout::with_scan_dims(&config, (2160, 2160));
+        let mut rng = ChaCha8Rng::seed_from_u64(8);
+        let networks: PplNetworks<f32> = PplNetworks::with_layout(layout, 1.0, &mut rng);
+        let bytes = networks.to_safetensors(None).expect("serialise");
+        let file = TensorFile::from_bytes(&bytes).expect("parse");
+        assert_eq!(
+            file.tensors["ground_encoder.point_mlp.0.weight"].shape,
+            vec![4, 3]
+        );
+        assert_eq!(
+            file.tensors["space_encoder.point_mlp.2.weight"].shape,
+            vec![6, 4]
+        );
+        assert_eq!(
+            file.tensors["ground_encoder.head.0.weight"].shape[1], 6,
+            "the head takes the pooled features"
+        );
+        assert!(!file.tensors.contains_key("ground_encoder.0.weight"));
+        let (loaded, _) = PplNetworks::from_safetensors(&bytes).expect("load");
+        assert_eq!(loaded, networks);
+
+        let mut file = TensorFile::from_bytes(&bytes).expect("parse");
+        file.metadata
+            .insert(SCAN_DIMS_METADATA_KEY.into(), "187,0".into());
+        let error = PplNetworks::from_safetensors(&file.to_bytes().expect("bytes"))
+            .expect_err("no points in the space half");
+        assert!(
+            matches!(&error, WeightsError::InvalidMetadata { key, message } if key == SCAN_DIMS_METADATA_KEY && message.contains("187,0")),
+            "{error}"
+        );
     }
 
     #[test]

@@ -3,16 +3,19 @@
 //!
 //! The MLP forward pass is `common`'s ([`common::nn::MlpShape::forward`] keeps every layer's
 //! output in its workspace); this module adds the backward pass and the gradient buffers.
-//! [`PointNetShape`] is the "w/o MLP" variant's point-cloud encoder and [`conv2d_forward`]
-//! the layer of the DIS variant's depth-image CNN, each forward and backward.
+//! [`pointnet_backward`] back-propagates the "w/o MLP" variant's point-cloud encoder
+//! ([`common::nn::PointNetShape`]) and [`conv2d_forward`] is the layer of the DIS variant's
+//! depth-image CNN, forward and backward.
 
 mod backward;
 mod conv;
+mod encoder;
 mod pointnet;
 
 pub use backward::{dense_backward, mlp_backward, BackwardScratch};
 pub use conv::{conv2d_backward, conv2d_forward, Conv2dShape, ConvScratch};
-pub use pointnet::{pointnet_backward, PointNetScratch, PointNetShape, PointNetWorkspace};
+pub use encoder::encoder_backward;
+pub use pointnet::{pointnet_backward, PointNetScratch};
 
 /// The finite-difference check every layer's backward pass is held to (SPEC §4).
 #[cfg(test)]

@@ -1,153 +1,33 @@
-//! PointNet encoder (Qi et al., CVPR 2017): the point-cloud feature extractor of the paper's
-//! "w/o MLP" variant (§IV-B, issue 18), Cartesian points in place of PPL's polar ranges.
-//!
-//! One MLP, shared by every point, maps a point's coordinates to a feature vector; a max pool
-//! over the points makes the result independent of their order; a head MLP maps the pooled
-//! features to the latent. Backward: the head's gradient at each pooled feature goes to the
+//! Back-propagation through the PointNet encoder of [`common::nn::PointNetShape`] (the
+//! paper's "w/o MLP" variant, §IV-B): the head's gradient at each pooled feature goes to the
 //! point that held the maximum (the first such point on ties), and from there through the
-//! shared MLP, whose parameter gradients sum over every point of every sample.
+//! shared MLP, whose parameter gradients sum over those points of every sample.
 
 use super::{mlp_backward, BackwardScratch};
-use common::nn::{MlpShape, MlpWorkspace, Scalar};
-use rand::Rng;
-
-/// Widths of a PointNet encoder. Its parameters are the shared point MLP's, then the head's,
-/// each in [`MlpShape`]'s flat layout.
-#[derive(Debug, Clone, PartialEq)]
-pub struct PointNetShape {
-    points: usize,
-    point_mlp: MlpShape,
-    head: MlpShape,
-}
-
-impl PointNetShape {
-    /// `points` points of `point_dim` coordinates each (input `[batch, points · point_dim]`,
-    /// point after point); the shared MLP `point_dim → point_hidden → feature_dim` (ELU on
-    /// its hidden layers, its output linear), the max pool, and the head
-    /// `feature_dim → head_hidden → output_dim`.
-    ///
-    /// # Panics
-    /// With no points (a programming error: the pool needs one).
-    pub fn new(
-        points: usize,
-        point_dim: usize,
-        point_hidden: &[usize],
-        feature_dim: usize,
-        head_hidden: &[usize],
-        output_dim: usize,
-    ) -> Self {
-        assert!(points > 0, "a PointNet pools over at least one point");
-        Self {
-            points,
-            point_mlp: MlpShape::new(point_dim, point_hidden, feature_dim),
-            head: MlpShape::new(feature_dim, head_hidden, output_dim),
-        }
-    }
-
-    /// Input width of one sample: points × coordinates.
-    pub fn input_dim(&self) -> usize {
-        self.points * self.point_mlp.input_dim()
-    }
-
-    /// Output width (the latent).
-    pub fn output_dim(&self) -> usize {
-        self.head.output_dim()
-    }
-
-    /// Number of parameters: the shared MLP's and the head's.
-    pub fn parameter_count(&self) -> usize {
-        self.point_mlp.parameter_count() + self.head.parameter_count()
-    }
-
-    /// Multiply-accumulates of one sample's forward pass (the shared MLP runs once per point:
-    /// what makes this encoder dearer than PPL's MLP over one range per ray, Fig. 5B).
-    pub fn forward_macs(&self) -> usize {
-        self.points * self.point_mlp.forward_macs() + self.head.forward_macs()
-    }
-
-    /// Draws initial parameters as [`MlpShape::initialize`] does, for both MLPs.
-    pub fn initialize<T: Scalar, R: Rng + ?Sized>(&self, parameters: &mut [T], rng: &mut R) {
-        let (point, head) = parameters.split_at_mut(self.point_mlp.parameter_count());
-        self.point_mlp.initialize(point, rng);
-        self.head.initialize(head, rng);
-    }
-
-    /// Forward pass over `batch` samples, keeping what [`pointnet_backward`] needs in
-    /// `workspace`; returns the output `[batch, output_dim]`.
-    ///
-    /// # Panics
-    /// If `parameters` or `input` have the wrong length (a programming error).
-    pub fn forward<'w, T: Scalar>(
-        &self,
-        parameters: &[T],
-        input: &[T],
-        batch: usize,
-        workspace: &'w mut PointNetWorkspace<T>,
-    ) -> &'w [T] {
-        assert_eq!(
-            parameters.len(),
-            self.parameter_count(),
-            "parameter slice length"
-        );
-        assert_eq!(input.len(), batch * self.input_dim(), "input length");
-        let (point_parameters, head_parameters) =
-            parameters.split_at(self.point_mlp.parameter_count());
-        let width = self.point_mlp.output_dim();
-        let features = self.point_mlp.forward(
-            point_parameters,
-            input,
-            batch * self.points,
-            &mut workspace.point,
-        );
-        workspace.pooled.clear();
-        workspace.pooled.resize(batch * width, T::ZERO);
-        workspace.argmax.clear();
-        workspace.argmax.resize(batch * width, 0);
-        let sample_len = self.points * width;
-        for sample in 0..batch {
-            let sample_features = &features[sample * sample_len..(sample + 1) * sample_len];
-            let pooled = &mut workspace.pooled[sample * width..(sample + 1) * width];
-            let argmax = &mut workspace.argmax[sample * width..(sample + 1) * width];
-            pooled.copy_from_slice(&sample_features[..width]);
-            for (point, row) in sample_features.chunks_exact(width).enumerate().skip(1) {
-                for feature in 0..width {
-                    if row[feature] > pooled[feature] {
-                        pooled[feature] = row[feature];
-                        argmax[feature] = point;
-                    }
-                }
-            }
-        }
-        self.head.forward(
-            head_parameters,
-            &workspace.pooled,
-            batch,
-            &mut workspace.head,
-        )
-    }
-}
-
-/// Caller-owned buffers of one PointNet forward pass: the shared MLP's per-point outputs, the
-/// pooled features, which point each pooled feature came from, and the head's outputs.
-#[derive(Debug, Clone, Default)]
-pub struct PointNetWorkspace<T> {
-    point: MlpWorkspace<T>,
-    pooled: Vec<T>,
-    argmax: Vec<usize>,
-    head: MlpWorkspace<T>,
-}
+use common::nn::{MlpWorkspace, PointNetShape, PointNetWorkspace, Scalar};
 
 /// Scratch of one PointNet backward pass.
 #[derive(Debug, Clone, Default)]
 pub struct PointNetScratch<T> {
     mlp: BackwardScratch<T>,
     pooled_grad: Vec<T>,
-    feature_grad: Vec<T>,
+    /// The rows (sample · points + point) that hold a pooled maximum, in first-seen order.
+    winners: Vec<usize>,
+    /// Per row of the batch, its index in `winners` (`usize::MAX` for none).
+    winner_index: Vec<usize>,
+    winner_input: Vec<T>,
+    winner_grad: Vec<T>,
+    winner_caches: MlpWorkspace<T>,
 }
 
 /// Backward of [`PointNetShape::forward`]: `output_grad` is `∂L/∂output` `[batch, out]`;
 /// parameter gradients are accumulated into `parameter_grad` (the parameters' layout). The
 /// input is data (scans), so no input gradient is formed.
+///
+/// The max pool passes each pooled feature's gradient to one point, so at most
+/// `feature_dim` of a sample's points have a gradient; the shared MLP is back-propagated at
+/// those rows alone (the others would add exact zeros). With 720 points and 64 features
+/// that is under a tenth of the rows.
 ///
 /// # Panics
 /// If a slice has the wrong length or `workspace` holds another batch (a programming error).
@@ -165,41 +45,62 @@ pub fn pointnet_backward<T: Scalar>(
         shape.parameter_count(),
         "parameter gradient length"
     );
-    let split = shape.point_mlp.parameter_count();
+    let point_mlp = shape.point_mlp();
+    let split = point_mlp.parameter_count();
     let (point_parameters, head_parameters) = parameters.split_at(split);
     let (point_grad, head_grad) = parameter_grad.split_at_mut(split);
-    let width = shape.point_mlp.output_dim();
-    let batch = workspace.pooled.len() / width;
+    let width = point_mlp.output_dim();
+    let point_dim = point_mlp.input_dim();
+    let batch = workspace.pooled().len() / width;
+    let points = shape.points();
+    assert_eq!(input.len(), batch * points * point_dim, "input length");
     scratch.pooled_grad.clear();
     scratch.pooled_grad.resize(batch * width, T::ZERO);
     mlp_backward(
-        &shape.head,
+        shape.head(),
         head_parameters,
-        &workspace.pooled,
-        &workspace.head,
+        workspace.pooled(),
+        workspace.head(),
         output_grad,
         head_grad,
         Some(scratch.pooled_grad.as_mut_slice()),
         &mut scratch.mlp,
     );
-    scratch.feature_grad.clear();
-    scratch
-        .feature_grad
-        .resize(batch * shape.points * width, T::ZERO);
+    // The winning rows, each once, and their features' gradients.
+    scratch.winners.clear();
+    scratch.winner_index.clear();
+    scratch.winner_index.resize(batch * points, usize::MAX);
+    scratch.winner_grad.clear();
     for sample in 0..batch {
         for feature in 0..width {
             let index = sample * width + feature;
-            let point = workspace.argmax[index];
-            scratch.feature_grad[(sample * shape.points + point) * width + feature] =
+            let row = sample * points + workspace.argmax()[index];
+            if scratch.winner_index[row] == usize::MAX {
+                scratch.winner_index[row] = scratch.winners.len();
+                scratch.winners.push(row);
+                scratch
+                    .winner_grad
+                    .resize(scratch.winner_grad.len() + width, T::ZERO);
+            }
+            scratch.winner_grad[scratch.winner_index[row] * width + feature] =
                 scratch.pooled_grad[index];
         }
     }
+    scratch.winner_input.clear();
+    for &row in &scratch.winners {
+        scratch
+            .winner_input
+            .extend_from_slice(&input[row * point_dim..(row + 1) * point_dim]);
+    }
+    workspace
+        .point()
+        .gather_rows_into(point_mlp, &scratch.winners, &mut scratch.winner_caches);
     mlp_backward(
-        &shape.point_mlp,
+        point_mlp,
         point_parameters,
-        input,
-        &workspace.point,
-        &scratch.feature_grad,
+        &scratch.winner_input,
+        &scratch.winner_caches,
+        &scratch.winner_grad,
         point_grad,
         None,
         &mut scratch.mlp,
@@ -210,7 +111,7 @@ pub fn pointnet_backward<T: Scalar>(
 mod tests {
     use super::*;
     use crate::nn::gradient_check::assert_gradient;
-    use rand::SeedableRng;
+    use rand::{Rng, SeedableRng};
     use rand_chacha::ChaCha8Rng;
 
     fn shape() -> PointNetShape {
@@ -261,7 +162,7 @@ mod tests {
         }
         // More than one point won a pooled feature somewhere: the scatter is exercised, not
         // only point 0; and most parameters get a gradient.
-        assert!(workspace.argmax.iter().any(|&point| point > 0));
+        assert!(workspace.argmax().iter().any(|&point| point > 0));
         let nonzero = gradient.iter().filter(|g| g.abs() > 1e-9).count();
         assert!(
             nonzero > gradient.len() / 2,

@@ -368,8 +368,11 @@ pub fn run_diagnostics(
     }
     let policy = networks.to_policy_networks(normalizer);
     let expected = (
-        networks.layout().shape(Network::GroundEncoder).input_dim(),
-        networks.layout().shape(Network::SpaceEncoder).input_dim(),
+        networks
+            .layout()
+            .encoder(Network::GroundEncoder)
+            .input_dim(),
+        networks.layout().encoder(Network::SpaceEncoder).input_dim(),
     );
     let n = options.robots;
     let steps = (options.segment_s / POLICY_DT_S).round() as usize;
@@ -772,6 +775,7 @@ mod tests {
             feature_encoder_hidden: vec![16],
             actor_hidden: vec![16],
             critic_hidden: vec![16],
+            ..NetworkConfig::default()
         };
         let mut rng = ChaCha8Rng::seed_from_u64(4);
         PplNetworks::new(&config, 0.5, &mut rng)
