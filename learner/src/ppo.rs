@@ -435,7 +435,8 @@ impl PplTrainer {
     /// from one walker, PPL included.
     ///
     /// # Errors
-    /// [`TrainerError::NetworkMismatch`] when the hidden widths differ;
+    /// [`TrainerError::NetworkMismatch`] when the acting networks' widths differ (the
+    /// others, and the scan encoders' kind, are `layout`'s own);
     /// [`TrainerError::ThreadPool`] if the pool cannot start.
     pub fn warm_started_acting(
         layout: &PplLayout,
@@ -444,7 +445,10 @@ impl PplTrainer {
         source: &PplTrainer,
     ) -> Result<Self, TrainerError> {
         let theirs = source.networks.layout();
-        if theirs.config() != layout.config() {
+        if ACTING_NETWORKS
+            .iter()
+            .any(|&network| theirs.shape(network) != layout.shape(network))
+        {
             return Err(network_mismatch(theirs, layout));
         }
         let mut rng = ChaCha8Rng::seed_from_u64(seed);
@@ -453,7 +457,7 @@ impl PplTrainer {
             f64::from(config.initial_action_std),
             &mut rng,
         );
-        for network in [Network::Estimator, Network::Decoder, Network::Actor] {
+        for network in ACTING_NETWORKS {
             let ours = networks.layout().range(network);
             networks.parameters_mut()[ours].copy_from_slice(source.networks.network(network));
         }
@@ -1078,6 +1082,10 @@ impl PplTrainer {
 }
 
 /// The warm starts' refusal, naming both sides' hidden widths and encoder inputs.
+/// The networks [`PplTrainer::warm_started_acting`] takes: the estimator and the actor act,
+/// and the decoder trains the estimator.
+const ACTING_NETWORKS: [Network; 3] = [Network::Estimator, Network::Decoder, Network::Actor];
+
 fn network_mismatch(theirs: &PplLayout, ours: &PplLayout) -> TrainerError {
     let describe = |layout: &PplLayout| {
         format!(
@@ -1556,6 +1564,25 @@ mod tests {
         assert!(matches!(
             PplTrainer::warm_started_acting(&PplLayout::new(&other), &config, 9, &source),
             Err(TrainerError::NetworkMismatch { .. })
+        ));
+        // Into w/o MLP: PointNet scan encoders over Cartesian points, the acting networks
+        // the source's.
+        let point_net = PplLayout::with_scan_dims(
+            &NetworkConfig {
+                terrain_encoder: common::config::TerrainEncoder::PointNet,
+                ..small_networks()
+            },
+            (2160, 2160),
+        );
+        let acting = PplTrainer::warm_started_acting(&point_net, &config, 9, &source)
+            .expect("acting networks of a polar run into a PointNet run");
+        assert_eq!(
+            acting.networks().network(Network::Actor),
+            source.networks().network(Network::Actor)
+        );
+        assert!(matches!(
+            acting.networks().layout().encoder(Network::GroundEncoder),
+            common::nn::EncoderShape::PointNet(_)
         ));
     }
 
