@@ -259,26 +259,6 @@ impl<T: Scalar> MlpWorkspace<T> {
     pub fn batch(&self) -> usize {
         self.batch
     }
-
-    /// Copies rows `rows` of every layer's output of the last batch through `shape` into
-    /// `into`, as if `into` had seen those rows alone: what a backward pass over a few rows
-    /// needs (PointNet's max pool passes a gradient to few of the points).
-    ///
-    /// # Panics
-    /// If a row is outside the last batch (a programming error).
-    pub fn gather_rows_into(&self, shape: &MlpShape, rows: &[usize], into: &mut MlpWorkspace<T>) {
-        into.prepare(shape, rows.len());
-        for layer in 0..shape.num_layers() {
-            let width = shape.layer_dims(layer).1;
-            let source = &self.outputs[layer][..self.batch * width];
-            let target = &mut into.outputs[layer];
-            for (k, &row) in rows.iter().enumerate() {
-                target[k * width..(k + 1) * width]
-                    .copy_from_slice(&source[row * width..(row + 1) * width]);
-            }
-        }
-        into.batch = rows.len();
-    }
 }
 
 /// An MLP that owns its parameters.

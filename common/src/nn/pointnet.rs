@@ -94,6 +94,11 @@ impl PointNetShape {
     /// Forward pass over `batch` samples, keeping what back-propagation needs in
     /// `workspace`; returns the output `[batch, output_dim]`.
     ///
+    /// The shared MLP runs over a few samples' points at a time ([`POOL_BLOCK_ROWS`] rows),
+    /// each block pooled while it is in cache; its per-point activations are not kept. The
+    /// backward pass needs them only at the points that won a pooled feature, and
+    /// recomputes them there.
+    ///
     /// # Panics
     /// If `parameters` or `input` have the wrong length (a programming error).
     pub fn forward<'w, T: Scalar>(
@@ -112,31 +117,31 @@ impl PointNetShape {
         let (point_parameters, head_parameters) =
             parameters.split_at(self.point_mlp.parameter_count());
         let width = self.point_mlp.output_dim();
-        let features = self.point_mlp.forward(
-            point_parameters,
-            input,
-            batch * self.points,
-            &mut workspace.point,
-        );
         workspace.pooled.clear();
         workspace.pooled.resize(batch * width, T::ZERO);
         workspace.argmax.clear();
         workspace.argmax.resize(batch * width, 0);
-        let sample_len = self.points * width;
-        for sample in 0..batch {
-            let sample_features = &features[sample * sample_len..(sample + 1) * sample_len];
-            let pooled = &mut workspace.pooled[sample * width..(sample + 1) * width];
-            let argmax = &mut workspace.argmax[sample * width..(sample + 1) * width];
-            pooled.copy_from_slice(&sample_features[..width]);
-            for (point, row) in sample_features.chunks_exact(width).enumerate().skip(1) {
-                for feature in 0..width {
-                    if row[feature] > pooled[feature] {
-                        pooled[feature] = row[feature];
-                        argmax[feature] = point;
-                    }
-                }
+        let block = (POOL_BLOCK_ROWS / self.points).max(1);
+        let sample_input = self.input_dim();
+        let mut first = 0;
+        while first < batch {
+            let samples = block.min(batch - first);
+            let features = self.point_mlp.forward(
+                point_parameters,
+                &input[first * sample_input..(first + samples) * sample_input],
+                samples * self.points,
+                &mut workspace.point,
+            );
+            for (offset, sample_features) in features.chunks_exact(self.points * width).enumerate()
+            {
+                let sample = first + offset;
+                let pooled = &mut workspace.pooled[sample * width..(sample + 1) * width];
+                let argmax = &mut workspace.argmax[sample * width..(sample + 1) * width];
+                max_pool(sample_features, pooled, argmax);
             }
+            first += samples;
         }
+        workspace.batch = batch;
         self.head.forward(
             head_parameters,
             &workspace.pooled,
@@ -146,20 +151,45 @@ impl PointNetShape {
     }
 }
 
-/// Caller-owned buffers of one PointNet forward pass: the shared MLP's per-point outputs, the
+/// Rows of the shared MLP's block in [`PointNetShape::forward`]: a few samples' points, so
+/// that a block's activations (rows × the MLP's widths) stay in the core's caches between
+/// the MLP and the pool.
+pub const POOL_BLOCK_ROWS: usize = 1024;
+
+/// Max pool of one sample's per-point features `[points, width]` into `pooled` `[width]`,
+/// with the first point holding each maximum in `argmax`. Written as selects so that the
+/// compiler can vectorise it across features.
+fn max_pool<T: Scalar>(features: &[T], pooled: &mut [T], argmax: &mut [u32]) {
+    let width = pooled.len();
+    pooled.copy_from_slice(&features[..width]);
+    argmax.fill(0);
+    for (point, row) in features.chunks_exact(width).enumerate().skip(1) {
+        // A point index fits u32: the layout bounds a scan half far below 2³² values.
+        let point = point as u32;
+        for ((best, at), &value) in pooled.iter_mut().zip(argmax.iter_mut()).zip(row) {
+            let better = value > *best;
+            *best = if better { value } else { *best };
+            *at = if better { point } else { *at };
+        }
+    }
+}
+
+/// Caller-owned buffers of one PointNet forward pass: the shared MLP's block buffers, the
 /// pooled features, which point each pooled feature came from, and the head's outputs.
 #[derive(Debug, Clone, Default)]
 pub struct PointNetWorkspace<T> {
+    /// The shared MLP's buffers for one block of points (scratch, not kept for backward).
     point: MlpWorkspace<T>,
     pooled: Vec<T>,
-    argmax: Vec<usize>,
+    argmax: Vec<u32>,
     head: MlpWorkspace<T>,
+    batch: usize,
 }
 
 impl<T> PointNetWorkspace<T> {
-    /// The shared MLP's caches of the last batch, `[batch · points, …]`.
-    pub fn point(&self) -> &MlpWorkspace<T> {
-        &self.point
+    /// Number of samples of the last forward pass.
+    pub fn batch(&self) -> usize {
+        self.batch
     }
 
     /// The pooled features of the last batch, `[batch, feature_dim]`.
@@ -168,12 +198,82 @@ impl<T> PointNetWorkspace<T> {
     }
 
     /// For each pooled feature, the point that held its maximum (the first on ties).
-    pub fn argmax(&self) -> &[usize] {
+    pub fn argmax(&self) -> &[u32] {
         &self.argmax
     }
 
     /// The head's caches of the last batch.
     pub fn head(&self) -> &MlpWorkspace<T> {
         &self.head
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use rand::SeedableRng;
+    use rand_chacha::ChaCha8Rng;
+
+    /// A batch that spans several blocks pools exactly as each sample alone, and the pool
+    /// is the plain maximum with the first point on ties.
+    #[test]
+    fn blocked_forward_is_each_sample_alone() {
+        // 700 points: one sample per block of 1024 rows, so 3 samples are 3 blocks.
+        let shape = PointNetShape::new(700, 3, &[5], 4, &[6], 2);
+        let mut rng = ChaCha8Rng::seed_from_u64(3);
+        let mut parameters = vec![0.0f64; shape.parameter_count()];
+        shape.initialize(&mut parameters, &mut rng);
+        let batch = 3;
+        let mut input: Vec<f64> = (0..batch * shape.input_dim())
+            .map(|_| rng.random_range(-1.0..1.0))
+            .collect();
+        // Two equal points in sample 1: the first of them holds the maximum.
+        let (early, late) = (7 * 3, 650 * 3);
+        let sample = shape.input_dim();
+        for k in 0..3 {
+            input[sample + early + k] = 5.0 + k as f64;
+            input[sample + late + k] = 5.0 + k as f64;
+        }
+        let mut workspace = PointNetWorkspace::default();
+        let together = shape
+            .forward(&parameters, &input, batch, &mut workspace)
+            .to_vec();
+        let argmax = workspace.argmax().to_vec();
+        let mut alone = PointNetWorkspace::default();
+        for i in 0..batch {
+            let one = shape
+                .forward(
+                    &parameters,
+                    &input[i * sample..(i + 1) * sample],
+                    1,
+                    &mut alone,
+                )
+                .to_vec();
+            // The pool is exact; the head's GEMM may sum in another order for another batch.
+            assert_eq!(alone.pooled(), &workspace.pooled()[i * 4..(i + 1) * 4]);
+            assert_eq!(alone.argmax(), &argmax[i * 4..(i + 1) * 4], "sample {i}");
+            for (a, b) in one.iter().zip(&together[i * 2..(i + 1) * 2]) {
+                assert!((a - b).abs() < 1e-12, "sample {i}: {a} vs {b}");
+            }
+        }
+        // The pool against a plain loop over the shared MLP's outputs.
+        let point_parameters = &parameters[..shape.point_mlp().parameter_count()];
+        let mut mlp = MlpWorkspace::default();
+        let features = shape
+            .point_mlp()
+            .forward(point_parameters, &input[sample..2 * sample], 700, &mut mlp)
+            .to_vec();
+        for feature in 0..4 {
+            let column: Vec<f64> = features.iter().skip(feature).step_by(4).copied().collect();
+            let best = column.iter().copied().fold(f64::NEG_INFINITY, f64::max);
+            let first = column.iter().position(|&v| v == best).expect("a maximum");
+            assert_eq!(workspace.pooled()[4 + feature], best);
+            assert_eq!(argmax[4 + feature] as usize, first);
+        }
+        assert!(
+            argmax[4..8].contains(&7) && !argmax[4..8].contains(&650),
+            "the tie goes to the first point: {:?}",
+            &argmax[4..8]
+        );
     }
 }

@@ -17,6 +17,7 @@ pub struct PointNetScratch<T> {
     winner_index: Vec<usize>,
     winner_input: Vec<T>,
     winner_grad: Vec<T>,
+    /// The shared MLP's activations at the winning points, recomputed.
     winner_caches: MlpWorkspace<T>,
 }
 
@@ -26,8 +27,9 @@ pub struct PointNetScratch<T> {
 ///
 /// The max pool passes each pooled feature's gradient to one point, so at most
 /// `feature_dim` of a sample's points have a gradient; the shared MLP is back-propagated at
-/// those rows alone (the others would add exact zeros). With 720 points and 64 features
-/// that is under a tenth of the rows.
+/// those rows alone (the others would add exact zeros), its activations there recomputed
+/// (the forward pass keeps none). With 720 points and 64 features that is under a tenth of
+/// the rows.
 ///
 /// # Panics
 /// If a slice has the wrong length or `workspace` holds another batch (a programming error).
@@ -51,7 +53,7 @@ pub fn pointnet_backward<T: Scalar>(
     let (point_grad, head_grad) = parameter_grad.split_at_mut(split);
     let width = point_mlp.output_dim();
     let point_dim = point_mlp.input_dim();
-    let batch = workspace.pooled().len() / width;
+    let batch = workspace.batch();
     let points = shape.points();
     assert_eq!(input.len(), batch * points * point_dim, "input length");
     scratch.pooled_grad.clear();
@@ -74,7 +76,7 @@ pub fn pointnet_backward<T: Scalar>(
     for sample in 0..batch {
         for feature in 0..width {
             let index = sample * width + feature;
-            let row = sample * points + workspace.argmax()[index];
+            let row = sample * points + workspace.argmax()[index] as usize;
             if scratch.winner_index[row] == usize::MAX {
                 scratch.winner_index[row] = scratch.winners.len();
                 scratch.winners.push(row);
@@ -92,9 +94,12 @@ pub fn pointnet_backward<T: Scalar>(
             .winner_input
             .extend_from_slice(&input[row * point_dim..(row + 1) * point_dim]);
     }
-    workspace
-        .point()
-        .gather_rows_into(point_mlp, &scratch.winners, &mut scratch.winner_caches);
+    point_mlp.forward(
+        point_parameters,
+        &scratch.winner_input,
+        scratch.winners.len(),
+        &mut scratch.winner_caches,
+    );
     mlp_backward(
         point_mlp,
         point_parameters,
