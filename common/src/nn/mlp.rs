@@ -204,12 +204,16 @@ pub fn dense_forward<T: Scalar>(
     output_dim: usize,
     apply_elu: bool,
 ) {
-    gemm(
-        row_major_mut(output, batch, output_dim),
-        row_major(input, batch, input_dim),
-        row_major(weight, output_dim, input_dim).transpose(),
-        false,
-    );
+    if input_dim <= DIRECT_INPUT_DIM {
+        direct_forward(weight, input, output, input_dim, output_dim);
+    } else {
+        gemm(
+            row_major_mut(output, batch, output_dim),
+            row_major(input, batch, input_dim),
+            row_major(weight, output_dim, input_dim).transpose(),
+            false,
+        );
+    }
     if apply_elu {
         T::add_bias_elu(output, bias);
     } else {
@@ -219,6 +223,91 @@ pub fn dense_forward<T: Scalar>(
             }
         }
     }
+}
+
+/// Input widths up to which [`dense_forward`] multiplies directly instead of through a
+/// GEMM: a PointNet's first layer has 3 inputs per point, a depth too shallow for the GEMM's
+/// register blocking to pay for its packing.
+pub const DIRECT_INPUT_DIM: usize = 4;
+
+/// `output[batch, out] = input[batch, in] · weightᵀ` for a narrow `in`, row by row as a sum
+/// of `in` scaled weight columns (vectorised across the outputs; `f32` in the widest
+/// vector unit the CPU has).
+fn direct_forward<T: Scalar>(
+    weight: &[T],
+    input: &[T],
+    output: &mut [T],
+    input_dim: usize,
+    output_dim: usize,
+) {
+    if input_dim == 0 {
+        output.fill(T::ZERO);
+        return;
+    }
+    // The weight's columns, each contiguous: `columns[k · out + j] = weight[j, k]`.
+    let mut columns = vec![T::ZERO; input_dim * output_dim];
+    for (j, weight_row) in weight.chunks_exact(input_dim).enumerate() {
+        for (k, &w) in weight_row.iter().enumerate() {
+            columns[k * output_dim + j] = w;
+        }
+    }
+    T::narrow_product(&columns, input, output, input_dim);
+}
+
+/// The rows of [`direct_forward`] for any [`Scalar`]: `columns` is the weight transposed,
+/// `[in, out]`, `in` ≥ 1. Inlined into the wider targets' copies of
+/// [`narrow_product_f32`].
+#[inline(always)]
+pub(crate) fn narrow_product_portable<T: Scalar>(
+    columns: &[T],
+    input: &[T],
+    output: &mut [T],
+    input_dim: usize,
+) {
+    let output_dim = columns.len() / input_dim;
+    for (input_row, output_row) in input
+        .chunks_exact(input_dim)
+        .zip(output.chunks_exact_mut(output_dim))
+    {
+        let x = input_row[0];
+        for (value, &w) in output_row.iter_mut().zip(&columns[..output_dim]) {
+            *value = x * w;
+        }
+        for (k, &x) in input_row.iter().enumerate().skip(1) {
+            let column = &columns[k * output_dim..(k + 1) * output_dim];
+            for (value, &w) in output_row.iter_mut().zip(column) {
+                *value += x * w;
+            }
+        }
+    }
+}
+
+/// [`narrow_product_portable`] for f32, compiled for AVX2 + FMA when run-time detection finds
+/// them (the workspace builds for baseline x86-64).
+pub(crate) fn narrow_product_f32(
+    columns: &[f32],
+    input: &[f32],
+    output: &mut [f32],
+    input_dim: usize,
+) {
+    #[cfg(target_arch = "x86_64")]
+    {
+        if std::arch::is_x86_feature_detected!("avx2") && std::arch::is_x86_feature_detected!("fma")
+        {
+            // SAFETY: the CPU supports AVX2 and FMA, checked just above.
+            #[allow(unsafe_code)]
+            unsafe {
+                return narrow_product_avx2(columns, input, output, input_dim);
+            }
+        }
+    }
+    narrow_product_portable(columns, input, output, input_dim);
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,fma")]
+fn narrow_product_avx2(columns: &[f32], input: &[f32], output: &mut [f32], input_dim: usize) {
+    narrow_product_portable(columns, input, output, input_dim);
 }
 
 /// Caller-owned buffers of one MLP's forward pass: the output of every layer for the last
@@ -352,21 +441,40 @@ mod tests {
         assert_eq!(MlpShape::sequential_index(2), 4);
     }
 
+    /// Through the GEMM (7 inputs) and the direct path of narrow inputs (1 to 4, a
+    /// PointNet's first layer), every sample as the per-sample reference computes it.
     #[test]
     fn batched_forward_equals_per_sample_reference() {
         let mut rng = ChaCha8Rng::seed_from_u64(3);
-        let shape = MlpShape::new(7, &[9, 5], 3);
-        let mlp: Mlp<f64> = Mlp::new(shape.clone(), &mut rng);
-        let batch = 6;
-        let input: Vec<f64> = (0..batch * 7)
-            .map(|_| rng.random_range(-2.0..2.0))
-            .collect();
-        let mut workspace = MlpWorkspace::new(&shape, 2);
-        let output = mlp.forward(&input, batch, &mut workspace).to_vec();
-        for sample in 0..batch {
-            let expected = reference_forward(&shape, mlp.parameters(), &input[sample * 7..][..7]);
-            for (a, b) in output[sample * 3..][..3].iter().zip(&expected) {
-                assert!((a - b).abs() < 1e-12, "{a} vs {b}");
+        for input_dim in [7, 1, 3, DIRECT_INPUT_DIM] {
+            let shape = MlpShape::new(input_dim, &[9, 5], 3);
+            let mlp: Mlp<f64> = Mlp::new(shape.clone(), &mut rng);
+            let batch = 6;
+            let input: Vec<f64> = (0..batch * input_dim)
+                .map(|_| rng.random_range(-2.0..2.0))
+                .collect();
+            let mut workspace = MlpWorkspace::new(&shape, 2);
+            let output = mlp.forward(&input, batch, &mut workspace).to_vec();
+            for sample in 0..batch {
+                let expected = reference_forward(
+                    &shape,
+                    mlp.parameters(),
+                    &input[sample * input_dim..][..input_dim],
+                );
+                for (a, b) in output[sample * 3..][..3].iter().zip(&expected) {
+                    assert!((a - b).abs() < 1e-12, "{input_dim} inputs: {a} vs {b}");
+                }
+            }
+            // f32 runs the CPU's vector copies of the direct path.
+            let parameters: Vec<f32> = mlp.parameters().iter().map(|&p| p as f32).collect();
+            let input_f32: Vec<f32> = input.iter().map(|&x| x as f32).collect();
+            let mut workspace = MlpWorkspace::new(&shape, batch);
+            let single = shape.forward(&parameters, &input_f32, batch, &mut workspace);
+            for (a, b) in single.iter().zip(&output) {
+                assert!(
+                    (f64::from(*a) - b).abs() < 1e-4,
+                    "{input_dim} inputs, f32: {a} vs {b}"
+                );
             }
         }
     }

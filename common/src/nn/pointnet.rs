@@ -157,20 +157,159 @@ impl PointNetShape {
 pub const POOL_BLOCK_ROWS: usize = 1024;
 
 /// Max pool of one sample's per-point features `[points, width]` into `pooled` `[width]`,
-/// with the first point holding each maximum in `argmax`. Written as selects so that the
-/// compiler can vectorise it across features.
-fn max_pool<T: Scalar>(features: &[T], pooled: &mut [T], argmax: &mut [u32]) {
+/// with the first point holding each maximum in `argmax` (a NaN past the first point never
+/// wins).
+///
+/// Features go [`POOL_LANES`] at a time, each group's maxima and winners held in registers
+/// over all the points as branch-free selects (an f32 group is four AVX2 registers of
+/// each); `f32` runs it compiled for AVX2 or AVX-512 when the CPU has them, as
+/// [`Scalar::add_bias_elu`] does. One feature at a time, over rows that had left the cache,
+/// this loop was a quarter of a w/o MLP update.
+pub fn max_pool<T: Scalar>(features: &[T], pooled: &mut [T], argmax: &mut [u32]) {
+    T::max_pool(features, pooled, argmax);
+}
+
+/// Features pooled together by [`max_pool`].
+pub const POOL_LANES: usize = 32;
+
+/// The features' width, checking that the buffers of [`max_pool`] fit one another.
+///
+/// # Panics
+/// If they do not (a programming error).
+fn pool_width<T>(features: &[T], pooled: &[T], argmax: &[u32]) -> usize {
     let width = pooled.len();
-    pooled.copy_from_slice(&features[..width]);
+    assert_eq!(argmax.len(), width, "argmax length");
+    assert!(
+        width > 0 && features.len().is_multiple_of(width) && !features.is_empty(),
+        "features are whole rows of at least one point"
+    );
+    width
+}
+
+/// [`max_pool`] for any [`Scalar`], as the baseline target compiles it; inlined into the
+/// wider targets' copies of [`max_pool_f32`].
+#[inline(always)]
+pub(crate) fn max_pool_portable<T: Scalar>(features: &[T], pooled: &mut [T], argmax: &mut [u32]) {
+    let width = pool_width(features, pooled, argmax);
+    let grouped = width - width % POOL_LANES;
+    for first in (0..grouped).step_by(POOL_LANES) {
+        let mut best = [T::ZERO; POOL_LANES];
+        best.copy_from_slice(&features[first..first + POOL_LANES]);
+        let mut at = [0u32; POOL_LANES];
+        for (point, row) in features.chunks_exact(width).enumerate().skip(1) {
+            // A point index fits u32: the layout bounds a scan half far below 2³² values.
+            let point = point as u32;
+            let values = &row[first..first + POOL_LANES];
+            for lane in 0..POOL_LANES {
+                let better = values[lane] > best[lane];
+                best[lane] = if better { values[lane] } else { best[lane] };
+                at[lane] = if better { point } else { at[lane] };
+            }
+        }
+        pooled[first..first + POOL_LANES].copy_from_slice(&best);
+        argmax[first..first + POOL_LANES].copy_from_slice(&at);
+    }
+    if grouped == width {
+        return;
+    }
+    let (pooled, argmax) = (&mut pooled[grouped..], &mut argmax[grouped..]);
+    pooled.copy_from_slice(&features[grouped..width]);
     argmax.fill(0);
     for (point, row) in features.chunks_exact(width).enumerate().skip(1) {
-        // A point index fits u32: the layout bounds a scan half far below 2³² values.
         let point = point as u32;
-        for ((best, at), &value) in pooled.iter_mut().zip(argmax.iter_mut()).zip(row) {
+        for ((best, at), &value) in pooled
+            .iter_mut()
+            .zip(argmax.iter_mut())
+            .zip(&row[grouped..])
+        {
             let better = value > *best;
             *best = if better { value } else { *best };
             *at = if better { point } else { *at };
         }
+    }
+}
+
+/// [`max_pool`] for f32: AVX2 intrinsics when the CPU has them (run-time detection; the
+/// workspace builds for baseline x86-64), [`max_pool_portable`] otherwise.
+pub(crate) fn max_pool_f32(features: &[f32], pooled: &mut [f32], argmax: &mut [u32]) {
+    #[cfg(target_arch = "x86_64")]
+    {
+        if std::arch::is_x86_feature_detected!("avx2") {
+            // SAFETY: the CPU supports AVX2, checked just above.
+            #[allow(unsafe_code)]
+            unsafe {
+                return max_pool_avx2(features, pooled, argmax);
+            }
+        }
+    }
+    max_pool_portable(features, pooled, argmax);
+}
+
+/// [`max_pool_portable`] with each group of [`POOL_LANES`] features in eight AVX2 registers
+/// (four of maxima, four of winners). The compiler, left to vectorise the portable loop,
+/// kept the group on the stack and stored it through masks at every point.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+#[allow(unsafe_code)]
+fn max_pool_avx2(features: &[f32], pooled: &mut [f32], argmax: &mut [u32]) {
+    use std::arch::x86_64::{
+        __m256, _mm256_blendv_ps, _mm256_castps_si256, _mm256_castsi256_ps, _mm256_cmp_ps,
+        _mm256_loadu_ps, _mm256_set1_epi32, _mm256_setzero_ps, _mm256_storeu_ps,
+        _mm256_storeu_si256, _CMP_GT_OQ,
+    };
+    const VECTOR: usize = 8;
+    const VECTORS: usize = 4;
+    const _: () = assert!(POOL_LANES == VECTORS * VECTOR);
+    let width = pool_width(features, pooled, argmax);
+    let grouped = width - width % POOL_LANES;
+    for first in (0..grouped).step_by(POOL_LANES) {
+        #[target_feature(enable = "avx2")]
+        #[inline]
+        fn load(row: &[f32], first: usize) -> [__m256; VECTORS] {
+            let group = &row[first..first + POOL_LANES];
+            // SAFETY: each load reads 8 f32 inside `group` (POOL_LANES = 4 · 8 long).
+            unsafe {
+                [
+                    _mm256_loadu_ps(group.as_ptr()),
+                    _mm256_loadu_ps(group[VECTOR..].as_ptr()),
+                    _mm256_loadu_ps(group[2 * VECTOR..].as_ptr()),
+                    _mm256_loadu_ps(group[3 * VECTOR..].as_ptr()),
+                ]
+            }
+        }
+        let mut best = load(&features[..width], first);
+        let mut at = [_mm256_setzero_ps(); VECTORS];
+        for (point, row) in features.chunks_exact(width).enumerate().skip(1) {
+            // A point index fits i32: the layout bounds a scan half far below 2³¹ values.
+            let index = _mm256_castsi256_ps(_mm256_set1_epi32(point as i32));
+            let values = load(row, first);
+            for v in 0..VECTORS {
+                // Ordered greater-than: false for NaN, so a NaN never replaces a maximum.
+                let better = _mm256_cmp_ps::<_CMP_GT_OQ>(values[v], best[v]);
+                best[v] = _mm256_blendv_ps(best[v], values[v], better);
+                at[v] = _mm256_blendv_ps(at[v], index, better);
+            }
+        }
+        for v in 0..VECTORS {
+            let offset = first + v * VECTOR;
+            let pooled_out = &mut pooled[offset..offset + VECTOR];
+            let argmax_out = &mut argmax[offset..offset + VECTOR];
+            // SAFETY: each store writes 8 values inside a slice of exactly 8.
+            unsafe {
+                _mm256_storeu_ps(pooled_out.as_mut_ptr(), best[v]);
+                _mm256_storeu_si256(argmax_out.as_mut_ptr().cast(), _mm256_castps_si256(at[v]));
+            }
+        }
+    }
+    if grouped < width {
+        // The features past the last whole group, as the portable pool takes them.
+        let points = features.len() / width;
+        let rest = width - grouped;
+        let mut remainder = Vec::with_capacity(points * rest);
+        for row in features.chunks_exact(width) {
+            remainder.extend_from_slice(&row[grouped..]);
+        }
+        max_pool_portable(&remainder, &mut pooled[grouped..], &mut argmax[grouped..]);
     }
 }
 
@@ -275,5 +414,49 @@ mod tests {
             "the tie goes to the first point: {:?}",
             &argmax[4..8]
         );
+    }
+
+    /// The grouped pool (f32 in the CPU's vector unit, f64 portable) against a plain loop:
+    /// a width with a whole group and a remainder, ties to the first point, NaN never wins.
+    #[test]
+    fn max_pool_is_the_first_maximum_of_every_feature() {
+        fn check<T: Scalar>(features: &[T], width: usize) {
+            let mut pooled = vec![T::ZERO; width];
+            let mut argmax = vec![u32::MAX; width];
+            max_pool(features, &mut pooled, &mut argmax);
+            for feature in 0..width {
+                let mut best = features[feature];
+                let mut at = 0;
+                for (point, row) in features.chunks_exact(width).enumerate() {
+                    if row[feature] > best {
+                        best = row[feature];
+                        at = point;
+                    }
+                }
+                assert_eq!(argmax[feature] as usize, at, "feature {feature}");
+                assert!(pooled[feature] == best, "feature {feature}");
+            }
+        }
+        let width = POOL_LANES + 5;
+        let points = 300;
+        let mut rng = ChaCha8Rng::seed_from_u64(11);
+        let mut features: Vec<f64> = (0..points * width)
+            .map(|_| rng.random_range(-1.0..1.0))
+            .collect();
+        for feature in 0..width {
+            // Every feature's maximum twice, at points 40 and 200 (the first must win) ...
+            features[40 * width + feature] = 2.0;
+            features[200 * width + feature] = 2.0;
+        }
+        // ... and a NaN later, which must not.
+        features[250 * width + 3] = f64::NAN;
+        features[250 * width + POOL_LANES + 1] = f64::NAN;
+        check(&features, width);
+        let single: Vec<f32> = features.iter().map(|&v| v as f32).collect();
+        check(&single, width);
+        let mut pooled = vec![0.0f32; width];
+        let mut argmax = vec![0u32; width];
+        max_pool(&single, &mut pooled, &mut argmax);
+        assert!(argmax.iter().all(|&at| at == 40), "{argmax:?}");
     }
 }

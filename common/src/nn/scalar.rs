@@ -63,6 +63,18 @@ pub trait Scalar:
             }
         }
     }
+    /// The max pool of a PointNet ([`crate::nn::pointnet::max_pool`], which documents it);
+    /// `f32` runs it in the widest vector unit the CPU has.
+    fn max_pool(features: &[Self], pooled: &mut [Self], argmax: &mut [u32]) {
+        crate::nn::pointnet::max_pool_portable(features, pooled, argmax);
+    }
+    /// `output[batch, out] = input[batch, in] · columns` for a narrow `in` (a dense layer's
+    /// product without its GEMM; `columns` is the weight transposed, `[in, out]`, `in` ≥ 1,
+    /// `in = input_dim`).
+    /// `f32` runs it in the widest vector unit the CPU has.
+    fn narrow_product(columns: &[Self], input: &[Self], output: &mut [Self], input_dim: usize) {
+        crate::nn::mlp::narrow_product_portable(columns, input, output, input_dim);
+    }
     /// ln(1 + eˣ), computed without overflow.
     fn softplus(self) -> Self {
         let zero = Self::ZERO;
@@ -105,7 +117,7 @@ pub trait Scalar:
 }
 
 macro_rules! impl_scalar {
-    ($t:ty $(, $elu:path, $add_bias_elu:path, $reduced_gemm:path)?) => {
+    ($t:ty $(, $elu:path, $add_bias_elu:path, $max_pool:path, $narrow_product:path, $reduced_gemm:path)?) => {
         impl Scalar for $t {
             $(
             #[inline(always)]
@@ -114,6 +126,12 @@ macro_rules! impl_scalar {
             }
             fn add_bias_elu(rows: &mut [Self], bias: &[Self]) {
                 $add_bias_elu(rows, bias)
+            }
+            fn max_pool(features: &[Self], pooled: &mut [Self], argmax: &mut [u32]) {
+                $max_pool(features, pooled, argmax)
+            }
+            fn narrow_product(c: &[Self], x: &[Self], y: &mut [Self], input_dim: usize) {
+                $narrow_product(c, x, y, input_dim)
             }
             #[inline]
             fn reduced_precision_gemm(
@@ -167,6 +185,8 @@ impl_scalar!(
     f32,
     elu_f32,
     add_bias_elu_f32,
+    crate::nn::pointnet::max_pool_f32,
+    crate::nn::mlp::narrow_product_f32,
     crate::nn::matrix::f32_gemm_reduced
 );
 impl_scalar!(f64);
