@@ -105,7 +105,7 @@ pub struct EncoderWorkspace<T> {
 
 impl<T: Scalar> EncoderWorkspace<T> {
     /// Buffers for batches of up to `batch` samples through `shape` (a PointNet's grow on
-    /// first use: its per-point caches are `points` times larger).
+    /// first use, to one block of points and the pooled features).
     pub fn new(shape: &EncoderShape, batch: usize) -> Self {
         Self {
             mlp: match shape {

@@ -2,7 +2,8 @@
 //!
 //! Every batch in the project is stored row-major as `[batch, features]`, one sample per row
 //! (a PyTorch tensor's layout); weights are `[out, in]` row-major as in `nn.Linear`. These
-//! helpers make faer views of such slices and run the single-threaded GEMM every layer uses;
+//! helpers make faer views of such slices and run the single-threaded GEMM of every layer
+//! wider than a few inputs (`mlp::DIRECT_INPUT_DIM`);
 //! callers split the batch across threads themselves (faer's own split loses on the thin
 //! backward shapes).
 //!

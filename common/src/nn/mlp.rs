@@ -204,6 +204,13 @@ pub fn dense_forward<T: Scalar>(
     output_dim: usize,
     apply_elu: bool,
 ) {
+    assert_eq!(weight.len(), output_dim * input_dim, "weight length");
+    assert_eq!(bias.len(), output_dim, "bias length");
+    assert_eq!(input.len(), batch * input_dim, "input length");
+    assert_eq!(output.len(), batch * output_dim, "output length");
+    if output_dim == 0 {
+        return;
+    }
     if input_dim <= DIRECT_INPUT_DIM {
         direct_forward(weight, input, output, input_dim, output_dim);
     } else {
@@ -227,12 +234,13 @@ pub fn dense_forward<T: Scalar>(
 
 /// Input widths up to which [`dense_forward`] multiplies directly instead of through a
 /// GEMM: a PointNet's first layer has 3 inputs per point, a depth too shallow for the GEMM's
-/// register blocking to pay for its packing.
+/// register blocking to pay for its packing. These layers run in f32 (or f64) even where
+/// `ppo.precision = "bf16"` asks the GEMMs for bf16 operands: more precise, and as fast.
 pub const DIRECT_INPUT_DIM: usize = 4;
 
 /// `output[batch, out] = input[batch, in] · weightᵀ` for a narrow `in`, row by row as a sum
-/// of `in` scaled weight columns (vectorised across the outputs; `f32` in the widest
-/// vector unit the CPU has).
+/// of `in` scaled weight columns (vectorised across the outputs; `f32` with AVX2 + FMA
+/// where the CPU has them).
 fn direct_forward<T: Scalar>(
     weight: &[T],
     input: &[T],
@@ -244,15 +252,27 @@ fn direct_forward<T: Scalar>(
         output.fill(T::ZERO);
         return;
     }
-    // The weight's columns, each contiguous: `columns[k · out + j] = weight[j, k]`.
-    let mut columns = vec![T::ZERO; input_dim * output_dim];
+    // The weight's columns, each contiguous: `columns[k · out + j] = weight[j, k]`; on the
+    // stack for the widths of any PointNet preset, so that a forward pass allocates nothing.
+    let mut on_stack = [T::ZERO; DIRECT_STACK_VALUES];
+    let mut on_heap = Vec::new();
+    let columns = if input_dim * output_dim <= DIRECT_STACK_VALUES {
+        &mut on_stack[..input_dim * output_dim]
+    } else {
+        on_heap.resize(input_dim * output_dim, T::ZERO);
+        &mut on_heap[..]
+    };
     for (j, weight_row) in weight.chunks_exact(input_dim).enumerate() {
         for (k, &w) in weight_row.iter().enumerate() {
             columns[k * output_dim + j] = w;
         }
     }
-    T::narrow_product(&columns, input, output, input_dim);
+    T::narrow_product(columns, input, output, input_dim);
 }
+
+/// Weights of a narrow layer that [`direct_forward`] transposes on the stack (4 inputs × 64
+/// outputs: both presets' PointNets); wider ones go to the heap.
+const DIRECT_STACK_VALUES: usize = 256;
 
 /// The rows of [`direct_forward`] for any [`Scalar`]: `columns` is the weight transposed,
 /// `[in, out]`, `in` ≥ 1. Inlined into the wider targets' copies of

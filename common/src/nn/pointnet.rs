@@ -26,7 +26,8 @@ impl PointNetShape {
     /// `feature_dim → head_hidden → output_dim`.
     ///
     /// # Panics
-    /// With no points (a programming error: the pool needs one).
+    /// With no points or 2³¹ or more (a programming error: the pool needs one and counts
+    /// them in 32 bits).
     pub fn new(
         points: usize,
         point_dim: usize,
@@ -36,6 +37,11 @@ impl PointNetShape {
         output_dim: usize,
     ) -> Self {
         assert!(points > 0, "a PointNet pools over at least one point");
+        // The pool keeps point indices as u32, its AVX2 path as i32.
+        assert!(
+            points <= i32::MAX as usize,
+            "a PointNet pools over fewer than 2³¹ points"
+        );
         Self {
             points,
             point_mlp: MlpShape::new(point_dim, point_hidden, feature_dim),
@@ -161,10 +167,9 @@ pub const POOL_BLOCK_ROWS: usize = 1024;
 /// wins).
 ///
 /// Features go [`POOL_LANES`] at a time, each group's maxima and winners held in registers
-/// over all the points as branch-free selects (an f32 group is four AVX2 registers of
-/// each); `f32` runs it compiled for AVX2 or AVX-512 when the CPU has them, as
-/// [`Scalar::add_bias_elu`] does. One feature at a time, over rows that had left the cache,
-/// this loop was a quarter of a w/o MLP update.
+/// over all the points as branch-free selects; `f32` runs it in AVX2 registers (four of
+/// maxima, four of winners) where the CPU has them. One feature at a time, over rows that
+/// had left the cache, this loop was a quarter of a w/o MLP update.
 pub fn max_pool<T: Scalar>(features: &[T], pooled: &mut [T], argmax: &mut [u32]) {
     T::max_pool(features, pooled, argmax);
 }
@@ -209,19 +214,23 @@ pub(crate) fn max_pool_portable<T: Scalar>(features: &[T], pooled: &mut [T], arg
         pooled[first..first + POOL_LANES].copy_from_slice(&best);
         argmax[first..first + POOL_LANES].copy_from_slice(&at);
     }
-    if grouped == width {
+    max_pool_from(features, grouped, pooled, argmax);
+}
+
+/// The pool of the features from `first` on, one feature after another (what is left past
+/// the last whole group of [`POOL_LANES`]).
+#[inline(always)]
+fn max_pool_from<T: Scalar>(features: &[T], first: usize, pooled: &mut [T], argmax: &mut [u32]) {
+    let width = pooled.len();
+    if first == width {
         return;
     }
-    let (pooled, argmax) = (&mut pooled[grouped..], &mut argmax[grouped..]);
-    pooled.copy_from_slice(&features[grouped..width]);
+    let (pooled, argmax) = (&mut pooled[first..], &mut argmax[first..]);
+    pooled.copy_from_slice(&features[first..width]);
     argmax.fill(0);
     for (point, row) in features.chunks_exact(width).enumerate().skip(1) {
         let point = point as u32;
-        for ((best, at), &value) in pooled
-            .iter_mut()
-            .zip(argmax.iter_mut())
-            .zip(&row[grouped..])
-        {
+        for ((best, at), &value) in pooled.iter_mut().zip(argmax.iter_mut()).zip(&row[first..]) {
             let better = value > *best;
             *best = if better { value } else { *best };
             *at = if better { point } else { *at };
@@ -301,16 +310,7 @@ fn max_pool_avx2(features: &[f32], pooled: &mut [f32], argmax: &mut [u32]) {
             }
         }
     }
-    if grouped < width {
-        // The features past the last whole group, as the portable pool takes them.
-        let points = features.len() / width;
-        let rest = width - grouped;
-        let mut remainder = Vec::with_capacity(points * rest);
-        for row in features.chunks_exact(width) {
-            remainder.extend_from_slice(&row[grouped..]);
-        }
-        max_pool_portable(&remainder, &mut pooled[grouped..], &mut argmax[grouped..]);
-    }
+    max_pool_from(features, grouped, pooled, argmax);
 }
 
 /// Caller-owned buffers of one PointNet forward pass: the shared MLP's block buffers, the
@@ -353,67 +353,88 @@ mod tests {
     use rand::SeedableRng;
     use rand_chacha::ChaCha8Rng;
 
-    /// A batch that spans several blocks pools exactly as each sample alone, and the pool
-    /// is the plain maximum with the first point on ties.
+    /// A batch over several blocks pools as each sample alone: 300 points make blocks of
+    /// three samples, so a batch of 7 is blocks of 3, 3 and 1; 1100 points are more than a
+    /// block. The pool is the plain maximum, the first point winning ties, in f64 and f32
+    /// (the AVX2 pool where the CPU has it).
     #[test]
     fn blocked_forward_is_each_sample_alone() {
-        // 700 points: one sample per block of 1024 rows, so 3 samples are 3 blocks.
-        let shape = PointNetShape::new(700, 3, &[5], 4, &[6], 2);
-        let mut rng = ChaCha8Rng::seed_from_u64(3);
-        let mut parameters = vec![0.0f64; shape.parameter_count()];
-        shape.initialize(&mut parameters, &mut rng);
-        let batch = 3;
-        let mut input: Vec<f64> = (0..batch * shape.input_dim())
-            .map(|_| rng.random_range(-1.0..1.0))
-            .collect();
-        // Two equal points in sample 1: the first of them holds the maximum.
-        let (early, late) = (7 * 3, 650 * 3);
-        let sample = shape.input_dim();
-        for k in 0..3 {
-            input[sample + early + k] = 5.0 + k as f64;
-            input[sample + late + k] = 5.0 + k as f64;
-        }
-        let mut workspace = PointNetWorkspace::default();
-        let together = shape
-            .forward(&parameters, &input, batch, &mut workspace)
-            .to_vec();
-        let argmax = workspace.argmax().to_vec();
-        let mut alone = PointNetWorkspace::default();
-        for i in 0..batch {
-            let one = shape
+        fn check<T: Scalar>(points: usize, batch: usize, tolerance: f64) {
+            let shape = PointNetShape::new(points, 3, &[5], 4, &[6], 2);
+            let mut rng = ChaCha8Rng::seed_from_u64(3);
+            let mut parameters = vec![T::ZERO; shape.parameter_count()];
+            shape.initialize(&mut parameters, &mut rng);
+            let mut input: Vec<T> = (0..batch * shape.input_dim())
+                .map(|_| T::from_f64(rng.random_range(-1.0..1.0)))
+                .collect();
+            // Two equal, large points in sample 1: the first of them holds the maximum.
+            let (early, late) = (7, points - 20);
+            let sample = shape.input_dim();
+            for k in 0..3 {
+                input[sample + early * 3 + k] = T::from_f64(5.0 + k as f64);
+                input[sample + late * 3 + k] = T::from_f64(5.0 + k as f64);
+            }
+            let mut workspace = PointNetWorkspace::default();
+            let together = shape
+                .forward(&parameters, &input, batch, &mut workspace)
+                .to_vec();
+            let argmax = workspace.argmax().to_vec();
+            let close = |a: T, b: T| (a.to_f64() - b.to_f64()).abs() <= tolerance;
+            let mut alone = PointNetWorkspace::default();
+            for i in 0..batch {
+                let one = shape
+                    .forward(
+                        &parameters,
+                        &input[i * sample..(i + 1) * sample],
+                        1,
+                        &mut alone,
+                    )
+                    .to_vec();
+                let pooled = &workspace.pooled()[i * 4..(i + 1) * 4];
+                assert!(alone
+                    .pooled()
+                    .iter()
+                    .zip(pooled)
+                    .all(|(&a, &b)| close(a, b)));
+                assert_eq!(alone.argmax(), &argmax[i * 4..(i + 1) * 4], "sample {i}");
+                let output = &together[i * 2..(i + 1) * 2];
+                assert!(
+                    one.iter().zip(output).all(|(&a, &b)| close(a, b)),
+                    "sample {i}"
+                );
+            }
+            // Sample 1's pool against a plain loop over the shared MLP's outputs.
+            let point_parameters = &parameters[..shape.point_mlp().parameter_count()];
+            let mut mlp = MlpWorkspace::default();
+            let features = shape
+                .point_mlp()
                 .forward(
-                    &parameters,
-                    &input[i * sample..(i + 1) * sample],
-                    1,
-                    &mut alone,
+                    point_parameters,
+                    &input[sample..2 * sample],
+                    points,
+                    &mut mlp,
                 )
                 .to_vec();
-            // The pool is exact; the head's GEMM may sum in another order for another batch.
-            assert_eq!(alone.pooled(), &workspace.pooled()[i * 4..(i + 1) * 4]);
-            assert_eq!(alone.argmax(), &argmax[i * 4..(i + 1) * 4], "sample {i}");
-            for (a, b) in one.iter().zip(&together[i * 2..(i + 1) * 2]) {
-                assert!((a - b).abs() < 1e-12, "sample {i}: {a} vs {b}");
+            for feature in 0..4 {
+                let column: Vec<T> = features.iter().skip(feature).step_by(4).copied().collect();
+                let mut first = 0;
+                for (point, &value) in column.iter().enumerate() {
+                    if value > column[first] {
+                        first = point;
+                    }
+                }
+                assert!(close(workspace.pooled()[4 + feature], column[first]));
+                assert_eq!(argmax[4 + feature] as usize, first, "feature {feature}");
             }
+            let winners = &argmax[4..8];
+            assert!(
+                winners.contains(&7) && !winners.contains(&(late as u32)),
+                "the tie goes to the first point: {winners:?}"
+            );
         }
-        // The pool against a plain loop over the shared MLP's outputs.
-        let point_parameters = &parameters[..shape.point_mlp().parameter_count()];
-        let mut mlp = MlpWorkspace::default();
-        let features = shape
-            .point_mlp()
-            .forward(point_parameters, &input[sample..2 * sample], 700, &mut mlp)
-            .to_vec();
-        for feature in 0..4 {
-            let column: Vec<f64> = features.iter().skip(feature).step_by(4).copied().collect();
-            let best = column.iter().copied().fold(f64::NEG_INFINITY, f64::max);
-            let first = column.iter().position(|&v| v == best).expect("a maximum");
-            assert_eq!(workspace.pooled()[4 + feature], best);
-            assert_eq!(argmax[4 + feature] as usize, first);
-        }
-        assert!(
-            argmax[4..8].contains(&7) && !argmax[4..8].contains(&650),
-            "the tie goes to the first point: {:?}",
-            &argmax[4..8]
-        );
+        check::<f64>(300, 7, 1e-12);
+        check::<f32>(300, 7, 1e-5);
+        check::<f64>(1100, 3, 1e-12);
     }
 
     /// The grouped pool (f32 in the CPU's vector unit, f64 portable) against a plain loop:
@@ -437,7 +458,7 @@ mod tests {
                 assert!(pooled[feature] == best, "feature {feature}");
             }
         }
-        let width = POOL_LANES + 5;
+        let width = 2 * POOL_LANES + 5;
         let points = 300;
         let mut rng = ChaCha8Rng::seed_from_u64(11);
         let mut features: Vec<f64> = (0..points * width)
@@ -451,6 +472,7 @@ mod tests {
         // ... and a NaN later, which must not.
         features[250 * width + 3] = f64::NAN;
         features[250 * width + POOL_LANES + 1] = f64::NAN;
+        features[250 * width + 2 * POOL_LANES + 2] = f64::NAN;
         check(&features, width);
         let single: Vec<f32> = features.iter().map(|&v| v as f32).collect();
         check(&single, width);
@@ -458,5 +480,11 @@ mod tests {
         let mut argmax = vec![0u32; width];
         max_pool(&single, &mut pooled, &mut argmax);
         assert!(argmax.iter().all(|&at| at == 40), "{argmax:?}");
+        // The portable f32 loop, which a CPU with AVX2 never runs, against the dispatched one.
+        let mut portable = vec![0.0f32; width];
+        let mut portable_argmax = vec![0u32; width];
+        max_pool_portable(&single, &mut portable, &mut portable_argmax);
+        assert_eq!(portable, pooled);
+        assert_eq!(portable_argmax, argmax);
     }
 }

@@ -64,14 +64,13 @@ pub trait Scalar:
         }
     }
     /// The max pool of a PointNet ([`crate::nn::pointnet::max_pool`], which documents it);
-    /// `f32` runs it in the widest vector unit the CPU has.
+    /// `f32` runs it in AVX2 registers where the CPU has them.
     fn max_pool(features: &[Self], pooled: &mut [Self], argmax: &mut [u32]) {
         crate::nn::pointnet::max_pool_portable(features, pooled, argmax);
     }
     /// `output[batch, out] = input[batch, in] · columns` for a narrow `in` (a dense layer's
     /// product without its GEMM; `columns` is the weight transposed, `[in, out]`, `in` ≥ 1,
-    /// `in = input_dim`).
-    /// `f32` runs it in the widest vector unit the CPU has.
+    /// `in = input_dim`). `f32` runs it compiled for AVX2 + FMA where the CPU has them.
     fn narrow_product(columns: &[Self], input: &[Self], output: &mut [Self], input_dim: usize) {
         crate::nn::mlp::narrow_product_portable(columns, input, output, input_dim);
     }
