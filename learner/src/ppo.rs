@@ -1081,11 +1081,11 @@ impl PplTrainer {
     }
 }
 
-/// The warm starts' refusal, naming both sides' hidden widths and encoder inputs.
 /// The networks [`PplTrainer::warm_started_acting`] takes: the estimator and the actor act,
 /// and the decoder trains the estimator.
 const ACTING_NETWORKS: [Network; 3] = [Network::Estimator, Network::Decoder, Network::Actor];
 
+/// The warm starts' refusal, naming both sides' hidden widths and encoder inputs.
 fn network_mismatch(theirs: &PplLayout, ours: &PplLayout) -> TrainerError {
     let describe = |layout: &PplLayout| {
         format!(

@@ -166,15 +166,15 @@ pub const POOL_BLOCK_ROWS: usize = 1024;
 /// with the first point holding each maximum in `argmax` (a NaN past the first point never
 /// wins).
 ///
-/// Features go [`POOL_LANES`] at a time, each group's maxima and winners held in registers
-/// over all the points as branch-free selects; `f32` runs it in AVX2 registers (four of
-/// maxima, four of winners) where the CPU has them. One feature at a time, over rows that
-/// had left the cache, this loop was a quarter of a w/o MLP update.
+/// `f32` runs it [`POOL_LANES`] features at a time in AVX2 registers where the CPU has them
+/// (each group's maxima and winners held over all the points as branch-free selects); the
+/// rest one feature after another. Scalar, over rows that had left the cache, this loop was
+/// a quarter of a w/o MLP update.
 pub fn max_pool<T: Scalar>(features: &[T], pooled: &mut [T], argmax: &mut [u32]) {
     T::max_pool(features, pooled, argmax);
 }
 
-/// Features pooled together by [`max_pool`].
+/// Features the AVX2 pool of [`max_pool`] holds in registers together.
 pub const POOL_LANES: usize = 32;
 
 /// The features' width, checking that the buffers of [`max_pool`] fit one another.
@@ -191,37 +191,11 @@ fn pool_width<T>(features: &[T], pooled: &[T], argmax: &[u32]) -> usize {
     width
 }
 
-/// [`max_pool`] for any [`Scalar`], as the baseline target compiles it; inlined into the
-/// wider targets' copies of [`max_pool_f32`].
-#[inline(always)]
-pub(crate) fn max_pool_portable<T: Scalar>(features: &[T], pooled: &mut [T], argmax: &mut [u32]) {
-    let width = pool_width(features, pooled, argmax);
-    let grouped = width - width % POOL_LANES;
-    for first in (0..grouped).step_by(POOL_LANES) {
-        let mut best = [T::ZERO; POOL_LANES];
-        best.copy_from_slice(&features[first..first + POOL_LANES]);
-        let mut at = [0u32; POOL_LANES];
-        for (point, row) in features.chunks_exact(width).enumerate().skip(1) {
-            // A point index fits u32: the layout bounds a scan half far below 2³² values.
-            let point = point as u32;
-            let values = &row[first..first + POOL_LANES];
-            for lane in 0..POOL_LANES {
-                let better = values[lane] > best[lane];
-                best[lane] = if better { values[lane] } else { best[lane] };
-                at[lane] = if better { point } else { at[lane] };
-            }
-        }
-        pooled[first..first + POOL_LANES].copy_from_slice(&best);
-        argmax[first..first + POOL_LANES].copy_from_slice(&at);
-    }
-    max_pool_from(features, grouped, pooled, argmax);
-}
-
-/// The pool of the features from `first` on, one feature after another (what is left past
-/// the last whole group of [`POOL_LANES`]).
-#[inline(always)]
+/// [`max_pool`] for any [`Scalar`] (f64, and f32 on a CPU without AVX2): one feature after
+/// another from `first` on, every feature with `first = 0`; the AVX2 pool takes the
+/// features past its last whole group of [`POOL_LANES`] here.
 fn max_pool_from<T: Scalar>(features: &[T], first: usize, pooled: &mut [T], argmax: &mut [u32]) {
-    let width = pooled.len();
+    let width = pool_width(features, pooled, argmax);
     if first == width {
         return;
     }
@@ -229,6 +203,7 @@ fn max_pool_from<T: Scalar>(features: &[T], first: usize, pooled: &mut [T], argm
     pooled.copy_from_slice(&features[first..width]);
     argmax.fill(0);
     for (point, row) in features.chunks_exact(width).enumerate().skip(1) {
+        // A point index fits u32: `PointNetShape::new` bounds the points below 2³¹.
         let point = point as u32;
         for ((best, at), &value) in pooled.iter_mut().zip(argmax.iter_mut()).zip(&row[first..]) {
             let better = value > *best;
@@ -236,6 +211,11 @@ fn max_pool_from<T: Scalar>(features: &[T], first: usize, pooled: &mut [T], argm
             *at = if better { point } else { *at };
         }
     }
+}
+
+/// [`max_pool`] for any [`Scalar`], as the baseline target compiles it.
+pub(crate) fn max_pool_portable<T: Scalar>(features: &[T], pooled: &mut [T], argmax: &mut [u32]) {
+    max_pool_from(features, 0, pooled, argmax);
 }
 
 /// [`max_pool`] for f32: AVX2 intrinsics when the CPU has them (run-time detection; the
@@ -289,7 +269,7 @@ fn max_pool_avx2(features: &[f32], pooled: &mut [f32], argmax: &mut [u32]) {
         let mut best = load(&features[..width], first);
         let mut at = [_mm256_setzero_ps(); VECTORS];
         for (point, row) in features.chunks_exact(width).enumerate().skip(1) {
-            // A point index fits i32: the layout bounds a scan half far below 2³¹ values.
+            // A point index fits i32: `PointNetShape::new` bounds the points below 2³¹.
             let index = _mm256_castsi256_ps(_mm256_set1_epi32(point as i32));
             let values = load(row, first);
             for v in 0..VECTORS {

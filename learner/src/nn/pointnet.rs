@@ -13,7 +13,8 @@ pub struct PointNetScratch<T> {
     pooled_grad: Vec<T>,
     /// The rows (sample · points + point) that hold a pooled maximum, in first-seen order.
     winners: Vec<usize>,
-    /// Per row of the batch, its index in `winners` (`usize::MAX` for none).
+    /// Per point of the sample being gathered, its index in `winners` (`usize::MAX` for
+    /// none); reset after each sample at its winners only.
     winner_index: Vec<usize>,
     winner_input: Vec<T>,
     winner_grad: Vec<T>,
@@ -71,21 +72,25 @@ pub fn pointnet_backward<T: Scalar>(
     // The winning rows, each once, and their features' gradients.
     scratch.winners.clear();
     scratch.winner_index.clear();
-    scratch.winner_index.resize(batch * points, usize::MAX);
+    scratch.winner_index.resize(points, usize::MAX);
     scratch.winner_grad.clear();
     for sample in 0..batch {
+        let first_winner = scratch.winners.len();
         for feature in 0..width {
             let index = sample * width + feature;
-            let row = sample * points + workspace.argmax()[index] as usize;
-            if scratch.winner_index[row] == usize::MAX {
-                scratch.winner_index[row] = scratch.winners.len();
-                scratch.winners.push(row);
+            let point = workspace.argmax()[index] as usize;
+            if scratch.winner_index[point] == usize::MAX {
+                scratch.winner_index[point] = scratch.winners.len();
+                scratch.winners.push(sample * points + point);
                 scratch
                     .winner_grad
                     .resize(scratch.winner_grad.len() + width, T::ZERO);
             }
-            scratch.winner_grad[scratch.winner_index[row] * width + feature] =
+            scratch.winner_grad[scratch.winner_index[point] * width + feature] =
                 scratch.pooled_grad[index];
+        }
+        for &row in &scratch.winners[first_winner..] {
+            scratch.winner_index[row - sample * points] = usize::MAX;
         }
     }
     scratch.winner_input.clear();
