@@ -197,6 +197,20 @@ pub const CARTESIAN_HALF_DIM: usize = 3 * SCAN_HALF_DIM;
 /// Heights of legged_gym's elevation map (the baseline's terrain input): 17 × 11 points under
 /// the robot, `index = ix × 11 + iy`. It has no space half.
 pub const ELEVATION_MAP_DIM: usize = 187;
+/// Depth cameras of the DIS view (the paper's "depth image supervision", §IV-B): front,
+/// rear, left and right of the base, in that order.
+pub const DEPTH_CAMERAS: usize = 4;
+/// Pixels per side of one depth image (square, 90° × 90° field of view).
+pub const DEPTH_IMAGE_SIDE: usize = 16;
+/// Rows of one camera's image in each half: the ground half holds the rows below the
+/// horizon, the space half those above.
+pub const DEPTH_HALF_ROWS: usize = DEPTH_IMAGE_SIDE / 2;
+/// Values per half of the depth images (512): camera after camera ([`DEPTH_CAMERAS`]'s
+/// order), each [`DEPTH_HALF_ROWS`] rows of [`DEPTH_IMAGE_SIDE`] columns, row after row from
+/// the top of the half, columns left to right as the camera sees them. Values are depths
+/// along the camera's optical axis (m), clipped to [`SCAN_MAX_RANGE_M`] (misses read 1 m).
+/// The worker's `actor_worker::env::scan` renders them.
+pub const DEPTH_HALF_DIM: usize = DEPTH_CAMERAS * DEPTH_HALF_ROWS * DEPTH_IMAGE_SIDE;
 /// Polar angles per half.
 pub const SCAN_POLAR_STEPS: usize = 30;
 /// Azimuths per half.

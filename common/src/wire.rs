@@ -365,10 +365,10 @@ pub struct TrajectoryChunk {
     /// T.
     pub num_steps: u32,
     /// Privileged-view values per environment and frame in the ground half: 720 polar
-    /// ranges, 2160 Cartesian coordinates or 187 elevation-map heights
+    /// ranges, 2160 Cartesian coordinates, 187 elevation-map heights or 512 depth pixels
     /// ([`crate::config::PrivilegedView::half_dims`]), 0 when no scans are taken.
     pub ground_scan_dim: u32,
-    /// The same for the space half: 720, 2160, or 0 (the elevation map has none).
+    /// The same for the space half: 720, 2160, 512, or 0 (the elevation map has none).
     pub space_scan_dim: u32,
     /// o_H, (T+1)×N×210, scaled as [`crate::layout::PROPRIO_SEGMENTS`].
     pub history: Vec<f32>,
@@ -452,7 +452,8 @@ impl TrajectoryChunk {
         if !known_view && (ground_dim, space_dim) != (0, 0) {
             return bad(format!(
                 "scan dims {ground_dim} + {space_dim} are no privileged view's (polar point \
-                 cloud 720 + 720, Cartesian 2160 + 2160, elevation map 187 + 0) nor none (0 + 0)"
+                 cloud 720 + 720, Cartesian 2160 + 2160, elevation map 187 + 0, depth images \
+                 512 + 512) nor none (0 + 0)"
             ));
         }
         // Header fields are untrusted: every size is computed with checked arithmetic, so a
@@ -985,7 +986,7 @@ mod tests {
             chunk.space_scan = vec![0.75; frames * space as usize];
             chunk
         };
-        for (ground, space) in [(720, 720), (2160, 2160), (187, 0)] {
+        for (ground, space) in [(720, 720), (2160, 2160), (187, 0), (512, 512)] {
             let message = Message::Trajectory(Box::new(with_dims(ground, space)));
             let bytes = encode(&header(), &message);
             assert_eq!(

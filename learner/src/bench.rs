@@ -232,10 +232,10 @@ fn paper_f32_setup() -> (NetworkConfig, PpoConfig, ComputeOptions) {
 const VARIANT_BENCH_ENVS: usize = 64;
 const VARIANT_BENCH_POLICY_STEPS: usize = 200;
 
-/// The paper's variants built so far (Fig. 5), each as its privileged view, whether it has
+/// The paper's seven variants (Fig. 5), each as its privileged view, whether it has
 /// the collision estimator and its scan encoders' kind: (name, view, collision estimator,
 /// encoders).
-const VARIANTS: [(&str, PrivilegedView, bool, TerrainEncoder); 6] = [
+const VARIANTS: [(&str, PrivilegedView, bool, TerrainEncoder); 7] = [
     (
         "PPL",
         PrivilegedView::PolarPointCloud,
@@ -271,6 +271,12 @@ const VARIANTS: [(&str, PrivilegedView, bool, TerrainEncoder); 6] = [
         PrivilegedView::CartesianPointCloud,
         true,
         TerrainEncoder::PointNet,
+    ),
+    (
+        "DIS",
+        PrivilegedView::DepthImages,
+        true,
+        TerrainEncoder::Cnn,
     ),
 ];
 
@@ -308,7 +314,8 @@ pub fn run_variants_bench() -> anyhow::Result<serde_json::Value> {
             collision_estimator,
             ..config.clone()
         };
-        // The paper preset's widths; w/o MLP's PointNet is the preset's too (config/crawl.toml).
+        // The paper preset's widths; w/o MLP's PointNet and DIS's CNN are the preset's too
+        // (config/crawl.toml).
         let network = NetworkConfig {
             terrain_encoder,
             ..network.clone()

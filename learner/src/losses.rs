@@ -26,7 +26,7 @@
 use crate::distribution::{
     accumulate_log_prob_gradient, gaussian_entropy, gaussian_kl, gaussian_log_prob,
 };
-use crate::nn::{encoder_backward, mlp_backward, BackwardScratch, PointNetScratch};
+use crate::nn::{encoder_backward, mlp_backward, BackwardScratch, EncoderScratch};
 use common::config::FeatureEncoderTraining;
 use common::layout::{
     ACTOR_INPUT_DIM, COMMAND_DIM, CRITIC_INPUT_DIM, ESTIMATE_COLLISION_LOGITS, ESTIMATE_DIM,
@@ -218,7 +218,7 @@ pub struct LossWorkspace<T> {
     ground_grad: Vec<T>,
     space_grad: Vec<T>,
     scratch: BackwardScratch<T>,
-    point_net_scratch: PointNetScratch<T>,
+    encoder_scratch: EncoderScratch<T>,
     /// Dense layers of the actor: where its output is in its cache.
     actor_layers: usize,
     capacity: usize,
@@ -248,7 +248,7 @@ impl<T: Scalar> LossWorkspace<T> {
             ground_grad: Vec::new(),
             space_grad: Vec::new(),
             scratch: BackwardScratch::new(capacity, max_width(layout)),
-            point_net_scratch: PointNetScratch::default(),
+            encoder_scratch: EncoderScratch::default(),
             actor_layers: layout.shape(Network::Actor).num_layers(),
             capacity: 0,
         };
@@ -875,7 +875,7 @@ pub fn loss_and_gradient<T: Scalar>(
         unreachable!("eight parameter groups")
     };
     let scratch = &mut ws.scratch;
-    let point_net_scratch = &mut ws.point_net_scratch;
+    let encoder_scratch = &mut ws.encoder_scratch;
     let decoder_input_grad = &mut ws.decoder_input_grad[..n * ESTIMATE_DIM];
     mlp_backward(
         shape(Network::Decoder),
@@ -959,7 +959,7 @@ pub fn loss_and_gradient<T: Scalar>(
         ground_grad,
         ground_grad_p,
         scratch,
-        point_net_scratch,
+        encoder_scratch,
     );
     encoder_backward(
         layout.encoder(Network::SpaceEncoder),
@@ -969,7 +969,7 @@ pub fn loss_and_gradient<T: Scalar>(
         space_grad,
         space_grad_p,
         scratch,
-        point_net_scratch,
+        encoder_scratch,
     );
     debug_assert_eq!(inputs.history.len(), n * HISTORY_DIM);
     debug_assert_eq!(
@@ -1366,16 +1366,10 @@ mod tests {
     }
 
     /// The range, in the flat vector, of `network`'s output bias (where each loss term enters):
-    /// its last layer's, a PointNet's head's.
+    /// its last layer's, a PointNet's or a CNN's head's.
     fn output_bias_range(layout: &PplLayout, network: Network) -> std::ops::Range<usize> {
-        let start = layout.range(network).start;
-        let (mlp, offset) = match layout.encoder(network) {
-            EncoderShape::Mlp(mlp) => (mlp, start),
-            EncoderShape::PointNet(point_net) => (
-                point_net.head(),
-                start + point_net.point_mlp().parameter_count(),
-            ),
-        };
+        let (mlp, within) = layout.encoder(network).output_mlp();
+        let offset = layout.range(network).start + within;
         let range = mlp.bias_range(mlp.num_layers() - 1);
         range.start + offset..range.end + offset
     }
@@ -1420,6 +1414,10 @@ mod tests {
             indices.extend((0..60).map(|_| rng.random_range(range.clone())));
             // Every bias of the output layer, where each loss term enters.
             indices.extend(output_bias_range(&layout, network));
+            // Every parameter before a PointNet's or CNN's head: few among the head's.
+            let (_, head_start) = layout.encoder(network).output_mlp();
+            let start = layout.range(network).start;
+            indices.extend((start..start + head_start).step_by(head_start.div_ceil(40).max(1)));
         }
         let h = 1e-6;
         let mut scratch = vec![0.0; gradient.len()];
@@ -1577,6 +1575,28 @@ mod tests {
         check_composite_gradient_of_layout(
             settings(FeatureEncoderTraining::Joint, true),
             17,
+            &Network::ALL,
+            layout,
+        );
+    }
+
+    /// DIS: CNN scan encoders (convolutions shared by the four cameras' half images, a head)
+    /// over the depth view's 512 + 512 values, through the same loss.
+    #[test]
+    fn composite_loss_gradient_matches_finite_differences_with_cnn_encoders() {
+        let config = NetworkConfig {
+            terrain_encoder: TerrainEncoder::Cnn,
+            cnn_channels: vec![2, 2],
+            cnn_strides: vec![1, 2],
+            ..tiny_config()
+        };
+        let layout = PplLayout::with_scan_dims(&config, PrivilegedView::DepthImages.half_dims());
+        for network in [Network::GroundEncoder, Network::SpaceEncoder] {
+            assert!(matches!(layout.encoder(network), EncoderShape::Cnn(_)));
+        }
+        check_composite_gradient_of_layout(
+            settings(FeatureEncoderTraining::Joint, true),
+            18,
             &Network::ALL,
             layout,
         );

@@ -550,12 +550,14 @@ fn a_resumed_local_crawl_run_continues_at_its_curriculum_levels() {
 #[test]
 fn every_privileged_view_reaches_the_learner_at_its_own_size() {
     let _serial = ONE_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner());
-    // (view, encoders, scan widths): PPL, w/o PCT, the elevation map's two variants, w/o MLP.
+    // (view, encoders, scan widths): PPL, w/o PCT, the elevation map's two variants, w/o MLP,
+    // DIS.
     for (view, encoder, widths) in [
         ("polar_point_cloud", "mlp", (720, 720)),
         ("cartesian_point_cloud", "mlp", (2160, 2160)),
         ("elevation_map", "mlp", (187, 0)),
         ("cartesian_point_cloud", "point_net", (2160, 2160)),
+        ("depth_images", "cnn", (512, 512)),
     ] {
         let run = TestRun::new(
             &format!("view_{view}_{encoder}"),
@@ -598,11 +600,12 @@ fn every_privileged_view_reaches_the_learner_at_its_own_size() {
                 .expect("the run's checkpoint");
         let layout = trainer.networks().layout();
         assert_eq!(layout.scan_dims(), widths, "{view}");
-        let point_net = matches!(
-            layout.encoder(common::nn::Network::GroundEncoder),
-            common::nn::EncoderShape::PointNet(_)
-        );
-        assert_eq!(point_net, encoder == "point_net", "{view} {encoder}");
+        let kind = match layout.encoder(common::nn::Network::GroundEncoder) {
+            common::nn::EncoderShape::Mlp(_) => "mlp",
+            common::nn::EncoderShape::PointNet(_) => "point_net",
+            common::nn::EncoderShape::Cnn(_) => "cnn",
+        };
+        assert_eq!(kind, encoder, "{view}");
 
         if encoder == "point_net" {
             // Resumed with MLP encoders (the key left out), the run is refused, naming both.

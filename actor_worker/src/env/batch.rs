@@ -66,7 +66,7 @@ pub struct StepOutput<'a> {
     /// default view); empty when scans are off.
     pub ground_scan: &'a [f32],
     /// Space half of the privileged view, N × space dim (720 for the polar view, 0 for the
-    /// elevation map); empty when scans are off.
+    /// elevation map, 512 for the depth images); empty when scans are off.
     pub space_scan: &'a [f32],
     /// Step reward Σ weight × term × dt, N.
     pub rewards: &'a [f32],
@@ -288,8 +288,8 @@ impl BatchedEnv {
     }
 
     /// Values per environment of [`StepOutput::ground_scan`] and [`StepOutput::space_scan`]:
-    /// (720, 720) for the polar view, (2160, 2160) Cartesian, (187, 0) elevation map, (0, 0)
-    /// with scans off.
+    /// (720, 720) for the polar view, (2160, 2160) Cartesian, (187, 0) elevation map, (512,
+    /// 512) depth images, (0, 0) with scans off.
     pub fn scan_dims(&self) -> (usize, usize) {
         shared_view_dims(&self.shared)
     }

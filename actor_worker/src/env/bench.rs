@@ -40,7 +40,8 @@ pub fn env_steps_per_s_crawl(num_envs: usize, policy_steps: usize, seed: u64) ->
 
 /// [`env_steps_per_s_crawl`] with `view` as the privileged view written every step: the
 /// collection cost of the paper's variants (Fig. 5B; the Cartesian view casts the same
-/// rays as the polar one and converts them, the elevation map casts none).
+/// rays as the polar one and converts them, the elevation map casts none, the depth images
+/// cast 1024 pixels' rays).
 pub fn env_steps_per_s_crawl_view(
     num_envs: usize,
     policy_steps: usize,

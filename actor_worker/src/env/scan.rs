@@ -1,6 +1,6 @@
 //! The critic's privileged views of the surroundings (SPEC §3, §8): polar point clouds
-//! (eq. 4–6, PPL), the same rays as Cartesian points ("w/o PCT") and legged_gym's elevation
-//! map (the baseline).
+//! (eq. 4–6, PPL), the same rays as Cartesian points ("w/o PCT"), legged_gym's elevation
+//! map (the baseline) and four depth images (DIS).
 //!
 //! # Polar point cloud layout
 //! Rays leave the base centre in fixed base-frame directions. Each half holds
@@ -16,6 +16,19 @@
 //! would cast the vertical ray 24 times) and make the halves mirror images. The value is the
 //! distance to the first terrain surface, clipped to [`SCAN_MAX_RANGE_M`]; misses read 1 m.
 //!
+//! # Depth images (DIS)
+//! Four pinhole cameras at the base centre look front, rear, left and right (base yaw 0°,
+//! 180°, 90°, −90°), each with a 90° × 90° field of view of 16 × 16 pixels. Pixel (row r,
+//! column u), row 0 at the top and column 0 at the camera's left, looks along the camera-frame
+//! direction (forward 1, right t_h, up t_v) with t_h = (u + ½)/8 − 1 and t_v = 1 − (r + ½)/8
+//! (pixel centres). Its value is the depth of the first terrain surface along the camera's
+//! optical axis (the distance along the ray times the cosine between ray and axis, what a
+//! depth camera measures), clipped to 1 m ([`SCAN_MAX_RANGE_M`]; misses read 1 m). Rows 8–15
+//! (below the horizon) form the ground half, rows 0–7 the space half
+//! ([`common::layout::DEPTH_HALF_DIM`] documents the order). Unlike the scans they see
+//! nothing within 45° of straight up or down: the smaller perception range the paper names
+//! as DIS's weakness (§IV-B).
+//!
 //! # Cost
 //! The scanner does not walk rapier's query pipeline per ray: it first keeps the terrain
 //! colliders whose bounding box reaches within 1 m of the base (a handful on any course),
@@ -23,13 +36,17 @@
 //! (steps, walls, flat ceilings; structure-of-arrays, vectorized) and, in the box frame, for
 //! rotated boxes (ramps, sloped ceilings), a plane test for the ground half-space, and a
 //! bounding-box test before parry's exact cast for anything else (meshes, height fields).
-//! The result equals [`Go2World::cast_terrain_ray`] on every course (tested).
+//! The result equals [`Go2World::cast_terrain_ray`] on every course (tested). The depth
+//! cameras' pixels are cast the same way.
 
 use crate::sim::Go2World;
 use crate::terrain::GroundProfile;
 use common::config::PrivilegedView;
 pub use common::layout::{CARTESIAN_HALF_DIM, ELEVATION_MAP_DIM};
-use common::layout::{SCAN_AZIMUTH_STEPS, SCAN_HALF_DIM, SCAN_MAX_RANGE_M, SCAN_POLAR_STEPS};
+use common::layout::{
+    DEPTH_CAMERAS, DEPTH_HALF_DIM, DEPTH_HALF_ROWS, DEPTH_IMAGE_SIDE, SCAN_AZIMUTH_STEPS,
+    SCAN_HALF_DIM, SCAN_MAX_RANGE_M, SCAN_POLAR_STEPS,
+};
 use parry3d::math::Vec4;
 use rapier3d::prelude::*;
 
@@ -196,6 +213,66 @@ impl<'a> NearTerrain<'a> {
 /// Coordinate of the padding boxes in unused SIMD lanes (m): never within a scan's range.
 const FAR_AWAY_M: f32 = 1.0e9;
 
+/// The world-from-base rotation of a unit quaternion (x, y, z, w), normalised.
+fn base_rotation([x, y, z, w]: [f32; 4]) -> Rotation {
+    Rotation::from_xyzw(x, y, z, w).normalize()
+}
+
+/// Casts rays from one origin into the terrain: against the colliders whose bounding boxes
+/// come within `radius_m` of the origin ([`NearTerrain`]), or through rapier's query pipeline
+/// when there are more of one form than it holds.
+struct TerrainCaster<'a> {
+    world: &'a Go2World,
+    origin_m: [f32; 3],
+    near: Option<NearTerrain<'a>>,
+}
+
+impl<'a> TerrainCaster<'a> {
+    fn new(world: &'a Go2World, origin_m: [f32; 3], radius_m: f32) -> Self {
+        let origin = Vector::from_array(origin_m);
+        let physics = world.physics();
+        let mut near = Some(NearTerrain::new());
+        for (_, collider) in physics.colliders.iter() {
+            // Terrain colliders hang on the fixed ground body; the robot's on dynamic links.
+            let is_terrain = collider
+                .parent()
+                .and_then(|parent| physics.bodies.get(parent))
+                .is_some_and(|body| body.is_fixed());
+            if !is_terrain {
+                continue;
+            }
+            let aabb = collider.compute_aabb();
+            let closest = origin.clamp(aabb.mins, aabb.maxs);
+            if closest.distance_squared(origin) > radius_m * radius_m {
+                continue;
+            }
+            if let Some(terrain) = &mut near {
+                if !terrain.push(collider, origin, aabb.mins, aabb.maxs) {
+                    near = None;
+                    break;
+                }
+            }
+        }
+        Self {
+            world,
+            origin_m,
+            near,
+        }
+    }
+
+    /// Distance along the unit world `direction` to the first terrain surface, clipped to
+    /// `max_range_m` (no farther than the radius the caster was built for).
+    fn cast(&self, direction: Vector, max_range_m: f32) -> f32 {
+        match &self.near {
+            Some(near) => near.cast(Vector::from_array(self.origin_m), direction, max_range_m),
+            None => self
+                .world
+                .cast_terrain_ray(self.origin_m, direction.to_array(), max_range_m)
+                .unwrap_or(max_range_m),
+        }
+    }
+}
+
 /// Which half of the polar point cloud.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum ScanHalf {
@@ -236,11 +313,68 @@ pub fn ray_direction_base(half: ScanHalf, polar_index: usize, azimuth_index: usi
     [horizontal * beta.cos(), horizontal * beta.sin(), z]
 }
 
-/// The 1440 ray directions in the base frame, ground half first (they never change, so they
-/// are computed once).
+/// Base yaw of each depth camera (rad), in [`DEPTH_CAMERAS`]' order: front, rear, left,
+/// right.
+pub const DEPTH_CAMERA_YAWS_RAD: [f32; DEPTH_CAMERAS] = [
+    0.0,
+    std::f32::consts::PI,
+    std::f32::consts::FRAC_PI_2,
+    -std::f32::consts::FRAC_PI_2,
+];
+
+/// The tangents (t_h to the camera's right, t_v up) of pixel (`row`, `column`) of a 16 × 16
+/// depth image: its ray is (forward 1, right t_h, up t_v) in the camera frame (module docs).
+pub fn depth_pixel_tangents(row: usize, column: usize) -> (f32, f32) {
+    let half = (DEPTH_IMAGE_SIDE / 2) as f32;
+    let right = (column as f32 + 0.5) / half - 1.0;
+    let up = 1.0 - (row as f32 + 0.5) / half;
+    (right, up)
+}
+
+/// The base-frame direction (x, y, z) of a depth pixel of `camera`, not normalised: its
+/// component along the camera's axis is 1, so that the depth of a point on the ray is its
+/// parameter along this vector.
+pub fn depth_pixel_ray_base(camera: usize, row: usize, column: usize) -> [f32; 3] {
+    let (right, up) = depth_pixel_tangents(row, column);
+    let (sin, cos) = DEPTH_CAMERA_YAWS_RAD[camera].sin_cos();
+    // Camera frame: x forward, y left (= −right), z up; turned by the camera's yaw.
+    let left = -right;
+    [cos - sin * left, sin + cos * left, up]
+}
+
+/// Index of a depth pixel in its half ([`DEPTH_HALF_DIM`]'s order): the half it falls in
+/// (rows below the horizon are ground) and `(camera × 8 + row within the half) × 16 +
+/// column`.
+pub const fn depth_index(camera: usize, row: usize, column: usize) -> (ScanHalf, usize) {
+    let (half, local_row) = if row < DEPTH_HALF_ROWS {
+        (ScanHalf::Space, row)
+    } else {
+        (ScanHalf::Ground, row - DEPTH_HALF_ROWS)
+    };
+    (
+        half,
+        (camera * DEPTH_HALF_ROWS + local_row) * DEPTH_IMAGE_SIDE + column,
+    )
+}
+
+/// The fixed rays of the views, in the base frame (they never change, so they are computed
+/// once): the 1440 scan directions, ground half first, and the 1024 depth pixels'.
 #[derive(Debug, Clone)]
 pub struct ScanPattern {
     directions: Vec<Vector>,
+    /// Unit directions of the depth pixels, ground half then space half, each in
+    /// [`depth_index`]'s order.
+    depth_directions: Vec<Vector>,
+    /// Per depth pixel, the cosine between its ray and its camera's axis: depth = range ×
+    /// cosine.
+    depth_axis_cosines: Vec<f32>,
+}
+
+/// Farthest a depth pixel's ray reaches before its depth passes 1 m: along the corner
+/// pixels' rays, at 1 m divided by their axis cosine.
+fn depth_cast_radius_m() -> f32 {
+    let (right, up) = depth_pixel_tangents(0, 0);
+    SCAN_MAX_RANGE_M * (1.0 + right * right + up * up).sqrt()
 }
 
 impl Default for ScanPattern {
@@ -260,7 +394,27 @@ impl ScanPattern {
                 }
             }
         }
-        Self { directions }
+        let mut depth_directions = vec![Vector::ZERO; 2 * DEPTH_HALF_DIM];
+        let mut depth_axis_cosines = vec![0.0; 2 * DEPTH_HALF_DIM];
+        for camera in 0..DEPTH_CAMERAS {
+            for row in 0..DEPTH_IMAGE_SIDE {
+                for column in 0..DEPTH_IMAGE_SIDE {
+                    let (half, index) = depth_index(camera, row, column);
+                    let slot = match half {
+                        ScanHalf::Ground => index,
+                        ScanHalf::Space => DEPTH_HALF_DIM + index,
+                    };
+                    let ray = Vector::from_array(depth_pixel_ray_base(camera, row, column));
+                    depth_directions[slot] = ray.normalize();
+                    depth_axis_cosines[slot] = 1.0 / ray.length();
+                }
+            }
+        }
+        Self {
+            directions,
+            depth_directions,
+            depth_axis_cosines,
+        }
     }
 
     /// Base-frame directions of one half, in index order.
@@ -285,45 +439,49 @@ impl ScanPattern {
         ground_out: &mut [f32],
         space_out: &mut [f32],
     ) {
-        let origin = Vector::from_array(origin_m);
-        let [x, y, z, w] = orientation_xyzw;
-        let rotation = Rotation::from_xyzw(x, y, z, w).normalize();
-        let physics = world.physics();
-        let mut near = NearTerrain::new();
-        let mut overflow = false;
-        for (_, collider) in physics.colliders.iter() {
-            // Terrain colliders hang on the fixed ground body; the robot's on dynamic links.
-            let is_terrain = collider
-                .parent()
-                .and_then(|parent| physics.bodies.get(parent))
-                .is_some_and(|body| body.is_fixed());
-            if !is_terrain {
-                continue;
-            }
-            let aabb = collider.compute_aabb();
-            let closest = origin.clamp(aabb.mins, aabb.maxs);
-            if closest.distance_squared(origin) > SCAN_MAX_RANGE_M * SCAN_MAX_RANGE_M {
-                continue;
-            }
-            if !near.push(collider, origin, aabb.mins, aabb.maxs) {
-                overflow = true;
-                break;
-            }
-        }
+        let rotation = base_rotation(orientation_xyzw);
+        let caster = TerrainCaster::new(world, origin_m, SCAN_MAX_RANGE_M);
         let outputs = [
             (ScanHalf::Ground, &mut ground_out[..SCAN_HALF_DIM]),
             (ScanHalf::Space, &mut space_out[..SCAN_HALF_DIM]),
         ];
         for (half, out) in outputs {
             for (range, direction) in out.iter_mut().zip(self.half(half)) {
-                let direction = rotation * *direction;
-                *range = if overflow {
-                    world
-                        .cast_terrain_ray(origin_m, direction.to_array(), SCAN_MAX_RANGE_M)
-                        .unwrap_or(SCAN_MAX_RANGE_M)
-                } else {
-                    near.cast(origin, direction, SCAN_MAX_RANGE_M)
-                };
+                *range = caster.cast(rotation * *direction, SCAN_MAX_RANGE_M);
+            }
+        }
+    }
+
+    /// Renders the four depth images (the module docs' DIS view) from `origin_m` with the
+    /// base orientation `orientation_xyzw` (world-from-base) in `world`'s terrain: 512 depths
+    /// (m) into each of `ground_out` and `space_out`, in [`depth_index`]'s order.
+    ///
+    /// # Panics
+    /// If an output is shorter than 512 (a programming error).
+    pub fn depth_images(
+        &self,
+        world: &Go2World,
+        origin_m: [f32; 3],
+        orientation_xyzw: [f32; 4],
+        ground_out: &mut [f32],
+        space_out: &mut [f32],
+    ) {
+        let rotation = base_rotation(orientation_xyzw);
+        let caster = TerrainCaster::new(world, origin_m, depth_cast_radius_m());
+        let (ground_rays, space_rays) = self.depth_directions.split_at(DEPTH_HALF_DIM);
+        let (ground_cosines, space_cosines) = self.depth_axis_cosines.split_at(DEPTH_HALF_DIM);
+        let outputs = [
+            (
+                &mut ground_out[..DEPTH_HALF_DIM],
+                ground_rays,
+                ground_cosines,
+            ),
+            (&mut space_out[..DEPTH_HALF_DIM], space_rays, space_cosines),
+        ];
+        for (out, rays, cosines) in outputs {
+            for ((depth, direction), &cosine) in out.iter_mut().zip(rays).zip(cosines) {
+                let reach = SCAN_MAX_RANGE_M / cosine;
+                *depth = (caster.cast(rotation * *direction, reach) * cosine).min(SCAN_MAX_RANGE_M);
             }
         }
     }
@@ -399,9 +557,11 @@ pub fn write_view(
             pattern.cartesian_points(ScanHalf::Space, &space_ranges, space_out);
         }
         PrivilegedView::ElevationMap => {
-            let [x, y, z, w] = orientation;
-            let forward = Rotation::from_xyzw(x, y, z, w).normalize() * Vector::X;
+            let forward = base_rotation(orientation) * Vector::X;
             elevation_map(ground, position, forward.y.atan2(forward.x), ground_out);
+        }
+        PrivilegedView::DepthImages => {
+            pattern.depth_images(world, position, orientation, ground_out, space_out);
         }
     }
 }
@@ -588,6 +748,150 @@ mod tests {
             PrivilegedView::CartesianPointCloud.half_dims(),
             (2160, 2160)
         );
+    }
+
+    fn depth(world: &Go2World, origin: [f32; 3], q: [f32; 4]) -> (Vec<f32>, Vec<f32>) {
+        let mut ground = vec![0.0; DEPTH_HALF_DIM];
+        let mut space = vec![0.0; DEPTH_HALF_DIM];
+        ScanPattern::new().depth_images(world, origin, q, &mut ground, &mut space);
+        (ground, space)
+    }
+
+    #[test]
+    fn depth_pixels_are_laid_out_as_documented() {
+        // Front camera, top-left pixel: up and to the left; bottom-right: down and right.
+        let [x, y, z] = depth_pixel_ray_base(0, 0, 0);
+        assert!((x - 1.0).abs() < 1e-6 && y > 0.9 && z > 0.9);
+        let [_, y, z] = depth_pixel_ray_base(0, 15, 15);
+        assert!(y < -0.9 && z < -0.9);
+        // Rear looks −x, left +y, right −y; a camera's right-hand column turns toward the
+        // camera on its right (the left camera's right is the front).
+        assert!(depth_pixel_ray_base(1, 7, 7)[0] < -0.99);
+        assert!(depth_pixel_ray_base(2, 7, 7)[1] > 0.99);
+        assert!(depth_pixel_ray_base(3, 7, 7)[1] < -0.99);
+        assert!(depth_pixel_ray_base(2, 7, 15)[0] > 0.9);
+        assert!(depth_pixel_ray_base(3, 7, 0)[0] > 0.9);
+        // Rows 0–7 are the space half, 8–15 the ground half, each from its top row.
+        assert_eq!(depth_index(0, 0, 0), (ScanHalf::Space, 0));
+        assert_eq!(depth_index(0, 8, 0), (ScanHalf::Ground, 0));
+        assert_eq!(depth_index(1, 9, 3), (ScanHalf::Ground, (8 + 1) * 16 + 3));
+        assert_eq!(
+            depth_index(3, 15, 15),
+            (ScanHalf::Ground, DEPTH_HALF_DIM - 1)
+        );
+        assert!(depth_pixel_tangents(7, 0).1 > 0.0 && depth_pixel_tangents(8, 0).1 < 0.0);
+        assert_eq!(PrivilegedView::DepthImages.half_dims(), (512, 512));
+    }
+
+    /// A level base between the ground and a wall ahead, under an open sky: every pixel's
+    /// depth is the nearest of the two planes along its ray, measured along the camera's
+    /// axis (the wall, square to the front camera, reads one depth wherever it is seen),
+    /// clipped at 1 m.
+    #[test]
+    fn depth_images_see_the_ground_and_a_wall_at_their_analytic_depths() {
+        let (height, wall_m) = (0.25, 0.6);
+        let world = world_on(&[
+            TerrainCollider::flat_ground(),
+            TerrainCollider::Box {
+                center_m: [wall_m + 0.1, 0.0, 1.0],
+                half_extents_m: [0.1, 5.0, 1.0],
+                yaw_rad: 0.0,
+            },
+        ]);
+        let (ground, space) = depth(&world, [0.0, 0.0, height], [0.0, 0.0, 0.0, 1.0]);
+        let mut wall_pixels = [0usize; DEPTH_CAMERAS];
+        for (camera, wall_pixels) in wall_pixels.iter_mut().enumerate() {
+            for row in 0..DEPTH_IMAGE_SIDE {
+                for column in 0..DEPTH_IMAGE_SIDE {
+                    let [x, _, z] = depth_pixel_ray_base(camera, row, column);
+                    let to_ground = if z < 0.0 { height / -z } else { f32::INFINITY };
+                    let to_wall = if x > 0.0 { wall_m / x } else { f32::INFINITY };
+                    let expected = to_ground.min(to_wall).min(1.0);
+                    let (half, index) = depth_index(camera, row, column);
+                    let value = match half {
+                        ScanHalf::Ground => ground[index],
+                        ScanHalf::Space => space[index],
+                    };
+                    // Rendered nearer than the ground or the clip: the wall.
+                    if value < to_ground.min(1.0) - 1e-3 {
+                        *wall_pixels += 1;
+                    }
+                    assert!(
+                        (value - expected).abs() < 1e-4,
+                        "camera {camera} pixel ({row}, {column}): {value} vs {expected}"
+                    );
+                }
+            }
+        }
+        // The front camera's whole upper half is the wall at 0.6 m; the side cameras see it
+        // in their forward columns only; the rear camera not at all.
+        assert!(space[..DEPTH_HALF_DIM / 4]
+            .iter()
+            .all(|d| (d - wall_m).abs() < 1e-4));
+        assert!(wall_pixels[0] > 128 && wall_pixels[2] > 0 && wall_pixels[3] > 0);
+        assert_eq!(wall_pixels[1], 0);
+        assert_eq!(
+            wall_pixels[2], wall_pixels[3],
+            "left and right mirror each other"
+        );
+    }
+
+    /// Under a flat ceiling: ground pixels read height / |t_v|, space pixels clearance / t_v
+    /// (clipped), in every camera.
+    #[test]
+    fn depth_images_in_a_flat_tunnel() {
+        let (ceiling, height) = (0.5, 0.2);
+        let world = world_on(&tunnel(ceiling));
+        let (ground, space) = depth(&world, [0.4, 0.1, height], [0.0, 0.0, 0.0, 1.0]);
+        for camera in 0..DEPTH_CAMERAS {
+            for row in 0..DEPTH_IMAGE_SIDE {
+                for column in 0..DEPTH_IMAGE_SIDE {
+                    let up = depth_pixel_tangents(row, column).1;
+                    let (half, index) = depth_index(camera, row, column);
+                    let (value, expected) = match half {
+                        ScanHalf::Ground => (ground[index], (height / -up).min(1.0)),
+                        ScanHalf::Space => (space[index], ((ceiling - height) / up).min(1.0)),
+                    };
+                    assert!((value - expected).abs() < 1e-4, "{value} vs {expected}");
+                }
+            }
+        }
+    }
+
+    /// The depth images are the query pipeline's ranges along each pixel's ray, times its
+    /// axis cosine, on every course, from a tilted and turned base.
+    #[test]
+    fn the_direct_depth_images_equal_the_query_pipeline_on_every_course() {
+        let pattern = ScanPattern::new();
+        let mut rng = ChaCha8Rng::seed_from_u64(4);
+        for kind in TerrainKind::ALL {
+            let course = TerrainCourse::generate(kind, 9, LevelScale::table_ii(10), &mut rng);
+            let world = world_on(&course.colliders);
+            let tunnel_middle = course
+                .tunnel
+                .map_or(1.2, |tunnel| 0.5 * (tunnel.start_m + tunnel.end_m));
+            for x in [0.0, 0.8, tunnel_middle, 2.4] {
+                let origin = [x, -0.05, course.ground.height_m(x, -0.05) + 0.15];
+                let rotation = Rotation::from_rotation_z(-0.5) * Rotation::from_rotation_y(0.25);
+                let q = [rotation.x, rotation.y, rotation.z, rotation.w];
+                let (ground, space) = depth(&world, origin, q);
+                let values = ground.iter().chain(&space);
+                for ((value, direction), cosine) in values
+                    .zip(&pattern.depth_directions)
+                    .zip(&pattern.depth_axis_cosines)
+                {
+                    let reach = 1.0 / cosine;
+                    let range = world
+                        .cast_terrain_ray(origin, (rotation * *direction).to_array(), reach)
+                        .unwrap_or(reach);
+                    let expected = (range * cosine).min(1.0);
+                    assert!(
+                        (value - expected).abs() < 1e-5,
+                        "{kind:?} at x {x}: {value} vs {expected}"
+                    );
+                }
+            }
+        }
     }
 
     #[test]

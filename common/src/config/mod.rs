@@ -230,14 +230,41 @@ impl RunConfig {
                 ),
             });
         }
+        if self.network.terrain_encoder == TerrainEncoder::Cnn
+            && self.sim.privileged_view != PrivilegedView::DepthImages
+        {
+            return Err(ConfigError::OutOfRange {
+                key: "network.terrain_encoder".into(),
+                reason: format!(
+                    "\"cnn\" convolves depth images and takes \
+                     sim.privileged_view = \"depth_images\", not \"{}\"",
+                    self.sim.privileged_view.name()
+                ),
+            });
+        }
+        if self.network.terrain_encoder == TerrainEncoder::Cnn
+            && !crate::nn::cnn_fits(&self.network, crate::layout::DEPTH_HALF_DIM)
+        {
+            return Err(ConfigError::OutOfRange {
+                key: "network.cnn_channels".into(),
+                reason: format!(
+                    "{} convolutions of 3 × 3 at strides {:?} do not fit the depth view's \
+                     {} × {} half images",
+                    self.network.cnn_channels.len(),
+                    self.network.cnn_strides,
+                    crate::layout::DEPTH_HALF_ROWS,
+                    crate::layout::DEPTH_IMAGE_SIDE
+                ),
+            });
+        }
         if self.sim.privileged_view != PrivilegedView::PolarPointCloud {
             // Without scans the learner reads "nothing within range" in the polar layout;
             // another view has no such reading, and its encoders would train blind.
             if !self.sim.takes_scans() {
                 return bad(
                     "sim.privileged_view",
-                    "cartesian_point_cloud and elevation_map need the scans taken \
-                     (sim.terrain = \"crawl_mix\" or sim.scans = true)",
+                    "cartesian_point_cloud, elevation_map and depth_images need the scans \
+                     taken (sim.terrain = \"crawl_mix\" or sim.scans = true)",
                 );
             }
             // The batch's mirror image permutes the polar scan; no other view's is written.
@@ -245,8 +272,8 @@ impl RunConfig {
                 return bad(
                     "ppo.symmetry_augmentation",
                     "the mirror image of the batch is written for sim.privileged_view = \
-                     \"polar_point_cloud\" only; turn it off for cartesian_point_cloud and \
-                     elevation_map",
+                     \"polar_point_cloud\" only; turn it off for cartesian_point_cloud, \
+                     elevation_map and depth_images",
                 );
             }
         }
@@ -358,6 +385,13 @@ mod tests {
                 false,
                 TerrainEncoder::Mlp,
             ),
+            (
+                "config/variants/dis.toml",
+                include_str!("../../../config/variants/dis.toml"),
+                PrivilegedView::DepthImages,
+                true,
+                TerrainEncoder::Cnn,
+            ),
         ] {
             let variant = RunConfig::from_toml_str(text, file).expect("variant preset");
             assert_eq!(variant.sim.privileged_view, view, "{file}");
@@ -403,6 +437,45 @@ mod tests {
         }
     }
 
+    /// CNN encoders convolve depth images; any other view is refused at start, naming both
+    /// keys, and so are strides that do not match the channels.
+    #[test]
+    fn cnn_encoders_need_the_depth_images() {
+        let text = include_str!("../../../config/variants/dis.toml");
+        RunConfig::from_toml_str(text, "dis.toml").expect("DIS preset");
+        for view in [
+            "polar_point_cloud",
+            "cartesian_point_cloud",
+            "elevation_map",
+        ] {
+            let changed = text.replace(
+                "privileged_view = \"depth_images\"",
+                &format!("privileged_view = \"{view}\""),
+            );
+            let message = RunConfig::from_toml_str(&changed, "dis.toml")
+                .expect_err("a CNN without images")
+                .to_string();
+            assert!(
+                message.contains("network.terrain_encoder") && message.contains(view),
+                "{message}"
+            );
+        }
+        let deep = text
+            .replace("cnn_channels = [8, 16]", "cnn_channels = [8, 16, 16]")
+            .replace("cnn_strides = [1, 2]", "cnn_strides = [1, 2, 2]");
+        let message = RunConfig::from_toml_str(&deep, "dis.toml")
+            .expect_err("a third convolution has no room")
+            .to_string();
+        assert!(message.contains("network.cnn_channels"), "{message}");
+        for strides in ["[1]", "[1, 0]", "[1, 9]"] {
+            let changed = text.replace("cnn_strides = [1, 2]", &format!("cnn_strides = {strides}"));
+            let message = RunConfig::from_toml_str(&changed, "dis.toml")
+                .expect_err("strides that do not fit")
+                .to_string();
+            assert!(message.contains("network.cnn_strides"), "{message}");
+        }
+    }
+
     #[test]
     fn two_core_crawl_preset_is_the_crawl_preset_at_the_flat_walkers_widths() {
         let paper = RunConfig::from_toml_str(
@@ -437,7 +510,7 @@ mod tests {
 
     #[test]
     fn every_view_is_taken_with_scans_and_refused_where_it_cannot_train() {
-        for view in ["elevation_map", "cartesian_point_cloud"] {
+        for view in ["elevation_map", "cartesian_point_cloud", "depth_images"] {
             let crawl = format!("[sim]\nterrain = \"crawl_mix\"\nprivileged_view = \"{view}\"\n");
             RunConfig::from_toml_str(&crawl, "").expect("taken on the crawl mix");
             // Flat ground without scans: nothing to feed its encoders.

@@ -14,6 +14,8 @@ use serde::{Deserialize, Serialize};
 pub const MAX_HIDDEN_WIDTH: usize = 8192;
 /// Most hidden layers per network.
 pub const MAX_HIDDEN_LAYERS: usize = 8;
+/// Largest convolution stride a configuration may ask for.
+pub const MAX_CNN_STRIDE: usize = 4;
 
 /// Hidden-layer widths of every network; all use ELU. Defaults are the flat-walking preset;
 /// the paper's sizes are [`NetworkConfig::paper`].
@@ -35,10 +37,11 @@ pub struct NetworkConfig {
     /// Critic 350 → hidden → 1. Default [128, 128, 128] (paper [512, 256, 128]).
     pub critic_hidden: Vec<usize>,
     /// The ground and space encoders' kind. Default `"mlp"` (PPL, eq. 7); `"point_net"` is
-    /// the paper's "w/o MLP" and takes `sim.privileged_view = "cartesian_point_cloud"`.
+    /// the paper's "w/o MLP" and takes `sim.privileged_view = "cartesian_point_cloud"`;
+    /// `"cnn"` is its DIS and takes `sim.privileged_view = "depth_images"`.
     pub terrain_encoder: TerrainEncoder,
     /// A PointNet encoder's shared per-point MLP, 3 → hidden → [`Self::point_feature_dim`];
-    /// unused by MLP encoders. Default [32] (paper preset [64]: the paper gives no widths,
+    /// unused by other encoders. Default [32] (paper preset [64]: the paper gives no widths,
     /// PointNet's first layers are 64 wide).
     pub point_mlp_hidden: Vec<usize>,
     /// A PointNet encoder's per-point feature width, max-pooled over the points, then the
@@ -46,6 +49,14 @@ pub struct NetworkConfig {
     /// Default 64 (paper preset 128). Either preset's PointNet costs about 25× its MLP
     /// encoders per sample.
     pub point_feature_dim: usize,
+    /// A CNN encoder's convolution channels, layer after layer (3 × 3 kernels, ELU, no
+    /// padding), run over each camera's half image; unused by other encoders. Default
+    /// [8, 16] (both presets: the paper calls DIS's CNN "simple" and gives no widths).
+    pub cnn_channels: Vec<usize>,
+    /// A CNN encoder's stride per convolution, as many as [`Self::cnn_channels`]. Default
+    /// [1, 2]: an 8 × 16 half image becomes 6 × 14, then 2 × 6 positions, 192 features per
+    /// camera for the head `4 · 192 → ground_encoder_hidden (space_encoder_hidden) → latent`.
+    pub cnn_strides: Vec<usize>,
 }
 
 /// What the ground and space encoders are (SPEC §8's variants).
@@ -58,6 +69,9 @@ pub enum TerrainEncoder {
     /// PointNet (Qi et al., 2017): a per-point MLP shared by the 720 points of a half, a max
     /// pool, a head MLP (the paper's "w/o MLP").
     PointNet,
+    /// A small CNN shared by the four cameras' half images, then a head MLP over their
+    /// features (the paper's DIS); takes `sim.privileged_view = "depth_images"`.
+    Cnn,
 }
 
 impl Default for NetworkConfig {
@@ -73,6 +87,8 @@ impl Default for NetworkConfig {
             terrain_encoder: TerrainEncoder::Mlp,
             point_mlp_hidden: vec![32],
             point_feature_dim: 64,
+            cnn_channels: vec![8, 16],
+            cnn_strides: vec![1, 2],
         }
     }
 }
@@ -92,11 +108,13 @@ impl NetworkConfig {
             terrain_encoder: TerrainEncoder::Mlp,
             point_mlp_hidden: vec![64],
             point_feature_dim: 128,
+            cnn_channels: vec![8, 16],
+            cnn_strides: vec![1, 2],
         }
     }
 
     /// The hidden lists by their config keys.
-    fn hidden_by_key(&self) -> [(&'static str, &[usize]); 8] {
+    fn hidden_by_key(&self) -> [(&'static str, &[usize]); 9] {
         [
             ("proprio_encoder_hidden", &self.proprio_encoder_hidden),
             ("proprio_decoder_hidden", &self.proprio_decoder_hidden),
@@ -106,6 +124,7 @@ impl NetworkConfig {
             ("actor_hidden", &self.actor_hidden),
             ("critic_hidden", &self.critic_hidden),
             ("point_mlp_hidden", &self.point_mlp_hidden),
+            ("cnn_channels", &self.cnn_channels),
         ]
     }
 
@@ -123,7 +142,8 @@ impl NetworkConfig {
                 return Err(ConfigError::OutOfRange {
                     key: format!("network.{key}"),
                     reason: format!(
-                        "at most {MAX_HIDDEN_LAYERS} hidden layers of 1 to {MAX_HIDDEN_WIDTH} units"
+                        "at most {MAX_HIDDEN_LAYERS} layers of 1 to {MAX_HIDDEN_WIDTH} units \
+                         (channels)"
                     ),
                 });
             }
@@ -132,6 +152,22 @@ impl NetworkConfig {
             return Err(ConfigError::OutOfRange {
                 key: "network.point_feature_dim".into(),
                 reason: format!("1 to {MAX_HIDDEN_WIDTH} units"),
+            });
+        }
+        if self.cnn_strides.len() != self.cnn_channels.len()
+            || self
+                .cnn_strides
+                .iter()
+                .any(|&s| s == 0 || s > MAX_CNN_STRIDE)
+        {
+            return Err(ConfigError::OutOfRange {
+                key: "network.cnn_strides".into(),
+                reason: format!(
+                    "one stride of 1 to {MAX_CNN_STRIDE} per entry of network.cnn_channels \
+                     ({} given for {})",
+                    self.cnn_strides.len(),
+                    self.cnn_channels.len()
+                ),
             });
         }
         Ok(())
@@ -150,6 +186,7 @@ impl NetworkConfig {
             critic_hidden: vec![8],
             point_mlp_hidden: vec![4],
             point_feature_dim: 8,
+            cnn_channels: vec![2, 3],
             ..Self::default()
         }
     }

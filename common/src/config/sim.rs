@@ -27,14 +27,18 @@ pub enum PrivilegedView {
     CartesianPointCloud,
     /// The baseline: legged_gym's 17 × 11 = 187 terrain heights under the robot (ground only).
     ElevationMap,
+    /// DIS: four 16 × 16 depth images (front, rear, left, right, 90° fields of view), split
+    /// at the horizon into ground and space halves of 512 depths.
+    DepthImages,
 }
 
 impl PrivilegedView {
     /// Every view, in the order of the enum.
-    pub const ALL: [Self; 3] = [
+    pub const ALL: [Self; 4] = [
         Self::PolarPointCloud,
         Self::CartesianPointCloud,
         Self::ElevationMap,
+        Self::DepthImages,
     ];
 
     /// The view as a config spells it (`sim.privileged_view`).
@@ -43,17 +47,19 @@ impl PrivilegedView {
             Self::PolarPointCloud => "polar_point_cloud",
             Self::CartesianPointCloud => "cartesian_point_cloud",
             Self::ElevationMap => "elevation_map",
+            Self::DepthImages => "depth_images",
         }
     }
 
     /// Values per environment and step in the view's two halves, (ground, space): what the
     /// worker writes, the chunk carries and the ground and space encoders take.
     pub const fn half_dims(self) -> (usize, usize) {
-        use crate::layout::{CARTESIAN_HALF_DIM, ELEVATION_MAP_DIM, SCAN_HALF_DIM};
+        use crate::layout::{CARTESIAN_HALF_DIM, DEPTH_HALF_DIM, ELEVATION_MAP_DIM, SCAN_HALF_DIM};
         match self {
             Self::PolarPointCloud => (SCAN_HALF_DIM, SCAN_HALF_DIM),
             Self::CartesianPointCloud => (CARTESIAN_HALF_DIM, CARTESIAN_HALF_DIM),
             Self::ElevationMap => (ELEVATION_MAP_DIM, 0),
+            Self::DepthImages => (DEPTH_HALF_DIM, DEPTH_HALF_DIM),
         }
     }
 }
@@ -142,8 +148,8 @@ pub struct SimConfig {
     /// Take the privileged scans (`privileged_view`) every step. `terrain = "crawl_mix"`
     /// always takes them; this switch adds them on flat ground. Default false.
     pub scans: bool,
-    /// What the scans are. Default `polar_point_cloud`, the only view a run
-    /// ([`super::RunConfig::validate`]) takes until the variants of issue 18 are wired.
+    /// What the scans are: the critic's privileged view of the terrain (the paper's variants,
+    /// SPEC §8). Default `polar_point_cloud` (PPL).
     pub privileged_view: PrivilegedView,
     /// Difficulty levels L spanning Table II's ranges (its easiest to its hardest). Default
     /// 10 (legged_gym).

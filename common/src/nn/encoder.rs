@@ -1,28 +1,43 @@
-//! The privileged terrain encoders' two kinds: PPL's MLP over the flattened scan (and the
-//! variants that flatten another view into it), or a PointNet over Cartesian points (the
-//! paper's "w/o MLP", §IV-B).
+//! The privileged terrain encoders' three kinds: PPL's MLP over the flattened scan (and the
+//! variants that flatten another view into it), a PointNet over Cartesian points (the
+//! paper's "w/o MLP", §IV-B), or a CNN over depth images (the paper's DIS).
 //!
-//! Only the ground and space encoders take either kind (`network.terrain_encoder`); every
+//! Only the ground and space encoders take another kind than the MLP (`network.terrain_encoder`); every
 //! other network of [`super::PplLayout`] is an MLP.
 
-use super::{MlpShape, MlpWorkspace, PointNetShape, PointNetWorkspace, Scalar};
+use super::{
+    CnnShape, CnnWorkspace, MlpShape, MlpWorkspace, PointNetShape, PointNetWorkspace, Scalar,
+};
 use rand::Rng;
 
-/// The shape of one network of the layout: an MLP, or (a scan encoder only) a PointNet.
+/// The shape of one network of the layout: an MLP, or (a scan encoder only) a PointNet or a
+/// CNN.
 #[derive(Debug, Clone, PartialEq)]
 pub enum EncoderShape {
     /// Dense layers with ELU over the flat input.
     Mlp(MlpShape),
     /// A shared per-point MLP, a max pool over the points and a head MLP.
     PointNet(PointNetShape),
+    /// Convolutions shared by a sample's images and a head MLP.
+    Cnn(CnnShape),
 }
 
 impl EncoderShape {
-    /// The MLP, or `None` for a PointNet.
+    /// The MLP, or `None` for a PointNet or a CNN.
     pub fn as_mlp(&self) -> Option<&MlpShape> {
         match self {
             Self::Mlp(shape) => Some(shape),
-            Self::PointNet(_) => None,
+            Self::PointNet(_) | Self::Cnn(_) => None,
+        }
+    }
+
+    /// The MLP that makes the output (an MLP itself, a PointNet's or a CNN's head) and where
+    /// its parameters start in this network's flat vector.
+    pub fn output_mlp(&self) -> (&MlpShape, usize) {
+        match self {
+            Self::Mlp(shape) => (shape, 0),
+            Self::PointNet(shape) => (shape.head(), shape.point_mlp().parameter_count()),
+            Self::Cnn(shape) => (shape.head(), shape.conv_parameter_count()),
         }
     }
 
@@ -31,6 +46,7 @@ impl EncoderShape {
         match self {
             Self::Mlp(shape) => shape.input_dim(),
             Self::PointNet(shape) => shape.input_dim(),
+            Self::Cnn(shape) => shape.input_dim(),
         }
     }
 
@@ -39,6 +55,7 @@ impl EncoderShape {
         match self {
             Self::Mlp(shape) => shape.output_dim(),
             Self::PointNet(shape) => shape.output_dim(),
+            Self::Cnn(shape) => shape.output_dim(),
         }
     }
 
@@ -47,6 +64,7 @@ impl EncoderShape {
         match self {
             Self::Mlp(shape) => shape.parameter_count(),
             Self::PointNet(shape) => shape.parameter_count(),
+            Self::Cnn(shape) => shape.parameter_count(),
         }
     }
 
@@ -55,6 +73,7 @@ impl EncoderShape {
         match self {
             Self::Mlp(shape) => shape.forward_macs(),
             Self::PointNet(shape) => shape.forward_macs(),
+            Self::Cnn(shape) => shape.forward_macs(),
         }
     }
 
@@ -63,6 +82,7 @@ impl EncoderShape {
         match self {
             Self::Mlp(shape) => shape.max_width(),
             Self::PointNet(shape) => shape.max_width(),
+            Self::Cnn(shape) => shape.max_width(),
         }
     }
 
@@ -71,6 +91,7 @@ impl EncoderShape {
         match self {
             Self::Mlp(shape) => shape.initialize(parameters, rng),
             Self::PointNet(shape) => shape.initialize(parameters, rng),
+            Self::Cnn(shape) => shape.initialize(parameters, rng),
         }
     }
 
@@ -91,6 +112,7 @@ impl EncoderShape {
             Self::PointNet(shape) => {
                 shape.forward(parameters, input, batch, &mut workspace.point_net)
             }
+            Self::Cnn(shape) => shape.forward(parameters, input, batch, &mut workspace.cnn),
         }
     }
 }
@@ -101,18 +123,20 @@ impl EncoderShape {
 pub struct EncoderWorkspace<T> {
     mlp: MlpWorkspace<T>,
     point_net: PointNetWorkspace<T>,
+    cnn: CnnWorkspace<T>,
 }
 
 impl<T: Scalar> EncoderWorkspace<T> {
-    /// Buffers for batches of up to `batch` samples through `shape` (a PointNet's grow on
-    /// first use, to one block of points and the pooled features).
+    /// Buffers for batches of up to `batch` samples through `shape` (a PointNet's and a
+    /// CNN's grow on first use).
     pub fn new(shape: &EncoderShape, batch: usize) -> Self {
         Self {
             mlp: match shape {
                 EncoderShape::Mlp(mlp) => MlpWorkspace::new(mlp, batch),
-                EncoderShape::PointNet(_) => MlpWorkspace::default(),
+                EncoderShape::PointNet(_) | EncoderShape::Cnn(_) => MlpWorkspace::default(),
             },
             point_net: PointNetWorkspace::default(),
+            cnn: CnnWorkspace::default(),
         }
     }
 
@@ -130,5 +154,10 @@ impl<T: Scalar> EncoderWorkspace<T> {
     /// The PointNet's caches of the last batch.
     pub fn point_net(&self) -> &PointNetWorkspace<T> {
         &self.point_net
+    }
+
+    /// The CNN's caches of the last batch.
+    pub fn cnn(&self) -> &CnnWorkspace<T> {
+        &self.cnn
     }
 }

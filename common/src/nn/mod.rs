@@ -1,5 +1,5 @@
 //! Network inference on faer: dense layers with ELU, MLPs, the PointNet of the "w/o MLP"
-//! variant, the PPL networks of SPEC §4, the actor's Gaussian, and the safetensors weights
+//! variant and the CNN of the DIS variant, the PPL networks of SPEC §4, the actor's Gaussian, and the safetensors weights
 //! format.
 //!
 //! Everything here is generic over [`Scalar`] (`f32` to run, `f64` for gradient checks) and
@@ -7,7 +7,9 @@
 //! back-propagation on top of the same layouts.
 
 pub mod bf16;
+mod cnn;
 mod contract;
+mod conv;
 mod encoder;
 mod gaussian;
 pub mod matrix;
@@ -18,14 +20,16 @@ mod pointnet;
 mod scalar;
 mod weights;
 
+pub use cnn::{CnnShape, CnnWorkspace, CNN_KERNEL};
 pub use contract::{
     PolicyContract, PolicyProvenance, OBSERVATION_LAYOUT_KEY, OBSERVATION_LAYOUT_VERSION,
 };
+pub use conv::{conv2d_forward, Conv2dShape, ConvWorkspace};
 pub use encoder::{EncoderShape, EncoderWorkspace};
 pub use gaussian::{gaussian_entropy, gaussian_log_prob, sample_gaussian_actions, HALF_LN_TWO_PI};
 pub use mlp::{dense_forward, elu, elu_derivative_from_output, Mlp, MlpShape, MlpWorkspace};
 pub use networks::{
-    assemble_actor_input, assemble_critic_input, assemble_decoder_input, critic_input,
+    assemble_actor_input, assemble_critic_input, assemble_decoder_input, cnn_fits, critic_input,
     point_net_fits, Network, PolicyNetworks, PolicyOutput, PolicyWorkspace, PplLayout, PplNetworks,
     TerrainLatentWorkspace, ABSENT_COLLISION_LOGIT, ACTOR_INPUT_ESTIMATE, POINT_DIM,
     POLAR_SCAN_DIMS,

@@ -1,6 +1,7 @@
 //! The PPL networks of SPEC §4 and the policy the workers and deploy run.
 //!
-//! [`PplNetworks`] holds all seven MLPs and the actor's log σ in one flat parameter vector
+//! [`PplNetworks`] holds all seven networks (MLPs, but for the scan encoders of the
+//! PointNet and CNN variants) and the actor's log σ in one flat parameter vector
 //! (what the learner optimises and the wire carries); [`PolicyNetworks`] is the part that
 //! acts — proprioception encoder ("estimator") and actor — with an allocation-free batched
 //! forward for rollout workers and a single-sample path for deploy.
@@ -9,10 +10,12 @@
 //! - estimator: o_H (210) → e = [v̂ (3), ĉ logits (6), ẑ (20)]
 //! - actor: [o_p, command, v̂, sigmoid(ĉ), ẑ] (74) → μ (12); action ~ N(μ, diag(exp(log σ))²)
 //! - decoder: [v̂, sigmoid(ĉ), ẑ] (29) → ô_{t+1} (42)
-//! - ground encoder: ground scan (720) → z_g (187); space encoder: space scan (720) → z_o (90)
+//! - ground encoder: ground scan (720 for PPL; the privileged view's half) → z_g (187); space
+//!   encoder: space scan (720) → z_o (90)
 //! - feature encoder: [z_g, z_o] (277) → z_l (20)
 //! - critic: [o_p, privileged (scaled), z_g, z_o, command] (350) → V
 
+use super::cnn::CnnShape;
 use super::encoder::{EncoderShape, EncoderWorkspace};
 use super::mlp::{Mlp, MlpShape, MlpWorkspace};
 use super::normalizer::ProprioNormalizer;
@@ -20,9 +23,9 @@ use super::pointnet::PointNetShape;
 use super::Scalar;
 use crate::config::{NetworkConfig, TerrainEncoder};
 use crate::layout::{
-    ACTOR_INPUT_DIM, COMMAND_DIM, CRITIC_INPUT_DIM, ESTIMATE_COLLISION_LOGITS, ESTIMATE_DIM,
-    GROUND_LATENT_DIM, HISTORY_DIM, LATENT_DIM, NUM_JOINTS, PRIVILEGED_DIM, PROPRIO_DIM,
-    SCAN_HALF_DIM, SPACE_LATENT_DIM,
+    ACTOR_INPUT_DIM, COMMAND_DIM, CRITIC_INPUT_DIM, DEPTH_CAMERAS, DEPTH_HALF_DIM, DEPTH_HALF_ROWS,
+    DEPTH_IMAGE_SIDE, ESTIMATE_COLLISION_LOGITS, ESTIMATE_DIM, GROUND_LATENT_DIM, HISTORY_DIM,
+    LATENT_DIM, NUM_JOINTS, PRIVILEGED_DIM, PROPRIO_DIM, SCAN_HALF_DIM, SPACE_LATENT_DIM,
 };
 use rand::Rng;
 use std::ops::Range;
@@ -114,12 +117,36 @@ impl Network {
     /// The shape of this network under `config`: [`Network::shape`]'s MLP, or for a scan
     /// encoder with `terrain_encoder = "point_net"` a PointNet over `scan_dim / 3` points of
     /// (x, y, z), its per-point MLP `3 → point_mlp_hidden → point_feature_dim` and its head
-    /// `point_feature_dim → hidden → latent`.
+    /// `point_feature_dim → hidden → latent`; with `terrain_encoder = "cnn"` a CNN over the
+    /// four cameras' half images of the depth view (`cnn_channels` at `cnn_strides`) and its
+    /// head `features → hidden → latent`.
     ///
     /// # Panics
-    /// For a PointNet encoder whose scan width is not a positive multiple of 3 (the config
-    /// and the weights reader refuse such a pairing first: [`point_net_fits`]).
+    /// For a PointNet encoder whose scan width is not a positive multiple of 3, or a CNN
+    /// encoder whose scan width is not the depth view's half or whose layers do not fit it
+    /// (the config and the weights reader refuse such pairings first: [`point_net_fits`],
+    /// [`cnn_fits`]).
     pub fn encoder_shape(self, config: &NetworkConfig, scan_dims: (usize, usize)) -> EncoderShape {
+        if self.is_scan_encoder() && config.terrain_encoder == TerrainEncoder::Cnn {
+            let (input, output) = self.io_dims(scan_dims);
+            assert!(
+                cnn_fits(config, input),
+                "a CNN encoder of channels {:?} at strides {:?} takes the depth view's half \
+                 ({DEPTH_HALF_DIM} values), not {input} values",
+                config.cnn_channels,
+                config.cnn_strides
+            );
+            return EncoderShape::Cnn(CnnShape::new(
+                DEPTH_CAMERAS,
+                (DEPTH_HALF_ROWS, DEPTH_IMAGE_SIDE),
+                (
+                    config.cnn_channels.as_slice(),
+                    config.cnn_strides.as_slice(),
+                ),
+                self.hidden(config),
+                output,
+            ));
+        }
         if self.is_scan_encoder() && config.terrain_encoder == TerrainEncoder::PointNet {
             let (input, output) = self.io_dims(scan_dims);
             assert!(
@@ -147,6 +174,21 @@ pub const POINT_DIM: usize = 3;
 /// [`POINT_DIM`] coordinates, and whole points.
 pub fn point_net_fits(values: usize) -> bool {
     values > 0 && values.is_multiple_of(POINT_DIM)
+}
+
+/// Whether a scan half of `values` values is the input of `config`'s CNN encoder: the depth
+/// view's half ([`DEPTH_HALF_DIM`]: [`DEPTH_CAMERAS`] images of [`DEPTH_HALF_ROWS`] ×
+/// [`DEPTH_IMAGE_SIDE`]), with layers that fit those images.
+pub fn cnn_fits(config: &NetworkConfig, values: usize) -> bool {
+    values == DEPTH_HALF_DIM
+        && CnnShape::fits(
+            DEPTH_CAMERAS,
+            (DEPTH_HALF_ROWS, DEPTH_IMAGE_SIDE),
+            (
+                config.cnn_channels.as_slice(),
+                config.cnn_strides.as_slice(),
+            ),
+        )
 }
 
 /// The collision logit of a policy without the collision estimator (the paper's w/o CE and
@@ -178,7 +220,8 @@ impl PplLayout {
     /// The encoders are `config.terrain_encoder`'s kind ([`Network::encoder_shape`]).
     ///
     /// # Panics
-    /// As [`Network::encoder_shape`]: PointNet encoders with scans that are not points.
+    /// As [`Network::encoder_shape`]: PointNet encoders with scans that are not points, CNN
+    /// encoders with scans that are not depth images.
     pub fn with_scan_dims(config: &NetworkConfig, scan_dims: (usize, usize)) -> Self {
         let shapes: Vec<EncoderShape> = Network::ALL
             .iter()
@@ -209,18 +252,18 @@ impl PplLayout {
         self.scan_dims
     }
 
-    /// Shape of one network that is an MLP: every network but a PointNet scan encoder.
+    /// Shape of one network that is an MLP: every network but a PointNet or CNN scan encoder.
     ///
     /// # Panics
-    /// For a PointNet encoder (a programming error: the scan encoders go through
+    /// For a PointNet or CNN encoder (a programming error: the scan encoders go through
     /// [`PplLayout::encoder`]).
     pub fn shape(&self, network: Network) -> &MlpShape {
         self.shapes[network as usize]
             .as_mlp()
-            .unwrap_or_else(|| panic!("{} is a PointNet, not an MLP", network.name()))
+            .unwrap_or_else(|| panic!("{} is not an MLP", network.name()))
     }
 
-    /// Shape of one network, of either kind (the scan encoders may be PointNets).
+    /// Shape of one network, of any kind (the scan encoders may be PointNets or CNNs).
     pub fn encoder(&self, network: Network) -> &EncoderShape {
         &self.shapes[network as usize]
     }

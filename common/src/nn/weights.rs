@@ -5,7 +5,10 @@
 //! `actor.{2l}.bias` `[out]` (the ELUs hold the odd indices). A PointNet scan encoder ("w/o
 //! MLP", `network.terrain_encoder = "point_net"`) is two such stacks, its per-point MLP
 //! `ground_encoder.point_mlp.{2l}.*` and its head `ground_encoder.head.{2l}.*` (the max pool
-//! between them has no parameters). The actor's log σ is `log_std`
+//! between them has no parameters). A CNN scan encoder (DIS, `network.terrain_encoder =
+//! "cnn"`) is the `nn.Sequential(Conv2d, ELU, …)` shared by the images,
+//! `ground_encoder.conv.{2l}.weight` `[out, in, 3, 3]` and `.bias` `[out]`, and its head
+//! `ground_encoder.head.{2l}.*`. The actor's log σ is `log_std`
 //! `[12]`; the optional normaliser is `proprio_normalizer.mean` and
 //! `proprio_normalizer.variance` `[42]`. All tensors are f32, little-endian.
 //!
@@ -15,7 +18,8 @@
 //! - `network` = the hidden widths as JSON (a [`NetworkConfig`]);
 //! - `scan_dims` on a `ppl_networks` file: the ground and space encoders' input widths,
 //!   `"ground,space"` (the run's privileged view: `720,720` polar, `2160,2160` Cartesian,
-//!   `187,0` elevation map); absent means `720,720`, what files before it always held;
+//!   `187,0` elevation map, `512,512` depth images); absent means `720,720`, what files
+//!   before it always held;
 //! - `crc32` = CRC-32 (hex) over every tensor's name, shape and bytes, in name order;
 //! - `proprio_normalizer_count` when a normaliser is stored;
 //! - `training_curriculum` on the learner's weights messages: the run's curriculum levels
@@ -58,12 +62,15 @@
 //! Writing from PyTorch works the same way in reverse (`safetensors.torch.save_file(state,
 //! path, metadata)`), with the checksum computed as [`tensor_checksum`] does.
 
+use super::conv::Conv2dShape;
 use super::encoder::EncoderShape;
 use super::mlp::MlpShape;
-use super::networks::{point_net_fits, Network, PolicyNetworks, PplLayout, PplNetworks, POINT_DIM};
+use super::networks::{
+    cnn_fits, point_net_fits, Network, PolicyNetworks, PplLayout, PplNetworks, POINT_DIM,
+};
 use super::normalizer::ProprioNormalizer;
 use crate::config::{NetworkConfig, TerrainEncoder};
-use crate::layout::{NUM_JOINTS, PROPRIO_DIM};
+use crate::layout::{DEPTH_HALF_DIM, NUM_JOINTS, PROPRIO_DIM};
 use crate::wire::CurriculumLevels;
 use std::collections::BTreeMap;
 
@@ -425,8 +432,9 @@ impl TensorFile {
         Ok(())
     }
 
-    /// [`Self::check_mlp`] for a network of either kind: a PointNet's two MLPs are
-    /// `prefix.point_mlp` and `prefix.head`.
+    /// [`Self::check_mlp`] for a network of any kind: a PointNet's two MLPs are
+    /// `prefix.point_mlp` and `prefix.head`, a CNN's convolutions `prefix.conv` and its head
+    /// `prefix.head`.
     fn check_encoder(&self, prefix: &str, shape: &EncoderShape) -> Result<(), WeightsError> {
         match shape {
             EncoderShape::Mlp(mlp) => self.check_mlp(prefix, mlp),
@@ -434,10 +442,18 @@ impl TensorFile {
                 self.check_mlp(&format!("{prefix}.point_mlp"), point_net.point_mlp())?;
                 self.check_mlp(&format!("{prefix}.head"), point_net.head())
             }
+            EncoderShape::Cnn(cnn) => {
+                for (l, layer) in cnn.layers().iter().enumerate() {
+                    let [weight, bias] = conv_tensor_names(prefix, l);
+                    self.check(&weight, &conv_weight_shape(layer))?;
+                    self.check(&bias, &[layer.out_channels])?;
+                }
+                self.check_mlp(&format!("{prefix}.head"), cnn.head())
+            }
         }
     }
 
-    /// [`Self::put_mlp`] for a network of either kind, named as [`Self::check_encoder`].
+    /// [`Self::put_mlp`] for a network of any kind, named as [`Self::check_encoder`].
     fn put_encoder(&mut self, prefix: &str, shape: &EncoderShape, parameters: &[f32]) {
         match shape {
             EncoderShape::Mlp(mlp) => self.put_mlp(prefix, mlp, parameters),
@@ -446,10 +462,30 @@ impl TensorFile {
                 self.put_mlp(&format!("{prefix}.point_mlp"), point_net.point_mlp(), point);
                 self.put_mlp(&format!("{prefix}.head"), point_net.head(), head);
             }
+            EncoderShape::Cnn(cnn) => {
+                let mut offset = 0;
+                for (l, layer) in cnn.layers().iter().enumerate() {
+                    let [weight, bias] = conv_tensor_names(prefix, l);
+                    let split = offset + layer.weight_len();
+                    let end = offset + layer.parameter_count();
+                    self.insert(
+                        weight,
+                        conv_weight_shape(layer).to_vec(),
+                        parameters[offset..split].to_vec(),
+                    );
+                    self.insert(
+                        bias,
+                        vec![layer.out_channels],
+                        parameters[split..end].to_vec(),
+                    );
+                    offset = end;
+                }
+                self.put_mlp(&format!("{prefix}.head"), cnn.head(), &parameters[offset..]);
+            }
         }
     }
 
-    /// [`Self::take_mlp`] for a network of either kind, named as [`Self::check_encoder`].
+    /// [`Self::take_mlp`] for a network of any kind, named as [`Self::check_encoder`].
     fn take_encoder(
         &mut self,
         prefix: &str,
@@ -462,6 +498,19 @@ impl TensorFile {
                 let (point, head) = out.split_at_mut(point_net.point_mlp().parameter_count());
                 self.take_mlp(&format!("{prefix}.point_mlp"), point_net.point_mlp(), point)?;
                 self.take_mlp(&format!("{prefix}.head"), point_net.head(), head)
+            }
+            EncoderShape::Cnn(cnn) => {
+                let mut offset = 0;
+                for (l, layer) in cnn.layers().iter().enumerate() {
+                    let [weight, bias] = conv_tensor_names(prefix, l);
+                    let split = offset + layer.weight_len();
+                    let end = offset + layer.parameter_count();
+                    out[offset..split]
+                        .copy_from_slice(&self.take(&weight, &conv_weight_shape(layer))?);
+                    out[split..end].copy_from_slice(&self.take(&bias, &[layer.out_channels])?);
+                    offset = end;
+                }
+                self.take_mlp(&format!("{prefix}.head"), cnn.head(), &mut out[offset..])
             }
         }
     }
@@ -571,6 +620,18 @@ impl PplNetworks<f32> {
                     "PointNet encoders take points of {POINT_DIM} coordinates; \
                      {},{} values are not",
                     scan_dims.0, scan_dims.1
+                ),
+            });
+        }
+        if config.terrain_encoder == TerrainEncoder::Cnn
+            && !(cnn_fits(&config, scan_dims.0) && cnn_fits(&config, scan_dims.1))
+        {
+            return Err(WeightsError::InvalidMetadata {
+                key: SCAN_DIMS_METADATA_KEY.into(),
+                message: format!(
+                    "CNN encoders of channels {:?} at strides {:?} take depth images of \
+                     {DEPTH_HALF_DIM} values a half; {},{} values are not",
+                    config.cnn_channels, config.cnn_strides, scan_dims.0, scan_dims.1
                 ),
             });
         }
@@ -770,6 +831,27 @@ impl PolicyNetworks {
     }
 }
 
+/// The `state_dict` names of convolution `layer` of the CNN encoder `prefix`: weight and
+/// bias of `prefix.conv.{2 · layer}` (the ELUs hold the odd indices).
+fn conv_tensor_names(prefix: &str, layer: usize) -> [String; 2] {
+    let index = MlpShape::sequential_index(layer);
+    [
+        format!("{prefix}.conv.{index}.weight"),
+        format!("{prefix}.conv.{index}.bias"),
+    ]
+}
+
+/// PyTorch's `Conv2d` weight shape `[out, in, kernel, kernel]`, whose row-major order is the
+/// learner's `[out_channels, field_len]`.
+fn conv_weight_shape(layer: &Conv2dShape) -> [usize; 4] {
+    [
+        layer.out_channels,
+        layer.in_channels,
+        layer.kernel,
+        layer.kernel,
+    ]
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -898,6 +980,52 @@ mod tests {
             matches!(&error, WeightsError::InvalidMetadata { key, message } if key == SCAN_DIMS_METADATA_KEY && message.contains("187,0")),
             "{error}"
         );
+    }
+
+    /// DIS's CNN encoders: the convolutions are PyTorch `Conv2d` tensors `[out, in, 3, 3]`
+    /// under `conv`, the head under `head`, and the file loads back exactly; a file that
+    /// pairs CNN encoders with scans that are not depth images is refused, naming the key.
+    #[test]
+    fn cnn_encoders_round_trip_and_need_depth_images() {
+        let config = NetworkConfig {
+            terrain_encoder: TerrainEncoder::Cnn,
+            cnn_channels: vec![2, 3],
+            cnn_strides: vec![1, 2],
+            ..small_config()
+        };
+        let layout = PplLayout::with_scan_dims(&config, (512, 512));
+        let mut rng = ChaCha8Rng::seed_from_u64(9);
+        let networks: PplNetworks<f32> = PplNetworks::with_layout(layout, 1.0, &mut rng);
+        let bytes = networks.to_safetensors(None).expect("serialise");
+        let file = TensorFile::from_bytes(&bytes).expect("parse");
+        assert_eq!(
+            file.tensors["ground_encoder.conv.0.weight"].shape,
+            vec![2, 1, 3, 3]
+        );
+        assert_eq!(
+            file.tensors["space_encoder.conv.2.weight"].shape,
+            vec![3, 2, 3, 3]
+        );
+        assert_eq!(file.tensors["space_encoder.conv.2.bias"].shape, vec![3]);
+        assert_eq!(
+            file.tensors["ground_encoder.head.0.weight"].shape[1],
+            4 * 3 * 2 * 6,
+            "the head takes four cameras' 3 channels at 2 × 6 positions"
+        );
+        let (loaded, _) = PplNetworks::from_safetensors(&bytes).expect("load");
+        assert_eq!(loaded, networks);
+
+        for dims in ["720,720", "187,0"] {
+            let mut file = TensorFile::from_bytes(&bytes).expect("parse");
+            file.metadata
+                .insert(SCAN_DIMS_METADATA_KEY.into(), dims.into());
+            let error = PplNetworks::from_safetensors(&file.to_bytes().expect("bytes"))
+                .expect_err("no depth images");
+            assert!(
+                matches!(&error, WeightsError::InvalidMetadata { key, message } if key == SCAN_DIMS_METADATA_KEY && message.contains(dims)),
+                "{error}"
+            );
+        }
     }
 
     #[test]

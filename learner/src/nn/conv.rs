@@ -1,117 +1,15 @@
-//! 2-D convolution with ELU: the layers of the small CNN over depth images in the paper's DIS
-//! variant (§IV-B, issue 18).
+//! Back-propagation through the 2-D convolution with ELU of [`common::nn::conv2d_forward`]
+//! (the layers of the DIS variant's depth-image CNN, §IV-B, issue 18).
 //!
-//! A layer maps `[batch, in_channels, height, width]` to `[batch, out_channels, out_height,
-//! out_width]` (each sample channel after channel, each channel row after row) with a square
-//! kernel, a stride and no padding ("valid"), then adds the bias and applies ELU. It runs as
-//! one GEMM over the whole batch: the receptive fields are unrolled into the columns of
-//! `[in_channels · kernel², batch · positions]` (im2col), and `W [out_channels,
-//! in_channels · kernel²]` multiplies them. Backward: `∂L/∂W = G · colsᵀ`, `∂L/∂b = Σ G`, and
-//! `∂L/∂x` scatters `Wᵀ · G` back over the receptive fields (col2im).
+//! The forward pass runs as one GEMM over the batch (im2col, [`Conv2dShape::unroll`]);
+//! backward: `∂L/∂W = G · colsᵀ`, `∂L/∂b = Σ G`, and `∂L/∂x` scatters `Wᵀ · G` back over the
+//! receptive fields (col2im).
 
 use common::nn::matrix::{gemm, row_major, row_major_mut};
-use common::nn::{elu_derivative_from_output, Scalar};
+use common::nn::{elu_derivative_from_output, Conv2dShape, Scalar};
 
-/// The widths of one convolution layer.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub struct Conv2dShape {
-    /// Input channels (1 for a depth image).
-    pub in_channels: usize,
-    /// Output channels (filters).
-    pub out_channels: usize,
-    /// Input height (pixels).
-    pub height: usize,
-    /// Input width (pixels).
-    pub width: usize,
-    /// Kernel side (pixels).
-    pub kernel: usize,
-    /// Step between receptive fields (pixels).
-    pub stride: usize,
-}
-
-impl Conv2dShape {
-    /// Output height: `(height − kernel) / stride + 1`.
-    ///
-    /// # Panics
-    /// If the kernel is larger than the input or the stride is zero (a programming error).
-    pub fn out_height(&self) -> usize {
-        assert!(self.kernel <= self.height && self.stride > 0, "{self:?}");
-        (self.height - self.kernel) / self.stride + 1
-    }
-
-    /// Output width: `(width − kernel) / stride + 1`.
-    ///
-    /// # Panics
-    /// If the kernel is larger than the input or the stride is zero (a programming error).
-    pub fn out_width(&self) -> usize {
-        assert!(self.kernel <= self.width && self.stride > 0, "{self:?}");
-        (self.width - self.kernel) / self.stride + 1
-    }
-
-    /// Output positions per channel.
-    pub fn positions(&self) -> usize {
-        self.out_height() * self.out_width()
-    }
-
-    /// Values of one input sample.
-    pub fn input_dim(&self) -> usize {
-        self.in_channels * self.height * self.width
-    }
-
-    /// Values of one output sample.
-    pub fn output_dim(&self) -> usize {
-        self.out_channels * self.positions()
-    }
-
-    /// Length of one receptive field, the weight matrix's row: `in_channels · kernel²`.
-    pub fn field_len(&self) -> usize {
-        self.in_channels * self.kernel * self.kernel
-    }
-
-    /// Weight entries (`[out_channels, field_len]`, row-major); the bias has `out_channels`.
-    pub fn weight_len(&self) -> usize {
-        self.out_channels * self.field_len()
-    }
-
-    /// Multiply-accumulates of one sample's forward pass.
-    pub fn forward_macs(&self) -> usize {
-        self.weight_len() * self.positions()
-    }
-
-    /// The input index of entry `field` of the receptive field at output position
-    /// `(row, column)` of one sample.
-    fn input_index(&self, field: usize, row: usize, column: usize) -> usize {
-        let kernel_area = self.kernel * self.kernel;
-        let channel = field / kernel_area;
-        let within = field % kernel_area;
-        let (dy, dx) = (within / self.kernel, within % self.kernel);
-        let y = row * self.stride + dy;
-        let x = column * self.stride + dx;
-        (channel * self.height + y) * self.width + x
-    }
-
-    /// Unrolls the receptive fields of `input [batch, input_dim]` into `columns
-    /// [field_len, batch · positions]` (im2col).
-    fn unroll<T: Scalar>(&self, input: &[T], batch: usize, columns: &mut Vec<T>) {
-        let (positions, out_width) = (self.positions(), self.out_width());
-        let stride = batch * positions;
-        columns.clear();
-        columns.resize(self.field_len() * stride, T::ZERO);
-        for (sample, image) in input.chunks_exact(self.input_dim()).enumerate() {
-            for field in 0..self.field_len() {
-                let start = field * stride + sample * positions;
-                let row_of_columns = &mut columns[start..start + positions];
-                for (position, value) in row_of_columns.iter_mut().enumerate() {
-                    let index = self.input_index(field, position / out_width, position % out_width);
-                    *value = image[index];
-                }
-            }
-        }
-    }
-}
-
-/// Buffers of a convolution's forward and backward passes (the unrolled fields and the GEMM
-/// outputs before they are laid out per sample); grows on demand.
+/// Buffers of a convolution's backward pass (the unrolled fields, the gradient before ELU
+/// laid out like the forward GEMM's output, and the fields' gradients); grows on demand.
 #[derive(Debug, Clone, Default)]
 pub struct ConvScratch<T> {
     columns: Vec<T>,
@@ -119,60 +17,7 @@ pub struct ConvScratch<T> {
     column_grad: Vec<T>,
 }
 
-impl<T: Scalar> ConvScratch<T> {
-    /// Zeroes the `[out_channels, batch · positions]` GEMM output; returns `(positions,
-    /// batch · positions)`.
-    fn clear_channel_major(&mut self, shape: &Conv2dShape, batch: usize) -> (usize, usize) {
-        let positions = shape.positions();
-        let total = batch * positions;
-        self.channel_major.clear();
-        self.channel_major
-            .resize(shape.out_channels * total, T::ZERO);
-        (positions, total)
-    }
-}
-
-/// One convolution layer forward: `output [batch, output_dim] = ELU(W ⋆ input + b)`.
-///
-/// # Panics
-/// If a slice has the wrong length (a programming error).
-pub fn conv2d_forward<T: Scalar>(
-    shape: &Conv2dShape,
-    weight: &[T],
-    bias: &[T],
-    input: &[T],
-    output: &mut [T],
-    batch: usize,
-    scratch: &mut ConvScratch<T>,
-) {
-    assert_eq!(weight.len(), shape.weight_len(), "weight length");
-    assert_eq!(bias.len(), shape.out_channels, "bias length");
-    assert_eq!(input.len(), batch * shape.input_dim(), "input length");
-    assert_eq!(output.len(), batch * shape.output_dim(), "output length");
-    shape.unroll(input, batch, &mut scratch.columns);
-    let (positions, total) = scratch.clear_channel_major(shape, batch);
-    gemm(
-        row_major_mut(&mut scratch.channel_major, shape.out_channels, total),
-        row_major(weight, shape.out_channels, shape.field_len()),
-        row_major(&scratch.columns, shape.field_len(), total),
-        false,
-    );
-    for (channel, (row, &b)) in scratch
-        .channel_major
-        .chunks_exact(total)
-        .zip(bias)
-        .enumerate()
-    {
-        for (sample, values) in row.chunks_exact(positions).enumerate() {
-            let start = sample * shape.output_dim() + channel * positions;
-            for (out, &value) in output[start..start + positions].iter_mut().zip(values) {
-                *out = common::nn::elu(value + b);
-            }
-        }
-    }
-}
-
-/// One convolution layer backward after [`conv2d_forward`] wrote `output` from `input`:
+/// One convolution layer backward after [`common::nn::conv2d_forward`] wrote `output` from `input`:
 /// `output_grad` is `∂L/∂output` (after ELU); accumulates `∂L/∂W` and `∂L/∂b` and, when
 /// `input_grad` is given, writes `∂L/∂input` (replacing its contents). It unrolls `input`
 /// again rather than keep the forward's fields, so one scratch serves every layer of a stack.
@@ -201,7 +46,12 @@ pub fn conv2d_backward<T: Scalar>(
     );
     assert_eq!(bias_grad.len(), shape.out_channels, "bias gradient length");
     // G before ELU, laid out [out_channels, batch · positions] like the forward GEMM's output.
-    let (positions, total) = scratch.clear_channel_major(shape, batch);
+    let positions = shape.positions();
+    let total = batch * positions;
+    scratch.channel_major.clear();
+    scratch
+        .channel_major
+        .resize(shape.out_channels * total, T::ZERO);
     for sample in 0..batch {
         for channel in 0..shape.out_channels {
             let start = sample * shape.output_dim() + channel * positions;
@@ -244,17 +94,12 @@ pub fn conv2d_backward<T: Scalar>(
             false,
         );
         input_grad.fill(T::ZERO);
-        let out_width = shape.out_width();
+        let column_grad = &scratch.column_grad;
         for (sample, image_grad) in input_grad.chunks_exact_mut(shape.input_dim()).enumerate() {
-            for field in 0..shape.field_len() {
-                let start = field * total + sample * positions;
-                let row = &scratch.column_grad[start..start + positions];
-                for (position, &gradient) in row.iter().enumerate() {
-                    let index =
-                        shape.input_index(field, position / out_width, position % out_width);
-                    image_grad[index] += gradient;
-                }
-            }
+            let offset = sample * positions;
+            shape.for_each_receptive_entry(|field, position, index| {
+                image_grad[index] += column_grad[field * total + offset + position];
+            });
         }
     }
 }
@@ -263,6 +108,7 @@ pub fn conv2d_backward<T: Scalar>(
 mod tests {
     use super::*;
     use crate::nn::gradient_check::assert_gradient;
+    use common::nn::{conv2d_forward, ConvWorkspace};
     use rand::{Rng, SeedableRng};
     use rand_chacha::ChaCha8Rng;
 
@@ -302,7 +148,7 @@ mod tests {
     fn forward(parameters: &[f64], input: &[f64], batch: usize) -> (Vec<f64>, Vec<f64>) {
         let shapes = shapes();
         let ranges = parameter_ranges(&shapes);
-        let mut scratch = ConvScratch::default();
+        let mut scratch = ConvWorkspace::default();
         let mut outputs: Vec<Vec<f64>> = Vec::new();
         for (shape, (w, b, c)) in shapes.iter().zip(ranges) {
             let mut output = vec![0.0; batch * shape.output_dim()];
@@ -377,31 +223,5 @@ mod tests {
         // The stride skips no pixel's gradient by accident: with a 3-kernel at stride 2 over 9
         // columns every input pixel lies in some receptive field.
         assert!(input_grad.iter().all(|g| g.abs() > 0.0));
-    }
-
-    #[test]
-    fn a_convolution_is_the_sum_over_its_receptive_field() {
-        // One 2 × 2 filter of ones over a 3 × 3 ramp, stride 1: each output is the sum of its
-        // four pixels, through ELU (all positive here, so ELU is the identity).
-        let shape = Conv2dShape {
-            in_channels: 1,
-            out_channels: 1,
-            height: 3,
-            width: 3,
-            kernel: 2,
-            stride: 1,
-        };
-        let image: Vec<f32> = (0..9).map(|v| v as f32).collect();
-        let mut output = vec![0.0; 4];
-        conv2d_forward(
-            &shape,
-            &[1.0; 4],
-            &[0.5],
-            &image,
-            &mut output,
-            1,
-            &mut ConvScratch::default(),
-        );
-        assert_eq!(output, vec![8.5, 12.5, 20.5, 24.5]);
     }
 }

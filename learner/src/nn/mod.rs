@@ -4,17 +4,19 @@
 //! The MLP forward pass is `common`'s ([`common::nn::MlpShape::forward`] keeps every layer's
 //! output in its workspace); this module adds the backward pass and the gradient buffers.
 //! [`pointnet_backward`] back-propagates the "w/o MLP" variant's point-cloud encoder
-//! ([`common::nn::PointNetShape`]) and [`conv2d_forward`] is the layer of the DIS variant's
-//! depth-image CNN, forward and backward.
+//! ([`common::nn::PointNetShape`]) and [`cnn_backward`] the DIS variant's depth-image CNN
+//! ([`common::nn::CnnShape`]), through [`conv2d_backward`].
 
 mod backward;
+mod cnn;
 mod conv;
 mod encoder;
 mod pointnet;
 
 pub use backward::{dense_backward, mlp_backward, BackwardScratch};
-pub use conv::{conv2d_backward, conv2d_forward, Conv2dShape, ConvScratch};
-pub use encoder::encoder_backward;
+pub use cnn::{cnn_backward, CnnScratch};
+pub use conv::{conv2d_backward, ConvScratch};
+pub use encoder::{encoder_backward, EncoderScratch};
 pub use pointnet::{pointnet_backward, PointNetScratch};
 
 /// The finite-difference check every layer's backward pass is held to (SPEC §4).
