@@ -12,6 +12,7 @@
 use super::conv::{conv2d_forward, Conv2dShape, ConvWorkspace};
 use super::{MlpShape, MlpWorkspace, Scalar};
 use rand::Rng;
+use std::ops::Range;
 
 /// Side of every convolution kernel (pixels).
 pub const CNN_KERNEL: usize = 3;
@@ -111,6 +112,27 @@ impl CnnShape {
         &self.head
     }
 
+    /// Where each convolution's weight and bias lie in the parameter vector, first layer
+    /// first: `(layer, weight range, bias range)` (the head's parameters follow the last).
+    pub fn conv_parameter_ranges(
+        &self,
+    ) -> impl DoubleEndedIterator<Item = (&Conv2dShape, Range<usize>, Range<usize>)>
+           + ExactSizeIterator
+           + '_ {
+        self.layers.iter().enumerate().map(|(l, layer)| {
+            let offset: usize = self.layers[..l]
+                .iter()
+                .map(Conv2dShape::parameter_count)
+                .sum();
+            let split = offset + layer.weight_len();
+            (
+                layer,
+                offset..split,
+                split..offset + layer.parameter_count(),
+            )
+        })
+    }
+
     /// Parameters of the convolutions (those before the head's).
     pub fn conv_parameter_count(&self) -> usize {
         self.layers.iter().map(Conv2dShape::parameter_count).sum()
@@ -186,11 +208,8 @@ impl CnnShape {
         workspace
             .activations
             .resize_with(self.layers.len(), Vec::new);
-        let mut offset = 0;
-        for (l, layer) in self.layers.iter().enumerate() {
-            let weight = &parameters[offset..offset + layer.weight_len()];
-            let bias = &parameters[offset + layer.weight_len()..offset + layer.parameter_count()];
-            offset += layer.parameter_count();
+        for (l, (layer, weight, bias)) in self.conv_parameter_ranges().enumerate() {
+            let (weight, bias) = (&parameters[weight], &parameters[bias]);
             let (done, rest) = workspace.activations.split_at_mut(l);
             let layer_input = done.last().map_or(input, Vec::as_slice);
             let output = &mut rest[0];
@@ -208,8 +227,12 @@ impl CnnShape {
         }
         workspace.batch = batch;
         let features = workspace.activations.last().map_or(input, Vec::as_slice);
-        self.head
-            .forward(&parameters[offset..], features, batch, &mut workspace.head)
+        self.head.forward(
+            &parameters[self.conv_parameter_count()..],
+            features,
+            batch,
+            &mut workspace.head,
+        )
     }
 }
 

@@ -463,24 +463,23 @@ impl TensorFile {
                 self.put_mlp(&format!("{prefix}.head"), point_net.head(), head);
             }
             EncoderShape::Cnn(cnn) => {
-                let mut offset = 0;
-                for (l, layer) in cnn.layers().iter().enumerate() {
+                for (l, (layer, weight_range, bias_range)) in
+                    cnn.conv_parameter_ranges().enumerate()
+                {
                     let [weight, bias] = conv_tensor_names(prefix, l);
-                    let split = offset + layer.weight_len();
-                    let end = offset + layer.parameter_count();
                     self.insert(
                         weight,
                         conv_weight_shape(layer).to_vec(),
-                        parameters[offset..split].to_vec(),
+                        parameters[weight_range].to_vec(),
                     );
                     self.insert(
                         bias,
                         vec![layer.out_channels],
-                        parameters[split..end].to_vec(),
+                        parameters[bias_range].to_vec(),
                     );
-                    offset = end;
                 }
-                self.put_mlp(&format!("{prefix}.head"), cnn.head(), &parameters[offset..]);
+                let head = cnn.conv_parameter_count();
+                self.put_mlp(&format!("{prefix}.head"), cnn.head(), &parameters[head..]);
             }
         }
     }
@@ -500,17 +499,16 @@ impl TensorFile {
                 self.take_mlp(&format!("{prefix}.head"), point_net.head(), head)
             }
             EncoderShape::Cnn(cnn) => {
-                let mut offset = 0;
-                for (l, layer) in cnn.layers().iter().enumerate() {
+                for (l, (layer, weight_range, bias_range)) in
+                    cnn.conv_parameter_ranges().enumerate()
+                {
                     let [weight, bias] = conv_tensor_names(prefix, l);
-                    let split = offset + layer.weight_len();
-                    let end = offset + layer.parameter_count();
-                    out[offset..split]
+                    out[weight_range]
                         .copy_from_slice(&self.take(&weight, &conv_weight_shape(layer))?);
-                    out[split..end].copy_from_slice(&self.take(&bias, &[layer.out_channels])?);
-                    offset = end;
+                    out[bias_range].copy_from_slice(&self.take(&bias, &[layer.out_channels])?);
                 }
-                self.take_mlp(&format!("{prefix}.head"), cnn.head(), &mut out[offset..])
+                let head = cnn.conv_parameter_count();
+                self.take_mlp(&format!("{prefix}.head"), cnn.head(), &mut out[head..])
             }
         }
     }

@@ -60,12 +60,10 @@ pub fn cnn_backward<T: Scalar>(
         Some(scratch.upstream.as_mut_slice()),
         &mut scratch.mlp,
     );
-    // Layer by layer from the last: each one's parameters end where the next one's start.
-    let mut end = conv_end;
-    for (l, layer) in layers.iter().enumerate().rev() {
-        let start = end - layer.parameter_count();
-        let weight_end = start + layer.weight_len();
-        let (weight_grad, bias_grad) = conv_grad[start..end].split_at_mut(layer.weight_len());
+    // Layer by layer from the last.
+    for (l, (layer, weight_range, bias_range)) in shape.conv_parameter_ranges().enumerate().rev() {
+        let (weight_grad, bias_grad) =
+            conv_grad[weight_range.start..bias_range.end].split_at_mut(layer.weight_len());
         let layer_input = if l == 0 {
             input
         } else {
@@ -80,7 +78,7 @@ pub fn cnn_backward<T: Scalar>(
         };
         conv2d_backward(
             layer,
-            &conv_parameters[start..weight_end],
+            &conv_parameters[weight_range],
             layer_input,
             workspace.layer_output(l),
             &scratch.upstream,
@@ -91,7 +89,6 @@ pub fn cnn_backward<T: Scalar>(
             &mut scratch.conv,
         );
         std::mem::swap(&mut scratch.upstream, &mut scratch.below);
-        end = start;
     }
 }
 
