@@ -10,7 +10,7 @@
 //! grazes an edge may hit in one world and miss in the other: up to 1 % of the rays may
 //! differ.
 
-use super::BatchedEnv;
+use super::{BatchedEnv, StepOutput};
 use crate::sim::RobotDescription;
 use crate::terrain::{LevelScale, TerrainCourse, TerrainKind, Traversal};
 use common::config::{RewardConfig, SimConfig, TerrainPreset};
@@ -65,6 +65,81 @@ fn assert_mostly_mirrored(name: &str, step: usize, mirror: &SignedPermutation, a
     );
 }
 
+/// Every per-robot output of a step of two environments, the second the mirror image of the
+/// first: proprioception, command, privileged state and both scan halves mirrored, the
+/// rewards equal; the history too once `history_settled` (its frames all postdate the
+/// landing).
+fn assert_output_mirrored(
+    label: &str,
+    step: usize,
+    mirror: &Mirror,
+    out: &StepOutput<'_>,
+    history_settled: bool,
+) {
+    let name = |what: &str| format!("{label} {what}");
+    assert_mirrored(
+        &name("proprio"),
+        step,
+        &mirror.proprio,
+        PROPRIO_DIM,
+        out.proprio,
+    );
+    assert_mirrored(
+        &name("command"),
+        step,
+        &mirror.command,
+        COMMAND_DIM,
+        out.command,
+    );
+    assert_mirrored(
+        &name("privileged"),
+        step,
+        &mirror.privileged,
+        PRIVILEGED_DIM,
+        out.privileged,
+    );
+    assert_eq!(mirror.scan.len(), SCAN_HALF_DIM);
+    assert_mostly_mirrored(&name("ground scan"), step, &mirror.scan, out.ground_scan);
+    assert_mostly_mirrored(&name("space scan"), step, &mirror.scan, out.space_scan);
+    if history_settled {
+        assert_mirrored(
+            &name("history"),
+            step,
+            &mirror.history,
+            HISTORY_DIM,
+            out.history,
+        );
+    }
+    let (r0, r1) = (out.rewards[0], out.rewards[1]);
+    assert!(
+        (r0 - r1).abs() <= 1e-3 + 2e-2 * r0.abs(),
+        "{label} step {step}: rewards {r0} and {r1}"
+    );
+}
+
+/// One step of two environments: the first acts a sine wave over its joints (`amplitude`
+/// in action units, phase by step and joint), the second its mirror image; neither episode
+/// may end.
+fn step_mirrored<'a>(
+    env: &'a mut BatchedEnv,
+    mirror: &Mirror,
+    step: usize,
+    amplitude: f32,
+) -> StepOutput<'a> {
+    let phase = step as f32 * 0.4;
+    let action: Vec<f32> = (0..NUM_JOINTS)
+        .map(|j| amplitude * (phase + j as f32 * 0.9).sin())
+        .collect();
+    let mut actions = action.clone();
+    actions.extend(mirror.actions.mirrored_rows(&action));
+    let out = env.step(&actions).expect("steps");
+    assert!(
+        !out.dones[0] && !out.dones[1],
+        "step {step}: an episode ended"
+    );
+    out
+}
+
 #[test]
 fn a_mirrored_state_simulates_to_the_mirrored_observations_scans_and_rewards() {
     let mirror = Mirror::go2();
@@ -115,61 +190,59 @@ fn a_mirrored_state_simulates_to_the_mirrored_observations_scans_and_rewards() {
             .reset([x, -0.05, z], -0.12, &mirrored_joints);
 
         for step in 0..12 {
-            let phase = step as f32 * 0.4;
-            let action: Vec<f32> = (0..NUM_JOINTS)
-                .map(|j| 0.5 * (phase + j as f32 * 0.9).sin())
-                .collect();
-            let mut actions = action.clone();
-            actions.extend(mirror.actions.mirrored_rows(&action));
-            let out = env.step(&actions).expect("steps");
-            assert!(
-                !out.dones[0] && !out.dones[1],
-                "{kind:?} step {step}: an episode ended"
-            );
+            let out = step_mirrored(&mut env, &mirror, step, 0.5);
             if step < 2 {
                 // The teleport's landing, resolved in the solver's (asymmetric) order.
                 continue;
             }
-            let name = |what: &str| format!("{kind:?} {what}");
-            assert_mirrored(
-                &name("proprio"),
-                step,
-                &mirror.proprio,
-                PROPRIO_DIM,
-                out.proprio,
-            );
-            assert_mirrored(
-                &name("command"),
-                step,
-                &mirror.command,
-                COMMAND_DIM,
-                out.command,
-            );
-            assert_mirrored(
-                &name("privileged"),
-                step,
-                &mirror.privileged,
-                PRIVILEGED_DIM,
-                out.privileged,
-            );
-            assert_eq!(mirror.scan.len(), SCAN_HALF_DIM);
-            assert_mostly_mirrored(&name("ground scan"), step, &mirror.scan, out.ground_scan);
-            assert_mostly_mirrored(&name("space scan"), step, &mirror.scan, out.space_scan);
-            if step >= 2 + 4 {
-                // The history's five frames are all settled ones from here on.
-                assert_mirrored(
-                    &name("history"),
-                    step,
-                    &mirror.history,
-                    HISTORY_DIM,
-                    out.history,
-                );
-            }
-            let (r0, r1) = (out.rewards[0], out.rewards[1]);
-            assert!(
-                (r0 - r1).abs() <= 1e-3 + 2e-2 * r0.abs(),
-                "{kind:?} step {step}: rewards {r0} and {r1}"
-            );
+            assert_output_mirrored(&format!("{kind:?}"), step, &mirror, &out, step >= 2 + 4);
         }
+    }
+}
+
+/// Left side first and right side first are one skill in mirror image: on one stairs tunnel
+/// walking up (the course of issue 16, where a trained policy climbed left side first and
+/// not right side first), the two traversals' own spawns, commands and heading control,
+/// driven by mirrored actions, give mirrored observations and equal rewards. A course, spawn
+/// or command that favoured one side would fail here.
+#[test]
+fn left_side_first_and_right_side_first_are_mirror_images_on_the_stairs_tunnel_up() {
+    let mirror = Mirror::go2();
+    let robot = RobotDescription::go2();
+    let sim = SimConfig {
+        terrain: TerrainPreset::CrawlMix,
+        domain_randomization: false,
+        reset_joint_pos_noise_rad: 0.0,
+        ..SimConfig::default()
+    };
+    let mut env =
+        BatchedEnv::new(2, &sim, &RewardConfig::default(), &robot, 11).expect("two environments");
+    let course = TerrainCourse::generate(
+        TerrainKind::StairsTunnelUp,
+        6,
+        LevelScale::from_config(&sim),
+        &mut ChaCha8Rng::seed_from_u64(5),
+    );
+    for (env_index, traversal) in [Traversal::LeftSideFirst, Traversal::RightSideFirst]
+        .into_iter()
+        .enumerate()
+    {
+        env.pin_course(env_index, course.clone(), traversal, 0.5)
+            .expect("pins the course");
+    }
+    for step in 0..24 {
+        let out = step_mirrored(&mut env, &mirror, step, 0.4);
+        // The spawn's drop to the ground is resolved in the solver's (asymmetric) order.
+        const LANDED_STEP: usize = 4;
+        if step < LANDED_STEP {
+            continue;
+        }
+        assert_output_mirrored(
+            "stairs tunnel up, left vs right side first",
+            step,
+            &mirror,
+            &out,
+            step >= LANDED_STEP + 4,
+        );
     }
 }
