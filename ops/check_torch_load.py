@@ -1,7 +1,8 @@
 #!/usr/bin/env python3
 """Loads a project policy file (`learner export`, safetensors) into PyTorch modules built from
 the documented names alone (common/src/nn/weights.rs), with `load_state_dict(strict=True)`,
-runs them on given inputs and compares with the project's own inference
+runs them on given inputs (a canonicalized policy through the mirror tables of its `mirror`
+metadata) and compares with the project's own inference
 (tests/tests/torch_load.rs).
 
     python3 ops/check_torch_load.py POLICY.safetensors CASE.json
@@ -40,6 +41,8 @@ def main():
     with safe_open(path, framework="pt") as f:
         metadata = f.metadata()
     hidden = json.loads(metadata["network"])
+    # A canonicalized policy (network.mirror_canonicalization) carries its mirror tables.
+    mirror = json.loads(metadata["mirror"]) if hidden.get("mirror_canonicalization") else None
     policy = torch.nn.Module()
     policy.estimator = mlp([HISTORY_DIM, *hidden["proprio_encoder_hidden"], ESTIMATE_DIM])
     policy.actor = mlp([ACTOR_INPUT_DIM, *hidden["actor_hidden"], NUM_JOINTS])
@@ -52,12 +55,25 @@ def main():
     with open(case_path) as f:
         case = json.load(f)
     inputs = {name: torch.tensor(rows, dtype=torch.float32) for name, rows in case["inputs"].items()}
+    def mirrored(name, x):
+        table = mirror[name]
+        return x[:, table["source"]] * torch.tensor(table["sign"], dtype=torch.float32)
+
+    def canonical(name, x, right):
+        # Rows commanded to the right (v_y < 0) are mirrored: out[i] = sign[i] * x[source[i]].
+        return torch.where(right, mirrored(name, x), x) if mirror else x
+
     with torch.no_grad():
-        estimate = policy.estimator(inputs["history"])
+        right = inputs["command"][:, 1:2] < 0
+        history = canonical("history", inputs["history"], right)
+        proprio = canonical("proprio", inputs["proprio"], right)
+        command = canonical("command", inputs["command"], right)
+        estimate = policy.estimator(history)
         seen = estimate.clone()
         seen[:, COLLISION_LOGITS] = torch.sigmoid(estimate[:, COLLISION_LOGITS])
-        actor_input = torch.cat([inputs["proprio"], inputs["command"], seen], dim=1)
-        action_mean = policy.actor(actor_input)
+        actor_input = torch.cat([proprio, command, seen], dim=1)
+        action_mean = canonical("actions", policy.actor(actor_input), right)
+        estimate = canonical("estimate", estimate, right)
     results = {"action_mean": action_mean, "estimate": estimate}
     differences = {
         name: float((results[name] - torch.tensor(expected)).abs().max())

@@ -13,7 +13,7 @@ use anyhow::Context;
 use common::config::{RewardConfig, RunConfig};
 use common::keys::RunKeys;
 use common::layout::{COMMAND_DIM, HISTORY_DIM, NUM_JOINTS, PRIVILEGED_DIM, PROPRIO_DIM};
-use common::nn::{curriculum_in_weights, sample_gaussian_actions, PolicyNetworks, PolicyWorkspace};
+use common::nn::{curriculum_in_weights, PolicyNetworks, PolicyWorkspace};
 use common::wire::{CurriculumLevels, EpisodeStatistics, TrajectoryChunk};
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
@@ -288,9 +288,9 @@ pub fn run(options: WorkerOptions) -> anyhow::Result<WorkerSummary> {
                 num_envs,
                 &mut workspace,
             );
-            sample_gaussian_actions(
+            policy.networks.sample_actions(
                 output.action_mean,
-                policy.networks.log_std(),
+                observation.command,
                 &mut rng,
                 &mut actions,
                 &mut log_probs,

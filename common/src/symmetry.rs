@@ -12,9 +12,9 @@
 //! with the physics is tested in `actor_worker` by simulating a state and its mirror.
 
 use crate::layout::{
-    COLLISION_DIM, COMMAND_DIM, HISTORY_LEN, NUM_JOINTS, NUM_LEGS, PRIVILEGED_DIM,
-    PRIVILEGED_SEGMENTS, PROPRIO_DIM, PROPRIO_SEGMENTS, SCAN_AZIMUTH_STEPS, SCAN_HALF_DIM,
-    SCAN_POLAR_STEPS,
+    COLLISION_DIM, COMMAND_DIM, ESTIMATE_COLLISION_LOGITS, ESTIMATE_DIM, ESTIMATE_VELOCITY,
+    HISTORY_LEN, NUM_JOINTS, NUM_LEGS, PRIVILEGED_DIM, PRIVILEGED_SEGMENTS, PROPRIO_DIM,
+    PROPRIO_SEGMENTS, SCAN_AZIMUTH_STEPS, SCAN_HALF_DIM, SCAN_POLAR_STEPS,
 };
 
 /// `out[i] = sign[i] × in[source[i]]` over rows of `len()` values.
@@ -78,6 +78,27 @@ impl SignedPermutation {
         let mut output = vec![0.0; input.len()];
         self.apply_rows(input, &mut output);
         output
+    }
+
+    /// Mirrors, in place, each row of `data` (rows of `len()` values) whose `flags` entry is
+    /// set; `scratch` holds one row.
+    ///
+    /// # Panics
+    /// If `data` is not one row per flag (a programming error).
+    pub fn mirror_rows_where(&self, data: &mut [f32], flags: &[bool], scratch: &mut Vec<f32>) {
+        let width = self.len();
+        assert_eq!(data.len(), flags.len() * width, "one row per flag");
+        for (row, _) in data
+            .chunks_exact_mut(width.max(1))
+            .zip(flags)
+            .filter(|(_, &flag)| flag)
+        {
+            scratch.clear();
+            scratch.extend_from_slice(row);
+            for ((out, &source), &sign) in row.iter_mut().zip(&self.source).zip(&self.sign) {
+                *out = sign * scratch[source];
+            }
+        }
     }
 
     /// `self` repeated `times` over consecutive blocks (a history of frames).
@@ -188,6 +209,35 @@ pub fn scan_mirror() -> SignedPermutation {
     mirror
 }
 
+/// The estimator's output: v̂ polar, the collision logits as the collision states, ẑ
+/// unchanged. ẑ is a learned feature with no known mirror: a canonicalized policy
+/// (`network.mirror_canonicalization`) returns it in the frame the networks saw.
+pub fn estimate_mirror() -> SignedPermutation {
+    let mut mirror = SignedPermutation::identity(ESTIMATE_DIM);
+    mirror.block(ESTIMATE_VELOCITY.start, &SAME, &POLAR);
+    let collisions = collision_mirror();
+    mirror.block(
+        ESTIMATE_COLLISION_LOGITS.start,
+        &collisions.source,
+        &collisions.sign,
+    );
+    mirror
+}
+
+/// Whether a (scaled or physical) command row `(v_x, v_y, ω_z)` points to the robot's right
+/// (v_y < 0): the half a canonicalized policy (`network.mirror_canonicalization`) mirrors
+/// into the left one. Forward, backward and zero commands (v_y = 0) stay as they are, so on
+/// the crawl courses only right-side-first traversals are mirrored. A command crossing
+/// v_y = 0 switches between the networks and their mirror image; the step is the networks'
+/// asymmetry at v_y = 0.
+///
+/// # Panics
+/// If `command` is shorter than [`COMMAND_DIM`] (a programming error).
+pub fn is_right_half(command: &[f32]) -> bool {
+    assert!(command.len() >= COMMAND_DIM, "command row");
+    command[1] < 0.0
+}
+
 /// Every mirror the learner's data augmentation needs, built once.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Mirror {
@@ -203,6 +253,8 @@ pub struct Mirror {
     pub actions: SignedPermutation,
     /// One polar scan half (720).
     pub scan: SignedPermutation,
+    /// The estimator's output (29), ẑ unchanged ([`estimate_mirror`]).
+    pub estimate: SignedPermutation,
 }
 
 impl Mirror {
@@ -215,6 +267,7 @@ impl Mirror {
             privileged: privileged_mirror(),
             actions: joint_mirror(),
             scan: scan_mirror(),
+            estimate: estimate_mirror(),
         }
     }
 }
@@ -232,6 +285,7 @@ mod tests {
             ("privileged", m.privileged),
             ("actions", m.actions),
             ("scan", m.scan),
+            ("estimate", m.estimate),
             ("collision", collision_mirror()),
         ]
     }
@@ -273,5 +327,33 @@ mod tests {
         let proprio =
             proprio_mirror().mirrored_rows(&(0..42).map(|i| i as f32).collect::<Vec<_>>());
         assert_eq!(&proprio[..6], &[-0.0, 1.0, -2.0, 3.0, -4.0, 5.0]);
+        // v̂_y flips, the hips' collision logits swap, ẑ stays.
+        let estimate =
+            estimate_mirror().mirrored_rows(&(0..29).map(|i| i as f32).collect::<Vec<_>>());
+        assert_eq!(
+            &estimate[..9],
+            &[0.0, -1.0, 2.0, 3.0, 4.0, 6.0, 5.0, 8.0, 7.0]
+        );
+        assert_eq!(
+            &estimate[9..],
+            &(9..29).map(|i| i as f32).collect::<Vec<_>>()[..]
+        );
+    }
+
+    #[test]
+    fn only_commands_to_the_right_are_the_mirrored_half() {
+        assert!(is_right_half(&[0.0, -0.5, 0.0]));
+        assert!(is_right_half(&[0.3, -0.01, 0.4]));
+        for left_or_along in [
+            [0.0, 0.5, 0.0],
+            [0.7, 0.0, -0.3],
+            [-0.7, -0.0, 0.2],
+            [0.0; 3],
+        ] {
+            assert!(!is_right_half(&left_or_along), "{left_or_along:?}");
+        }
+        // The mirror of a right-half command is in the left half.
+        let mirrored = command_mirror().mirrored_rows(&[0.2, -0.4, 0.1]);
+        assert!(!is_right_half(&mirrored));
     }
 }

@@ -11,7 +11,9 @@
 //!   scan halves): the learning half of a local-mode crawl iteration;
 //!   `crawl_learn_s_symmetry`: the same with `ppo.symmetry_augmentation` (twice the samples);
 //!   `crawl_learn_s_mirror_loss`: the same with `ppo.mirror_loss_coef = 1` (one more actor
-//!   and estimator pass per minibatch);
+//!   and estimator pass per minibatch); `crawl_learn_s_canonical`: the same with
+//!   `network.mirror_canonicalization`, the batch mirrored in place first
+//!   (`crawl_canonicalize_s` of it);
 //! - with `ppo.precision = "bf16"` (issue 17): `ppo_update_samples_per_s_bf16`,
 //!   `update_s_bf16`, `crawl_learn_s_bf16` and `gemm_gflops_bf16`, the same measurements with
 //!   bf16 operands; `bf16_kernel` says what ran them (`"avx512_bf16"`, or `"f32_fallback"` on
@@ -172,6 +174,24 @@ pub fn run_bench() -> anyhow::Result<serde_json::Value> {
         ..config.clone()
     })?;
     let (crawl_learn_s_mirror_loss, _) = timed_update(&mut mirrored, &crawl_batch)?;
+    // Canonicalized networks: the batch mirrored into the left half first, in place as the
+    // training loop does, then the same update.
+    let mut canonical = PplTrainer::with_compute(
+        &NetworkConfig {
+            mirror_canonicalization: true,
+            ..network.clone()
+        },
+        &config,
+        1,
+        compute,
+    )?;
+    canonical.update(&crawl_batch)?;
+    let mut canonical_batch = crawl_batch.clone();
+    let started = Instant::now();
+    canonical_batch.canonicalize_in_place(canonical.mirror())?;
+    let canonicalize_s = started.elapsed().as_secs_f64();
+    let (canonical_update_s, _) = timed_update(&mut canonical, &canonical_batch)?;
+    let crawl_learn_s_canonical = canonicalize_s + canonical_update_s;
     progress.set(7);
 
     // The same update, crawl update and GEMM with bf16 operands.
@@ -207,6 +227,8 @@ pub fn run_bench() -> anyhow::Result<serde_json::Value> {
         "crawl_learn_s": crawl_learn_s,
         "crawl_learn_s_symmetry": crawl_learn_s_symmetry,
         "crawl_learn_s_mirror_loss": crawl_learn_s_mirror_loss,
+        "crawl_learn_s_canonical": crawl_learn_s_canonical,
+        "crawl_canonicalize_s": canonicalize_s,
         "ppo_update_samples_per_s_bf16": sample_passes / update_s_bf16,
         "update_s_bf16": update_s_bf16,
         "crawl_learn_s_bf16": crawl_learn_s_bf16,

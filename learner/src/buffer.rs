@@ -8,7 +8,7 @@
 use crate::gae::RolloutShape;
 use common::layout::{COMMAND_DIM, HISTORY_DIM, NUM_JOINTS, PRIVILEGED_DIM, PROPRIO_DIM};
 use common::nn::POLAR_SCAN_DIMS;
-use common::symmetry::Mirror;
+use common::symmetry::{is_right_half, Mirror};
 
 /// A malformed batch.
 #[derive(Debug, thiserror::Error, PartialEq, Eq)]
@@ -303,6 +303,80 @@ impl RolloutBatch {
         })
     }
 
+    /// This batch in a canonicalized policy's frame (`network.mirror_canonicalization`):
+    /// every transition commanded to the right ([`is_right_half`]) mirrored, with its
+    /// action, μ_old, next frame and privileged state and scans, into the left half that
+    /// the networks see; the bootstrap observation likewise per env. Rewards, dones,
+    /// log π_old (a mirrored action's density under the mirrored Gaussian is the original's)
+    /// and σ_old (the networks' own σ, which the acting policy swapped only in the world's
+    /// frame) are kept. GAE runs along each env's transitions unchanged: a value is a
+    /// value in either frame.
+    ///
+    /// # Errors
+    /// [`BatchError::NoMirrorImage`] for another view than the polar point cloud.
+    pub fn canonicalized(&self, mirror: &Mirror) -> Result<Self, BatchError> {
+        let mut out = self.clone();
+        out.canonicalize_in_place(mirror)?;
+        Ok(out)
+    }
+
+    /// [`Self::canonicalized`] without a copy: the training loop's own batch, whose rows
+    /// (≈ 7 kB each on the crawl preset) would otherwise be copied once more per update.
+    ///
+    /// # Errors
+    /// [`BatchError::NoMirrorImage`] for another view than the polar point cloud (the batch
+    /// is unchanged then).
+    pub fn canonicalize_in_place(&mut self, mirror: &Mirror) -> Result<(), BatchError> {
+        if self.scan_dims != POLAR_SCAN_DIMS {
+            return Err(BatchError::NoMirrorImage(self.scan_dims));
+        }
+        let right_half: Vec<bool> = self
+            .command
+            .chunks_exact(COMMAND_DIM)
+            .map(is_right_half)
+            .collect();
+        let bootstrap_right_half: Vec<bool> = self
+            .bootstrap
+            .command
+            .chunks_exact(COMMAND_DIM)
+            .map(is_right_half)
+            .collect();
+        let mut scratch = Vec::new();
+        for (permutation, data) in [
+            (&mirror.history, &mut self.history),
+            (&mirror.proprio, &mut self.proprio),
+            (&mirror.command, &mut self.command),
+            (&mirror.privileged, &mut self.privileged),
+            (&mirror.scan, &mut self.ground_scan),
+            (&mirror.scan, &mut self.space_scan),
+            (&mirror.actions, &mut self.actions),
+            (&mirror.actions, &mut self.action_means),
+            (&mirror.proprio, &mut self.next_proprio),
+        ] {
+            permutation.mirror_rows_where(data, &right_half, &mut scratch);
+        }
+        let bootstrap = &mut self.bootstrap;
+        for (permutation, data) in [
+            (&mirror.proprio, &mut bootstrap.proprio),
+            (&mirror.privileged, &mut bootstrap.privileged),
+            (&mirror.scan, &mut bootstrap.ground_scan),
+            (&mirror.scan, &mut bootstrap.space_scan),
+            (&mirror.command, &mut bootstrap.command),
+        ] {
+            permutation.mirror_rows_where(data, &bootstrap_right_half, &mut scratch);
+        }
+        Ok(())
+    }
+
+    /// Whether any transition or bootstrap observation is commanded to the right
+    /// ([`is_right_half`]): false for a canonicalized batch.
+    pub fn has_right_half_rows(&self) -> bool {
+        self.command
+            .chunks_exact(COMMAND_DIM)
+            .chain(self.bootstrap.command.chunks_exact(COMMAND_DIM))
+            .any(is_right_half)
+    }
+
     /// This batch followed by its mirror image, as twice the environments: the symmetry
     /// augmentation of Mittal et al. (2024) (`ppo.symmetry_augmentation`).
     ///
@@ -483,6 +557,96 @@ mod tests {
         assert_eq!(shared[2 * 6 + 1], values[2 * 3 + 1]);
         assert_eq!(shared[2 * 6 + 4], values[2 * 3 + 1]);
         assert_eq!(shared[3 * 6 + 5], values[3 * 3 + 2]);
+    }
+
+    #[test]
+    fn canonicalization_mirrors_exactly_the_rows_commanded_to_the_right() {
+        let mirror = Mirror::go2();
+        let batch = crate::bench::synthetic_batch(4, 5, 3);
+        let right: Vec<bool> = batch
+            .command
+            .chunks_exact(COMMAND_DIM)
+            .map(is_right_half)
+            .collect();
+        assert!(
+            right.iter().any(|&r| r) && right.iter().any(|&r| !r),
+            "both halves"
+        );
+        let canonical = batch.canonicalized(&mirror).expect("polar batch");
+        let image = batch.mirrored(&mirror).expect("polar batch");
+        assert_eq!(canonical.validate(), Ok(()));
+        let row =
+            |values: &[f32], width: usize, index: usize| values[index * width..][..width].to_vec();
+        for (index, &is_right) in right.iter().enumerate() {
+            let expected = if is_right { &image } else { &batch };
+            for (name, got, want, width) in [
+                (
+                    "history",
+                    &canonical.history,
+                    &expected.history,
+                    HISTORY_DIM,
+                ),
+                (
+                    "command",
+                    &canonical.command,
+                    &expected.command,
+                    COMMAND_DIM,
+                ),
+                (
+                    "privileged",
+                    &canonical.privileged,
+                    &expected.privileged,
+                    PRIVILEGED_DIM,
+                ),
+                (
+                    "ground_scan",
+                    &canonical.ground_scan,
+                    &expected.ground_scan,
+                    720,
+                ),
+                (
+                    "space_scan",
+                    &canonical.space_scan,
+                    &expected.space_scan,
+                    720,
+                ),
+                ("actions", &canonical.actions, &expected.actions, NUM_JOINTS),
+                (
+                    "action_means",
+                    &canonical.action_means,
+                    &expected.action_means,
+                    NUM_JOINTS,
+                ),
+                (
+                    "next_proprio",
+                    &canonical.next_proprio,
+                    &expected.next_proprio,
+                    PROPRIO_DIM,
+                ),
+            ] {
+                assert_eq!(
+                    row(got, width, index),
+                    row(want, width, index),
+                    "{name} row {index}"
+                );
+            }
+        }
+        // Nothing the networks see is in the right half any more; a second pass changes nothing.
+        assert!(batch.has_right_half_rows() && !canonical.has_right_half_rows());
+        assert_eq!(canonical.canonicalized(&mirror), Ok(canonical.clone()));
+        // Outcomes, densities and the networks' σ stay.
+        assert_eq!(canonical.rewards, batch.rewards);
+        assert_eq!(canonical.dones, batch.dones);
+        assert_eq!(canonical.action_log_probs, batch.action_log_probs);
+        assert_eq!(canonical.action_stds, batch.action_stds);
+        for env in 0..batch.num_envs {
+            let is_right = is_right_half(&row(&batch.bootstrap.command, COMMAND_DIM, env));
+            let expected = if is_right { &image } else { &batch };
+            assert_eq!(
+                row(&canonical.bootstrap.ground_scan, 720, env),
+                row(&expected.bootstrap.ground_scan, 720, env)
+            );
+        }
     }
 
     #[test]

@@ -9,6 +9,10 @@
 //! joint_targets [N, 12] = default_joint_pos + 0.25 · clip(action_mean, ±ACTION_CLIP)   (eq. 2)
 //! ```
 //!
+//! A canonicalized policy (`network.mirror_canonicalization`) adds `Gather`/`Mul`/`Where`
+//! nodes around both MLPs: rows with command v_y < 0 go through the networks mirrored
+//! (`common::symmetry`), and their action mean and estimate come out mirrored back.
+//!
 //! Dense layers are `Gemm` (transB = 1, the `nn.Linear` layout of the safetensors weights),
 //! activations `Elu` (α = 1); opset 17, IR version 8. The model's `metadata_props` carry what
 //! running it needs (layout version, action scale and clip, default pose, policy version,
@@ -21,6 +25,7 @@ use common::layout::{
 };
 use common::nn::{Mlp, PolicyNetworks, NORMALIZER_EPSILON};
 use common::proprioception::ACTION_CLIP;
+use common::symmetry::{Mirror, SignedPermutation};
 use prost::Message;
 
 /// ONNX IR version written (ONNX 1.13+ reads it; onnxruntime ≥ 1.14).
@@ -312,6 +317,37 @@ impl Builder {
         current
     }
 
+    /// `output = where(condition, M input, input)` for a signed permutation M along axis 1:
+    /// `Gather` by M's sources, `Mul` by its signs, `Where` on the `[batch, 1]` condition.
+    fn mirrored_where(
+        &mut self,
+        input: &str,
+        mirror: &SignedPermutation,
+        condition: &str,
+        output: &str,
+    ) {
+        let (sources, signs): (Vec<i64>, Vec<f32>) = (0..mirror.len())
+            .map(|i| {
+                let (source, sign) = mirror.entry(i);
+                (source as i64, sign)
+            })
+            .unzip();
+        let indices = format!("{output}.mirror_sources");
+        let sign = format!("{output}.mirror_signs");
+        let gathered = format!("{output}.gathered");
+        let image = format!("{output}.mirror_image");
+        self.int_tensor(&indices, &sources);
+        self.float_tensor(&sign, &[signs.len()], &signs);
+        self.node(
+            "Gather",
+            &[input, &indices],
+            &gathered,
+            vec![int_attribute("axis", 1)],
+        );
+        self.node("Mul", &[&gathered, &sign], &image, Vec::new());
+        self.node("Where", &[condition, &image, input], output, Vec::new());
+    }
+
     /// `input[:, start..end]` (axis 1).
     fn slice(&mut self, input: &str, start: usize, end: usize, output: &str) {
         let starts = format!("{output}.starts");
@@ -372,6 +408,46 @@ fn batch_value(name: &str, width: usize) -> ValueInfoProto {
 /// (raw: v̂, collision logits ĉ, ẑ) and `joint_targets [batch, 12]` (rad, eq. 2).
 pub fn policy_to_onnx(policy: &PolicyNetworks, info: &OnnxExportInfo) -> Vec<u8> {
     let mut graph = Builder::default();
+    // A canonicalized policy (`network.mirror_canonicalization`) runs its networks on the
+    // mirror image of every row commanded to the right (v_y < 0) and mirrors the outputs
+    // back, as `PolicyNetworks::forward` does.
+    let canonical = policy.config().mirror_canonicalization;
+    let mirror = Mirror::go2();
+    let (history_in, proprio_in, command_in) = if canonical {
+        graph.slice("command", 1, 2, "command.lateral");
+        graph.float_tensor("zero", &[], &[0.0]);
+        graph.node(
+            "Less",
+            &["command.lateral", "zero"],
+            "right_half",
+            Vec::new(),
+        );
+        graph.mirrored_where(
+            "history",
+            &mirror.history,
+            "right_half",
+            "history.canonical",
+        );
+        graph.mirrored_where(
+            "proprio",
+            &mirror.proprio,
+            "right_half",
+            "proprio.canonical",
+        );
+        graph.mirrored_where(
+            "command",
+            &mirror.command,
+            "right_half",
+            "command.canonical",
+        );
+        (
+            "history.canonical",
+            "proprio.canonical",
+            "command.canonical",
+        )
+    } else {
+        ("history", "proprio", "command")
+    };
     // The normaliser (rsl_rl's EmpiricalNormalization): (x − μ) / (σ + ε) per o_p element,
     // the same statistics for each history frame and the actor's o_p.
     let (history, proprio) = match policy.normalizer() {
@@ -400,7 +476,7 @@ pub fn policy_to_onnx(policy: &PolicyNetworks, info: &OnnxExportInfo) -> Vec<u8>
             );
             graph.node(
                 "Sub",
-                &["history", "normalizer.history_mean"],
+                &[history_in, "normalizer.history_mean"],
                 "history.centred",
                 Vec::new(),
             );
@@ -412,7 +488,7 @@ pub fn policy_to_onnx(policy: &PolicyNetworks, info: &OnnxExportInfo) -> Vec<u8>
             );
             graph.node(
                 "Sub",
-                &["proprio", "normalizer.mean"],
+                &[proprio_in, "normalizer.mean"],
                 "proprio.centred",
                 Vec::new(),
             );
@@ -424,24 +500,23 @@ pub fn policy_to_onnx(policy: &PolicyNetworks, info: &OnnxExportInfo) -> Vec<u8>
             );
             ("history.normalized", "proprio.normalized")
         }
-        None => ("history", "proprio"),
+        None => (history_in, proprio_in),
     };
     let estimate_out = graph.mlp("estimator", policy.estimator(), history);
-    graph.node("Identity", &[&estimate_out], "estimate", Vec::new());
     graph.slice(
-        "estimate",
+        &estimate_out,
         ESTIMATE_VELOCITY.start,
         ESTIMATE_VELOCITY.end,
         "velocity",
     );
     graph.slice(
-        "estimate",
+        &estimate_out,
         ESTIMATE_COLLISION_LOGITS.start,
         ESTIMATE_COLLISION_LOGITS.end,
         "collision_logits",
     );
     graph.slice(
-        "estimate",
+        &estimate_out,
         ESTIMATE_LATENT.start,
         ESTIMATE_LATENT.end,
         "latent",
@@ -456,7 +531,7 @@ pub fn policy_to_onnx(policy: &PolicyNetworks, info: &OnnxExportInfo) -> Vec<u8>
         "Concat",
         &[
             proprio,
-            "command",
+            command_in,
             "velocity",
             "collision_probabilities",
             "latent",
@@ -465,7 +540,13 @@ pub fn policy_to_onnx(policy: &PolicyNetworks, info: &OnnxExportInfo) -> Vec<u8>
         vec![int_attribute("axis", 1)],
     );
     let mean_out = graph.mlp("actor", policy.actor(), "actor_input");
-    graph.node("Identity", &[&mean_out], "action_mean", Vec::new());
+    if canonical {
+        graph.mirrored_where(&estimate_out, &mirror.estimate, "right_half", "estimate");
+        graph.mirrored_where(&mean_out, &mirror.actions, "right_half", "action_mean");
+    } else {
+        graph.node("Identity", &[&estimate_out], "estimate", Vec::new());
+        graph.node("Identity", &[&mean_out], "action_mean", Vec::new());
+    }
     // Eq. 2: q* = q_default + scale · clip(a).
     graph.float_tensor("action_clip_low", &[], &[-ACTION_CLIP]);
     graph.float_tensor("action_clip_high", &[], &[ACTION_CLIP]);

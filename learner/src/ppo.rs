@@ -148,6 +148,11 @@ pub struct UpdateStats {
     pub mean_value: f64,
     /// Mean action σ after the update.
     pub action_std: f64,
+    /// Mean |log π_acting(a|s) − log π_old(a|s)| over the batch: how far the policy the
+    /// workers acted with is from the update-start policy PPO's ratio starts from. Policy
+    /// lag makes it grow; at lag 0 it is float noise, unless workers and learner disagree on
+    /// what the policy is (e.g. one canonicalizes and the other does not).
+    pub acting_log_prob_gap: f64,
     /// Wall time of the update, s.
     pub update_s: f64,
 }
@@ -180,6 +185,7 @@ impl UpdateStats {
             ("charts/mean_return", self.mean_return),
             ("charts/mean_value", self.mean_value),
             ("charts/action_std", self.action_std),
+            ("charts/acting_log_prob_gap", self.acting_log_prob_gap),
             ("perf/update_s", self.update_s),
         ]
     }
@@ -252,6 +258,8 @@ struct DerivedArrays {
     reference_log_probs: Vec<f32>,
     reference_means: Vec<f32>,
     reference_stds: Vec<f32>,
+    /// [`UpdateStats::acting_log_prob_gap`] of the collected rows.
+    acting_log_prob_gap: f64,
 }
 
 /// Per-transition arrays the update derives from the batch.
@@ -416,12 +424,15 @@ impl PplTrainer {
         source: &PplTrainer,
     ) -> Result<Self, TrainerError> {
         let theirs = source.networks.layout();
-        if theirs.config() != layout.config() || theirs.scan_dims() != layout.scan_dims() {
+        if !theirs.config().same_widths(layout.config()) || theirs.scan_dims() != layout.scan_dims()
+        {
             return Err(network_mismatch(theirs, layout));
         }
+        let mut networks = source.networks.clone();
+        networks.set_mirror_canonicalization(layout.config().mirror_canonicalization);
         Self::starting(
             config,
-            source.networks.clone(),
+            networks,
             ChaCha8Rng::seed_from_u64(seed),
             source.normalizer.clone(),
             source.compute,
@@ -815,6 +826,10 @@ impl PplTrainer {
             let (reference_log_probs, reference_means, reference_stds) =
                 self.reference_policy(batch);
             let derived = DerivedArrays {
+                acting_log_prob_gap: mean_absolute_gap(
+                    &batch.action_log_probs,
+                    &reference_log_probs,
+                ),
                 values,
                 advantages,
                 returns,
@@ -833,6 +848,7 @@ impl PplTrainer {
             .copied()
             .collect();
         let derived = DerivedArrays {
+            acting_log_prob_gap: mean_absolute_gap(&batch.action_log_probs, &original_log_probs),
             values: batch.shared_with_mirror_image(&values),
             advantages: batch.shared_with_mirror_image(&advantages),
             returns: batch.shared_with_mirror_image(&returns),
@@ -841,6 +857,25 @@ impl PplTrainer {
             reference_stds,
         };
         Ok((Some(augmented), derived))
+    }
+
+    /// Turns left–right canonicalization of the networks on or off (a resumed run's
+    /// `network.mirror_canonicalization`): later updates train on canonicalized batches,
+    /// and the policies published act canonicalized.
+    pub fn set_mirror_canonicalization(&mut self, on: bool) {
+        self.networks.set_mirror_canonicalization(on);
+    }
+
+    /// Whether the networks are canonicalized (`network.mirror_canonicalization`): their
+    /// batches are then mirrored into the left half before the update
+    /// ([`RolloutBatch::canonicalize_in_place`], [`Self::mirror`]).
+    pub fn mirror_canonicalization(&self) -> bool {
+        self.networks.layout().config().mirror_canonicalization
+    }
+
+    /// The Go2's mirror tables the trainer uses.
+    pub fn mirror(&self) -> &Mirror {
+        &self.mirror
     }
 
     /// One learning iteration on `batch` (steps 1–4 of the module docs). A minibatch whose
@@ -852,6 +887,17 @@ impl PplTrainer {
     pub fn update(&mut self, batch: &RolloutBatch) -> Result<UpdateStats, TrainerError> {
         let started = Instant::now();
         batch.validate()?;
+        // A canonicalized policy's networks see the left half only: train them on what they
+        // saw when acting (the training loop canonicalizes its batch in place first).
+        let canonical;
+        let batch = if self.networks.layout().config().mirror_canonicalization
+            && batch.has_right_half_rows()
+        {
+            canonical = batch.canonicalized(&self.mirror)?;
+            &canonical
+        } else {
+            batch
+        };
         let samples = if self.config.symmetry_augmentation {
             2 * batch.len()
         } else {
@@ -868,6 +914,7 @@ impl PplTrainer {
         }
 
         let (augmented, derived) = self.derive(batch)?;
+        let derived_gap = derived.acting_log_prob_gap;
         let batch = augmented.as_ref().unwrap_or(batch);
         let DerivedArrays {
             values,
@@ -876,6 +923,7 @@ impl PplTrainer {
             reference_log_probs,
             reference_means,
             reference_stds,
+            acting_log_prob_gap: _,
         } = &derived;
         let derived = Derived {
             reference_log_probs,
@@ -956,6 +1004,7 @@ impl PplTrainer {
             mean_value: mean(values),
             action_std: log_std.iter().map(|s| f64::from(s.exp())).sum::<f64>()
                 / log_std.len() as f64,
+            acting_log_prob_gap: derived_gap,
             update_s: started.elapsed().as_secs_f64(),
         })
     }
@@ -1105,6 +1154,12 @@ fn lock<T>(mutex: &Mutex<T>) -> std::sync::MutexGuard<'_, T> {
     mutex
         .lock()
         .unwrap_or_else(|poisoned| poisoned.into_inner())
+}
+
+/// Mean |a − b| over two equally long arrays (0 for none).
+fn mean_absolute_gap(a: &[f32], b: &[f32]) -> f64 {
+    let sum: f64 = a.iter().zip(b).map(|(x, y)| f64::from((x - y).abs())).sum();
+    sum / a.len().max(1) as f64
 }
 
 fn mean(values: &[f32]) -> f64 {
@@ -1766,6 +1821,74 @@ mod tests {
         let stats = augmented.update(&batch).expect("augmented update");
         assert_eq!(stats.samples, 2 * batch.len());
         assert!(stats.total_loss.is_finite());
+    }
+
+    #[test]
+    fn a_canonicalized_trainer_learns_on_the_left_half_image_of_what_its_policy_acted() {
+        let config = PpoConfig {
+            minibatches: 2,
+            epochs: 2,
+            // A narrow Gaussian, so that acting with another mean shows in the densities.
+            initial_action_std: 0.1,
+            ..PpoConfig::default()
+        };
+        let canonical_networks = NetworkConfig {
+            mirror_canonicalization: true,
+            ..small_networks()
+        };
+        let mut canonical = PplTrainer::new(&canonical_networks, &config, 5).expect("trainer");
+        let mut plain = PplTrainer::new(&small_networks(), &config, 5).expect("trainer");
+        // The policy it publishes acts canonicalized.
+        let policy = canonical.to_policy_networks();
+        assert!(policy.config().mirror_canonicalization);
+        // A batch acted by that policy, as a worker acts (both halves of commands).
+        let mut batch = crate::bench::synthetic_batch(4, 6, 2);
+        let len = batch.len();
+        let mut workspace = PolicyWorkspace::new(&policy, len);
+        let means = policy
+            .forward(
+                &batch.history,
+                &batch.proprio,
+                &batch.command,
+                len,
+                &mut workspace,
+            )
+            .action_mean
+            .to_vec();
+        let mut rng = ChaCha8Rng::seed_from_u64(8);
+        policy.sample_actions(
+            &means,
+            &batch.command,
+            &mut rng,
+            &mut batch.actions,
+            &mut batch.action_log_probs,
+        );
+        batch.action_means = means;
+        let image = batch.canonicalized(&Mirror::go2()).expect("polar batch");
+        assert_ne!(image, batch, "some rows are in the right half");
+        // π_old at update start is the acting policy: the same densities, row by row.
+        let (reference, _, _) = canonical.reference_policy(&image);
+        for (row, (got, acted)) in reference.iter().zip(&batch.action_log_probs).enumerate() {
+            assert!((got - acted).abs() < 1e-3, "row {row}: {got} vs {acted}");
+        }
+        // A learner that did not canonicalize would start its ratio from other densities:
+        // the gap metric shows it.
+        let unaware = PplTrainer::new(&small_networks(), &config, 5).expect("trainer");
+        let (_, unaware_derived) = unaware.derive(&batch).expect("valid batch");
+        assert!(
+            unaware_derived.acting_log_prob_gap > 0.1,
+            "{}",
+            unaware_derived.acting_log_prob_gap
+        );
+        // The update trains the networks on the canonicalized batch, nothing else.
+        let a = canonical.update(&batch).expect("canonicalized update");
+        assert!(a.acting_log_prob_gap < 1e-3, "{}", a.acting_log_prob_gap);
+        let b = plain.update(&image).expect("plain update on the image");
+        assert_eq!(a.total_loss, b.total_loss);
+        assert_eq!(
+            canonical.networks().parameters(),
+            plain.networks().parameters()
+        );
     }
 
     #[test]

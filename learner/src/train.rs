@@ -112,13 +112,27 @@ pub fn run(options: TrainOptions) -> anyhow::Result<()> {
                 ours.1
             );
         }
-        if trainer.networks().layout().config() != &config.network {
+        if !trainer
+            .networks()
+            .layout()
+            .config()
+            .same_widths(&config.network)
+        {
             bail!(
                 "the checkpoint's networks are {:?}, but this config's [network] is {:?}: \
                  resume with the widths and encoders the run was trained with",
                 trainer.networks().layout().config(),
                 config.network
             );
+        }
+        let mut trainer = trainer;
+        let canonicalized = config.network.mirror_canonicalization;
+        if trainer.networks().layout().config().mirror_canonicalization != canonicalized {
+            tracing::info!(
+                canonicalized,
+                "network.mirror_canonicalization changes at this resume"
+            );
+            trainer.set_mirror_canonicalization(canonicalized);
         }
         tracing::info!(
             iteration = checkpoint.iteration,
@@ -312,7 +326,10 @@ pub fn run(options: TrainOptions) -> anyhow::Result<()> {
             .iter()
             .map(|c| rollout_from_chunk(&c.chunk))
             .collect();
-        let batch = RolloutBatch::concat_envs(&parts)?;
+        let mut batch = RolloutBatch::concat_envs(&parts)?;
+        if trainer.mirror_canonicalization() {
+            batch.canonicalize_in_place(trainer.mirror())?;
+        }
         let stats = trainer.update(&batch)?;
         for received in &chunks {
             curriculum.observe(
@@ -431,7 +448,12 @@ pub enum ExportFormat {
 /// # Errors
 /// When the checkpoint is missing or damaged, or `out` cannot be written.
 pub fn export_policy(config: &RunConfig, out: &Path, format: ExportFormat) -> anyhow::Result<()> {
-    let (checkpoint, trainer) = read_trainer(&run_dir(config), &config.ppo)?;
+    let (checkpoint, mut trainer) = read_trainer(&run_dir(config), &config.ppo)?;
+    // A canonicalized run exports canonicalized; one trained without may be exported as its
+    // left half and that half's mirror image (`--set network.mirror_canonicalization=true`).
+    if config.network.mirror_canonicalization {
+        trainer.set_mirror_canonicalization(true);
+    }
     let bytes = match format {
         ExportFormat::Safetensors => {
             let mut metadata = std::collections::BTreeMap::new();

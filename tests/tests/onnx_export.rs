@@ -1,5 +1,6 @@
 //! The ONNX export (issue 20) run by onnxruntime against the project's own inference: both
-//! shipped policies, with and without an observation normaliser, on the same random inputs;
+//! shipped policies, with and without an observation normaliser and mirror canonicalization,
+//! on the same random inputs;
 //! action mean, estimate and joint targets equal within 1e-5.
 //!
 //! Needs python3 with `onnxruntime numpy`; without them the test says it skipped, unless
@@ -90,6 +91,10 @@ fn onnx_export_runs_in_onnxruntime_as_in_the_project() {
         normalizer.update(&frames);
         let normalized = policy.with_normalizer(Some(normalizer));
         compare(&normalized, &dir, &format!("{model}-normalized"));
+        // Canonicalized (`network.mirror_canonicalization`), normaliser included: the
+        // random commands put rows in both halves, so the mirrored branch is compared too.
+        let canonical = normalized.with_mirror_canonicalization(true);
+        compare(&canonical, &dir, &format!("{model}-canonical"));
     }
     std::fs::remove_dir_all(&dir).ok();
 }

@@ -636,6 +636,59 @@ fn every_privileged_view_reaches_the_learner_at_its_own_size() {
     }
 }
 
+/// A canonicalized run (`network.mirror_canonicalization`, issue 16) end to end: the workers
+/// act with the weights' canonicalization and the learner trains on the mirrored batch, so
+/// the first update's π_old is the policy the workers acted with (at policy lag 0 the
+/// densities agree to float noise; a side that did not canonicalize would differ on every
+/// right-side-first row), and the run's checkpoint and export stay canonicalized.
+#[test]
+fn a_canonicalized_crawl_run_acts_and_learns_the_same_policy() {
+    let _serial = ONE_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner());
+    let run = TestRun::new("canonical", "local_workers = 2", LEARNER);
+    let args = [
+        "train",
+        "--local",
+        "--max-iterations",
+        "2",
+        "--set",
+        "sim.terrain=\"crawl_mix\"",
+        "--set",
+        "network.mirror_canonicalization=true",
+        "--set",
+        "ppo.initial_action_std=0.2",
+    ];
+    let mut learner = run.spawn("learner", &args);
+    assert!(
+        learner.wait_success(LONG),
+        "canonicalized training failed:\n{}",
+        learner.log()
+    );
+    let metrics = run.metrics();
+    let first = metrics.first().expect("the first iteration's record");
+    let gap = first["charts/acting_log_prob_gap"]
+        .as_f64()
+        .unwrap_or(f64::NAN);
+    assert!(
+        gap < 1e-3,
+        "acting and reference densities differ by {gap}: {first}"
+    );
+    let (_, trainer) =
+        learner::train::read_trainer(&run.run_dir(), &common::config::PpoConfig::default())
+            .expect("the run's checkpoint");
+    assert!(trainer.mirror_canonicalization());
+    let exported = run.run_dir().join("policy.safetensors");
+    let exported_arg = exported.to_string_lossy().into_owned();
+    let mut export = run.spawn("export", &["export", "--out", &exported_arg]);
+    assert!(
+        export.wait_success(LONG),
+        "export failed:\n{}",
+        export.log()
+    );
+    let bytes = std::fs::read(&exported).expect("the exported policy");
+    let policy = common::nn::PolicyNetworks::from_safetensors(&bytes).expect("policy loads");
+    assert!(policy.config().mirror_canonicalization);
+}
+
 /// SLURM, systemd and Kubernetes stop a job with SIGTERM before they kill it. The learner
 /// treats it as Ctrl-C: it writes its final checkpoint, tells its workers to stop, and they
 /// exit cleanly rather than being killed.

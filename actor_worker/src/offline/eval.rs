@@ -25,7 +25,7 @@ use crate::terrain::{
 };
 use common::config::{RunConfig, SimConfig, TerrainPreset};
 use common::layout::{NUM_JOINTS, POLICY_DT_S};
-use common::nn::{sample_gaussian_actions, PolicyNetworks, PolicyWorkspace};
+use common::nn::{PolicyNetworks, PolicyWorkspace};
 use common::plot::{bar_panel, Bar, Canvas, FontVec, PngWriteError, BLACK};
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
@@ -379,9 +379,9 @@ fn run_cell(
         act_deterministically(networks, env, &mut workspace, actions)?;
         if options.sample_actions {
             means.copy_from_slice(actions);
-            sample_gaussian_actions(
+            networks.sample_actions(
                 &means,
-                networks.log_std(),
+                env.output().command,
                 &mut rng,
                 actions,
                 &mut log_probs,

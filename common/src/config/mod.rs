@@ -277,6 +277,26 @@ impl RunConfig {
                 );
             }
         }
+        if self.network.mirror_canonicalization {
+            // The learner mirrors the scans of right-half rows; only the polar view's mirror
+            // is written.
+            if self.sim.privileged_view != PrivilegedView::PolarPointCloud {
+                return bad(
+                    "network.mirror_canonicalization",
+                    "the canonicalized batch mirrors the polar point cloud; it is written for \
+                     sim.privileged_view = \"polar_point_cloud\" only",
+                );
+            }
+            // A canonicalized policy is symmetric by construction: the mirror image of its
+            // batch holds states it never sees, and the mirror loss is zero.
+            if self.ppo.symmetry_augmentation || self.ppo.mirror_loss_coef != 0.0 {
+                return bad(
+                    "network.mirror_canonicalization",
+                    "a canonicalized policy is symmetric by construction: turn off \
+                     ppo.symmetry_augmentation and set ppo.mirror_loss_coef = 0",
+                );
+            }
+        }
         self.reward.validate()?;
         self.ppo.validate()?;
         self.bus.validate()?;
@@ -310,7 +330,9 @@ mod tests {
     fn shipped_crawl_preset_is_the_papers_setting() {
         let text = include_str!("../../../config/crawl.toml");
         let crawl = RunConfig::from_toml_str(text, "config/crawl.toml").expect("crawl preset");
-        assert_eq!(crawl.network, NetworkConfig::paper());
+        // The paper's widths; right side first as left side first mirrored (issue 16).
+        assert!(crawl.network.same_widths(&NetworkConfig::paper()));
+        assert!(crawl.network.mirror_canonicalization);
         // Table I's weights, reached through the regularization curriculum.
         assert!(crawl.reward.regularization_ramp_iterations > 0);
         let without_curriculum = RewardConfig {
@@ -338,7 +360,8 @@ mod tests {
     }
 
     /// Each variant preset of the paper's Fig. 5 is the crawl preset with exactly what the
-    /// paper changes: its run name and its privileged view.
+    /// paper changes: its run name and its privileged view (and, without a mirror of the
+    /// other views, no canonicalization).
     #[test]
     fn variant_presets_are_the_crawl_preset_but_for_their_view() {
         let crawl = RunConfig::from_toml_str(
@@ -409,6 +432,10 @@ mod tests {
             as_crawl.ppo.collision_estimator = crawl.ppo.collision_estimator;
             as_crawl.network.terrain_encoder = crawl.network.terrain_encoder;
             as_crawl.run.name = crawl.run.name.clone();
+            // Canonicalization needs the polar view's mirror, which the other views lack;
+            // the reduced Fig. 5A trained all seven without it (docs/fig5a-reduced).
+            assert!(!variant.network.mirror_canonicalization, "{file}");
+            as_crawl.network.mirror_canonicalization = crawl.network.mirror_canonicalization;
             assert_eq!(
                 as_crawl, crawl,
                 "{file} differs from config/crawl.toml elsewhere"
@@ -488,8 +515,11 @@ mod tests {
             "config/crawl-two-core.toml",
         )
         .expect("two-core crawl preset");
-        // The widths of config/default.toml, which models/flat-walker has.
-        assert_eq!(two_core.network, RunConfig::default().network);
+        // The widths of config/default.toml, which models/flat-walker has; canonicalized
+        // as the paper preset.
+        assert!(two_core.network.same_widths(&RunConfig::default().network));
+        assert!(two_core.network.mirror_canonicalization);
+        assert!(paper.network.mirror_canonicalization);
         assert_eq!(two_core.run.name, "crawl-two-core");
         let same_otherwise = RunConfig {
             network: paper.network.clone(),
@@ -506,6 +536,36 @@ mod tests {
         assert!(err.to_string().contains("learning_rat"), "{err}");
         let err = RunConfig::from_toml_str("[nonsense]\nx = 1\n", "").expect_err("section");
         assert!(err.to_string().contains("nonsense"), "{err}");
+    }
+
+    #[test]
+    fn mirror_canonicalization_is_refused_where_the_batch_has_no_mirror_or_is_mirrored_twice() {
+        let crawl = "[sim]\nterrain = \"crawl_mix\"\n[network]\nmirror_canonicalization = true\n";
+        let config = RunConfig::from_toml_str(crawl, "").expect("polar point cloud");
+        assert!(config.network.mirror_canonicalization);
+        for (extra, named) in [
+            (
+                "[ppo]\nsymmetry_augmentation = true\n",
+                "ppo.symmetry_augmentation",
+            ),
+            ("[ppo]\nmirror_loss_coef = 0.1\n", "ppo.mirror_loss_coef"),
+        ] {
+            let message = RunConfig::from_toml_str(&format!("{crawl}{extra}"), "")
+                .expect_err("mirrored twice")
+                .to_string();
+            assert!(message.contains(named), "{message}");
+        }
+        let elevation = crawl.replace(
+            "[network]",
+            "privileged_view = \"elevation_map\"\n[network]",
+        );
+        let message = RunConfig::from_toml_str(&elevation, "")
+            .expect_err("no mirror of the elevation map")
+            .to_string();
+        assert!(
+            message.contains("network.mirror_canonicalization"),
+            "{message}"
+        );
     }
 
     #[test]

@@ -57,6 +57,14 @@ pub struct NetworkConfig {
     /// [1, 2]: an 8 × 16 half image becomes 6 × 14, then 2 × 6 positions, 192 features per
     /// camera for the head `4 · 192 → ground_encoder_hidden (space_encoder_hidden) → latent`.
     pub cnn_strides: Vec<usize>,
+    /// Left–right canonicalization (issue 16): a state commanded to the robot's right
+    /// (v_y < 0, [`crate::symmetry::is_right_half`]) is mirrored through the sagittal plane
+    /// before the estimator and the actor, and the action mirrored back, so that
+    /// π(a | s) = π(M a | M s) holds by construction and a right-side-first traversal is the
+    /// mirror image of the learned left-side-first one. The learner trains on the
+    /// canonicalized batch (`RolloutBatch::canonicalized`). Default `false`; needs the polar
+    /// point cloud and excludes `ppo.symmetry_augmentation` and the mirror loss.
+    pub mirror_canonicalization: bool,
 }
 
 /// What the ground and space encoders are (SPEC §8's variants).
@@ -89,6 +97,7 @@ impl Default for NetworkConfig {
             point_feature_dim: 64,
             cnn_channels: vec![8, 16],
             cnn_strides: vec![1, 2],
+            mirror_canonicalization: false,
         }
     }
 }
@@ -110,7 +119,17 @@ impl NetworkConfig {
             point_feature_dim: 128,
             cnn_channels: vec![8, 16],
             cnn_strides: vec![1, 2],
+            mirror_canonicalization: false,
         }
+    }
+
+    /// The same widths with the canonicalization flag of `other`: what a resumed run or a
+    /// worker compares, since the flag changes how the networks are applied, not their
+    /// parameters.
+    pub fn same_widths(&self, other: &Self) -> bool {
+        let mut theirs = other.clone();
+        theirs.mirror_canonicalization = self.mirror_canonicalization;
+        self == &theirs
     }
 
     /// The hidden lists by their config keys.

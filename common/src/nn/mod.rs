@@ -38,8 +38,8 @@ pub use normalizer::{ProprioNormalizer, NORMALIZER_EPSILON};
 pub use pointnet::{PointNetShape, PointNetWorkspace};
 pub use scalar::Scalar;
 pub use weights::{
-    curriculum_in_weights, incarnation_in_weights, tensor_checksum, Tensor, TensorFile,
-    WeightsError, CONTENTS_POLICY, CONTENTS_PPL_NETWORKS, CURRICULUM_METADATA_KEY,
-    INCARNATION_METADATA_KEY, LOG_STD_TENSOR, SCAN_DIMS_METADATA_KEY, WEIGHTS_FORMAT,
-    WEIGHTS_FORMAT_VERSION,
+    curriculum_in_weights, incarnation_in_weights, mirror_tables_json, tensor_checksum, Tensor,
+    TensorFile, WeightsError, CONTENTS_POLICY, CONTENTS_PPL_NETWORKS, CURRICULUM_METADATA_KEY,
+    INCARNATION_METADATA_KEY, LOG_STD_TENSOR, MIRROR_METADATA_KEY, SCAN_DIMS_METADATA_KEY,
+    WEIGHTS_FORMAT, WEIGHTS_FORMAT_VERSION,
 };

@@ -17,6 +17,7 @@
 
 use super::cnn::CnnShape;
 use super::encoder::{EncoderShape, EncoderWorkspace};
+use super::gaussian::sample_gaussian_actions;
 use super::mlp::{Mlp, MlpShape, MlpWorkspace};
 use super::normalizer::ProprioNormalizer;
 use super::pointnet::PointNetShape;
@@ -27,6 +28,7 @@ use crate::layout::{
     DEPTH_IMAGE_SIDE, ESTIMATE_COLLISION_LOGITS, ESTIMATE_DIM, GROUND_LATENT_DIM, HISTORY_DIM,
     LATENT_DIM, NUM_JOINTS, PRIVILEGED_DIM, PROPRIO_DIM, SCAN_HALF_DIM, SPACE_LATENT_DIM,
 };
+use crate::symmetry::{is_right_half, joint_mirror, Mirror};
 use rand::Rng;
 use std::ops::Range;
 
@@ -358,6 +360,13 @@ impl<T: Scalar> PplNetworks<T> {
         &self.layout
     }
 
+    /// Turns left–right canonicalization on or off (`network.mirror_canonicalization`):
+    /// how the networks are applied, not their parameters, so a run may change it when it
+    /// resumes or starts from another run's networks.
+    pub fn set_mirror_canonicalization(&mut self, on: bool) {
+        self.layout.config.mirror_canonicalization = on;
+    }
+
     /// The flat parameter vector (the wire's and the optimiser's view).
     pub fn parameters(&self) -> &[T] {
         &self.parameters
@@ -568,20 +577,92 @@ pub struct PolicyOutput<'w> {
 /// Caller-owned buffers of [`PolicyNetworks::forward`]; one per worker thread.
 #[derive(Debug, Clone)]
 pub struct PolicyWorkspace {
+    networks: NetworkBuffers,
+    /// Made on the first pass of a canonicalized policy.
+    canonical: Option<Box<CanonicalBuffers>>,
+}
+
+/// The estimator's and actor's buffers.
+#[derive(Debug, Clone)]
+struct NetworkBuffers {
     estimator: MlpWorkspace<f32>,
     actor: MlpWorkspace<f32>,
     history: Vec<f32>,
     actor_input: Vec<f32>,
 }
 
+/// A canonicalized policy's mirrored inputs and its outputs in the world's frame
+/// (`network.mirror_canonicalization`).
+#[derive(Debug, Clone)]
+struct CanonicalBuffers {
+    mirror: Mirror,
+    right_half: Vec<bool>,
+    history: Vec<f32>,
+    proprio: Vec<f32>,
+    command: Vec<f32>,
+    estimate: Vec<f32>,
+    action_mean: Vec<f32>,
+    scratch: Vec<f32>,
+}
+
+impl CanonicalBuffers {
+    fn new() -> Self {
+        Self {
+            mirror: Mirror::go2(),
+            right_half: Vec::new(),
+            history: Vec::new(),
+            proprio: Vec::new(),
+            command: Vec::new(),
+            estimate: Vec::new(),
+            action_mean: Vec::new(),
+            scratch: Vec::new(),
+        }
+    }
+
+    /// The inputs with every right-half row mirrored into the left half.
+    fn canonical_inputs(&mut self, history: &[f32], proprio: &[f32], command: &[f32]) {
+        self.right_half.clear();
+        self.right_half
+            .extend(command.chunks_exact(COMMAND_DIM).map(is_right_half));
+        for (buffer, input, mirror) in [
+            (&mut self.history, history, &self.mirror.history),
+            (&mut self.proprio, proprio, &self.mirror.proprio),
+            (&mut self.command, command, &self.mirror.command),
+        ] {
+            buffer.clear();
+            buffer.extend_from_slice(input);
+            mirror.mirror_rows_where(buffer, &self.right_half, &mut self.scratch);
+        }
+    }
+
+    /// The networks' outputs with every right-half row mirrored back.
+    fn world_outputs(&mut self, output: PolicyOutput<'_>) {
+        for (buffer, values, mirror) in [
+            (&mut self.estimate, output.estimate, &self.mirror.estimate),
+            (
+                &mut self.action_mean,
+                output.action_mean,
+                &self.mirror.actions,
+            ),
+        ] {
+            buffer.clear();
+            buffer.extend_from_slice(values);
+            mirror.mirror_rows_where(buffer, &self.right_half, &mut self.scratch);
+        }
+    }
+}
+
 impl PolicyWorkspace {
     /// Buffers for batches of up to `batch` environments (larger batches grow them once).
     pub fn new(policy: &PolicyNetworks, batch: usize) -> Self {
         Self {
-            estimator: MlpWorkspace::new(policy.estimator.shape(), batch),
-            actor: MlpWorkspace::new(policy.actor.shape(), batch),
-            history: vec![0.0; batch * HISTORY_DIM],
-            actor_input: vec![0.0; batch * ACTOR_INPUT_DIM],
+            networks: NetworkBuffers {
+                estimator: MlpWorkspace::new(policy.estimator.shape(), batch),
+                actor: MlpWorkspace::new(policy.actor.shape(), batch),
+                history: vec![0.0; batch * HISTORY_DIM],
+                actor_input: vec![0.0; batch * ACTOR_INPUT_DIM],
+            },
+            canonical: None,
         }
     }
 }
@@ -591,6 +672,14 @@ impl PolicyNetworks {
     /// path that the shipped policies, trained without one, do not reach).
     pub fn with_normalizer(mut self, normalizer: Option<ProprioNormalizer>) -> Self {
         self.normalizer = normalizer;
+        self
+    }
+
+    /// The same networks, canonicalized or not (`network.mirror_canonicalization`): e.g. to
+    /// evaluate a policy trained without canonicalization as its left half and that half's
+    /// mirror image.
+    pub fn with_mirror_canonicalization(mut self, on: bool) -> Self {
+        self.config.mirror_canonicalization = on;
         self
     }
 
@@ -621,6 +710,9 @@ impl PolicyNetworks {
 
     /// Batched forward for `batch` environments: `history [batch, 210]` (oldest frame first),
     /// `proprio [batch, 42]` (the newest frame, o_t), `command [batch, 3]` (already scaled).
+    /// A canonicalized policy (`network.mirror_canonicalization`) runs the networks on the
+    /// mirror image of every right-half row ([`is_right_half`]) and mirrors its action and
+    /// estimate back (ẑ stays in the networks' frame: [`crate::symmetry::estimate_mirror`]).
     /// Allocates nothing once the workspace has seen a batch this large.
     ///
     /// # Panics
@@ -636,6 +728,40 @@ impl PolicyNetworks {
         assert_eq!(history.len(), batch * HISTORY_DIM, "history length");
         assert_eq!(proprio.len(), batch * PROPRIO_DIM, "proprio length");
         assert_eq!(command.len(), batch * COMMAND_DIM, "command length");
+        let PolicyWorkspace {
+            networks,
+            canonical,
+        } = workspace;
+        if !self.config.mirror_canonicalization
+            || !command.chunks_exact(COMMAND_DIM).any(is_right_half)
+        {
+            return self.forward_networks(history, proprio, command, batch, networks);
+        }
+        let canonical = canonical.get_or_insert_with(|| Box::new(CanonicalBuffers::new()));
+        canonical.canonical_inputs(history, proprio, command);
+        let output = self.forward_networks(
+            &canonical.history,
+            &canonical.proprio,
+            &canonical.command,
+            batch,
+            networks,
+        );
+        canonical.world_outputs(output);
+        PolicyOutput {
+            estimate: &canonical.estimate,
+            action_mean: &canonical.action_mean,
+        }
+    }
+
+    /// The estimator and the actor on inputs as given (the networks' own frame).
+    fn forward_networks<'w>(
+        &self,
+        history: &[f32],
+        proprio: &[f32],
+        command: &[f32],
+        batch: usize,
+        workspace: &'w mut NetworkBuffers,
+    ) -> PolicyOutput<'w> {
         if workspace.history.len() < batch * HISTORY_DIM {
             workspace.history.resize(batch * HISTORY_DIM, 0.0);
             workspace.actor_input.resize(batch * ACTOR_INPUT_DIM, 0.0);
@@ -671,6 +797,50 @@ impl PolicyNetworks {
         }
     }
 
+    /// Gaussian actions around `action_mean` (`[batch, 12]`, from [`Self::forward`]) and
+    /// their log-probabilities, as the rollout workers act. A right-half row of a
+    /// canonicalized policy draws with σ's legs swapped (the mirror of the networks'
+    /// Gaussian; its density is the networks' density of the mirrored action).
+    ///
+    /// # Panics
+    /// If the lengths disagree (a programming error).
+    pub fn sample_actions<R: Rng + ?Sized>(
+        &self,
+        action_mean: &[f32],
+        command: &[f32],
+        rng: &mut R,
+        actions: &mut [f32],
+        log_probs: &mut [f32],
+    ) {
+        if !self.config.mirror_canonicalization {
+            sample_gaussian_actions(action_mean, &self.log_std, rng, actions, log_probs);
+            return;
+        }
+        assert_eq!(
+            command.len(),
+            log_probs.len() * COMMAND_DIM,
+            "command length"
+        );
+        let legs_swapped = joint_mirror();
+        let mut mirrored_log_std = [0.0; NUM_JOINTS];
+        for (joint, value) in mirrored_log_std.iter_mut().enumerate() {
+            *value = self.log_std[legs_swapped.entry(joint).0];
+        }
+        for (((mean, command), action), log_prob) in action_mean
+            .chunks_exact(NUM_JOINTS)
+            .zip(command.chunks_exact(COMMAND_DIM))
+            .zip(actions.chunks_exact_mut(NUM_JOINTS))
+            .zip(log_probs.chunks_exact_mut(1))
+        {
+            let log_std: &[f32] = if is_right_half(command) {
+                &mirrored_log_std
+            } else {
+                &self.log_std
+            };
+            sample_gaussian_actions(mean, log_std, rng, action, log_prob);
+        }
+    }
+
     /// Single-sample path for deploy: the deterministic action μ (12) and the estimate (29)
     /// of one robot. `workspace` may be made with batch 1.
     ///
@@ -695,6 +865,7 @@ impl PolicyNetworks {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::symmetry::SignedPermutation;
     use rand::SeedableRng;
     use rand_chacha::ChaCha8Rng;
 
@@ -813,5 +984,112 @@ mod tests {
             .iter()
             .zip(&estimate[..ESTIMATE_DIM])
             .all(|(a, b)| (a - b).abs() < 1e-5));
+    }
+
+    #[test]
+    fn a_canonicalized_policy_is_mirror_equivariant_and_the_networks_on_the_left_half() {
+        let config = NetworkConfig {
+            proprio_encoder_hidden: vec![16],
+            actor_hidden: vec![16, 8],
+            ..NetworkConfig::default()
+        };
+        let mut rng = ChaCha8Rng::seed_from_u64(4);
+        let mut networks: PplNetworks<f32> = PplNetworks::new(&config, 0.5, &mut rng);
+        // An asymmetric σ, so that swapping its legs shows.
+        let log_std = networks.layout().log_std_range();
+        for (joint, value) in networks.parameters_mut()[log_std].iter_mut().enumerate() {
+            *value = -1.0 + 0.1 * joint as f32;
+        }
+        let plain = networks.to_policy_networks(None);
+        let canonical = plain.clone().with_mirror_canonicalization(true);
+        let mirror = Mirror::go2();
+        let batch = 4;
+        let history: Vec<f32> = (0..batch * HISTORY_DIM)
+            .map(|i| ((i * 7) % 19) as f32 * 0.05 - 0.4)
+            .collect();
+        let proprio: Vec<f32> = (0..batch)
+            .flat_map(|b| history[(b + 1) * HISTORY_DIM - PROPRIO_DIM..][..PROPRIO_DIM].to_vec())
+            .collect();
+        // Right side first, left side first, forward, and right with a turn.
+        let command = vec![
+            0.0, -0.6, 0.1, 0.0, 0.6, -0.1, 0.7, 0.0, 0.2, 0.2, -0.3, -0.4,
+        ];
+        let run = |policy: &PolicyNetworks, h: &[f32], p: &[f32], c: &[f32]| {
+            let mut workspace = PolicyWorkspace::new(policy, batch);
+            let out = policy.forward(h, p, c, batch, &mut workspace);
+            (out.action_mean.to_vec(), out.estimate.to_vec())
+        };
+        let (mean, estimate) = run(&canonical, &history, &proprio, &command);
+        let (plain_mean, plain_estimate) = run(&plain, &history, &proprio, &command);
+        let mirrored = |m: &SignedPermutation, v: &[f32]| m.mirrored_rows(v);
+        let (image_mean, image_estimate) = run(
+            &plain,
+            &mirrored(&mirror.history, &history),
+            &mirrored(&mirror.proprio, &proprio),
+            &mirrored(&mirror.command, &command),
+        );
+        let close = |a: &[f32], b: &[f32]| a.iter().zip(b).all(|(x, y)| (x - y).abs() < 1e-6);
+        for row in 0..batch {
+            let joints = row * NUM_JOINTS..(row + 1) * NUM_JOINTS;
+            let estimates = row * ESTIMATE_DIM..(row + 1) * ESTIMATE_DIM;
+            if is_right_half(&command[row * COMMAND_DIM..][..COMMAND_DIM]) {
+                // The networks on the mirror image, mirrored back (ẑ in the networks' frame).
+                let want = mirrored(&mirror.actions, &image_mean[joints.clone()]);
+                assert!(close(&mean[joints], &want), "row {row}");
+                let want = mirrored(&mirror.estimate, &image_estimate[estimates.clone()]);
+                assert!(close(&estimate[estimates], &want), "row {row}");
+            } else {
+                assert!(
+                    close(&mean[joints.clone()], &plain_mean[joints]),
+                    "row {row}"
+                );
+                assert!(close(
+                    &estimate[estimates.clone()],
+                    &plain_estimate[estimates]
+                ));
+            }
+        }
+        // Equivariance: the mirrored state's action is the mirrored action, for every row
+        // with a lateral command (v_y ≠ 0; at v_y = 0 the networks are not mirrored).
+        let (mean_of_image, _) = run(
+            &canonical,
+            &mirrored(&mirror.history, &history),
+            &mirrored(&mirror.proprio, &proprio),
+            &mirrored(&mirror.command, &command),
+        );
+        let image_of_mean = mirrored(&mirror.actions, &mean);
+        for row in [0, 1, 3] {
+            let joints = row * NUM_JOINTS..(row + 1) * NUM_JOINTS;
+            assert!(
+                close(&mean_of_image[joints.clone()], &image_of_mean[joints]),
+                "row {row}"
+            );
+        }
+        // Sampling: a right-half row's density is the networks' density of its mirror.
+        let mut actions = vec![0.0; batch * NUM_JOINTS];
+        let mut log_probs = vec![0.0; batch];
+        canonical.sample_actions(&mean, &command, &mut rng, &mut actions, &mut log_probs);
+        let canonical_actions = mirrored(&mirror.actions, &actions);
+        for row in [0, 3] {
+            let joints = row * NUM_JOINTS..(row + 1) * NUM_JOINTS;
+            let want = super::super::gaussian_log_prob(
+                &canonical_actions[joints.clone()],
+                &image_mean[joints],
+                canonical.log_std(),
+            );
+            assert!(
+                (log_probs[row] - want).abs() < 1e-4,
+                "row {row}: {} vs {want}",
+                log_probs[row]
+            );
+        }
+        let row = 1;
+        let joints = row * NUM_JOINTS..(row + 1) * NUM_JOINTS;
+        let want = super::super::gaussian_log_prob(
+            &actions[joints.clone()],
+            &mean[joints],
+            canonical.log_std(),
+        );
+        assert!((log_probs[row] - want).abs() < 1e-4);
     }
 }

@@ -22,6 +22,9 @@
 //!   before it always held;
 //! - `crc32` = CRC-32 (hex) over every tensor's name, shape and bytes, in name order;
 //! - `proprio_normalizer_count` when a normaliser is stored;
+//! - `mirror` on a canonicalized policy (`network.mirror_canonicalization`): the mirror
+//!   tables of its inputs and outputs ([`MIRROR_METADATA_KEY`]); rows whose command has
+//!   v_y < 0 go through the networks mirrored and come out mirrored back;
 //! - `training_curriculum` on the learner's weights messages: the run's curriculum levels
 //!   ([`CurriculumLevels`] as JSON), where joining workers start;
 //! - whatever the caller adds (the learner's checkpoints add optimiser state this way).
@@ -73,6 +76,31 @@ use crate::config::{NetworkConfig, TerrainEncoder};
 use crate::layout::{DEPTH_HALF_DIM, NUM_JOINTS, PROPRIO_DIM};
 use crate::wire::CurriculumLevels;
 use std::collections::BTreeMap;
+
+/// Metadata key of a canonicalized policy's mirror tables (`network.mirror_canonicalization`):
+/// JSON `{"history"|"proprio"|"command"|"actions"|"estimate": {"source": [...], "sign":
+/// [...]}}`, each row mirrored as `out[i] = sign[i] · in[source[i]]`, so that a consumer
+/// (PyTorch, ONNX tooling) runs the policy without the Go2's tables of its own.
+pub const MIRROR_METADATA_KEY: &str = "mirror";
+
+/// The [`MIRROR_METADATA_KEY`] value: the Go2's mirror tables of the policy's inputs and
+/// outputs ([`crate::symmetry::Mirror`]).
+pub fn mirror_tables_json() -> String {
+    let mirror = crate::symmetry::Mirror::go2();
+    let table = |permutation: &crate::symmetry::SignedPermutation| {
+        let (source, sign): (Vec<usize>, Vec<f32>) =
+            (0..permutation.len()).map(|i| permutation.entry(i)).unzip();
+        serde_json::json!({ "source": source, "sign": sign })
+    };
+    serde_json::json!({
+        "history": table(&mirror.history),
+        "proprio": table(&mirror.proprio),
+        "command": table(&mirror.command),
+        "actions": table(&mirror.actions),
+        "estimate": table(&mirror.estimate),
+    })
+    .to_string()
+}
 
 /// Value of the `format` metadata key.
 pub const WEIGHTS_FORMAT: &str = "ppl-rs";
@@ -525,6 +553,10 @@ impl TensorFile {
             "network".into(),
             serde_json::to_string(config).unwrap_or_default(),
         );
+        if config.mirror_canonicalization {
+            self.metadata
+                .insert(MIRROR_METADATA_KEY.into(), mirror_tables_json());
+        }
         self.insert(LOG_STD_TENSOR, vec![NUM_JOINTS], log_std.to_vec());
         if let Some(normalizer) = normalizer {
             self.insert(
@@ -814,12 +846,14 @@ impl PolicyNetworks {
         ))
     }
 
-    /// Checks that these networks have the `expected` hidden widths.
+    /// Checks that these networks have the `expected` hidden widths. Whether they are
+    /// canonicalized (`network.mirror_canonicalization`) is the weights' own: a worker acts
+    /// as the learner trained.
     ///
     /// # Errors
     /// [`WeightsError::LayoutMismatch`] naming both layouts.
     pub fn ensure_layout(&self, expected: &NetworkConfig) -> Result<(), WeightsError> {
-        if &self.config == expected {
+        if self.config.same_widths(expected) {
             return Ok(());
         }
         Err(WeightsError::LayoutMismatch {
