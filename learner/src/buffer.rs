@@ -263,44 +263,19 @@ impl RolloutBatch {
         if self.scan_dims != POLAR_SCAN_DIMS {
             return Err(BatchError::NoMirrorImage(self.scan_dims));
         }
-        let joint_permutation = |stds: &[f32]| -> Vec<f32> {
-            let mut out = vec![0.0; stds.len()];
-            for (row_out, row_in) in out
-                .chunks_exact_mut(NUM_JOINTS)
-                .zip(stds.chunks_exact(NUM_JOINTS))
-            {
-                for (j, value) in row_out.iter_mut().enumerate() {
-                    *value = row_in[mirror.actions.entry(j).0];
-                }
+        let mut image = self.clone();
+        image.mirror_rows(mirror, &vec![true; self.len()], &vec![true; self.num_envs]);
+        // The acting σ with the legs swapped (a row's mirror image draws it so).
+        for (row_out, row_in) in image
+            .action_stds
+            .chunks_exact_mut(NUM_JOINTS)
+            .zip(self.action_stds.chunks_exact(NUM_JOINTS))
+        {
+            for (j, value) in row_out.iter_mut().enumerate() {
+                *value = row_in[mirror.actions.entry(j).0];
             }
-            out
-        };
-        Ok(Self {
-            num_envs: self.num_envs,
-            num_steps: self.num_steps,
-            scan_dims: self.scan_dims,
-            history: mirror.history.mirrored_rows(&self.history),
-            proprio: mirror.proprio.mirrored_rows(&self.proprio),
-            command: mirror.command.mirrored_rows(&self.command),
-            privileged: mirror.privileged.mirrored_rows(&self.privileged),
-            ground_scan: mirror.scan.mirrored_rows(&self.ground_scan),
-            space_scan: mirror.scan.mirrored_rows(&self.space_scan),
-            actions: mirror.actions.mirrored_rows(&self.actions),
-            action_log_probs: self.action_log_probs.clone(),
-            action_means: mirror.actions.mirrored_rows(&self.action_means),
-            action_stds: joint_permutation(&self.action_stds),
-            rewards: self.rewards.clone(),
-            dones: self.dones.clone(),
-            timeouts: self.timeouts.clone(),
-            next_proprio: mirror.proprio.mirrored_rows(&self.next_proprio),
-            bootstrap: BootstrapObservation {
-                proprio: mirror.proprio.mirrored_rows(&self.bootstrap.proprio),
-                privileged: mirror.privileged.mirrored_rows(&self.bootstrap.privileged),
-                ground_scan: mirror.scan.mirrored_rows(&self.bootstrap.ground_scan),
-                space_scan: mirror.scan.mirrored_rows(&self.bootstrap.space_scan),
-                command: mirror.command.mirrored_rows(&self.bootstrap.command),
-            },
-        })
+        }
+        Ok(image)
     }
 
     /// This batch in a canonicalized policy's frame (`network.mirror_canonicalization`):
@@ -341,6 +316,15 @@ impl RolloutBatch {
             .chunks_exact(COMMAND_DIM)
             .map(is_right_half)
             .collect();
+        self.mirror_rows(mirror, &right_half, &bootstrap_right_half);
+        Ok(())
+    }
+
+    /// Mirrors, in place, the transitions flagged in `rows` (everything the networks and
+    /// losses read of them: history, o_p, command, privileged state, scans, action, μ_old,
+    /// next frame) and the bootstrap observations flagged in `bootstrap_rows`. Rewards,
+    /// dones, log-probabilities and σ are the callers' to decide.
+    fn mirror_rows(&mut self, mirror: &Mirror, rows: &[bool], bootstrap_rows: &[bool]) {
         let mut scratch = Vec::new();
         for (permutation, data) in [
             (&mirror.history, &mut self.history),
@@ -353,7 +337,7 @@ impl RolloutBatch {
             (&mirror.actions, &mut self.action_means),
             (&mirror.proprio, &mut self.next_proprio),
         ] {
-            permutation.mirror_rows_where(data, &right_half, &mut scratch);
+            permutation.mirror_rows_where(data, rows, &mut scratch);
         }
         let bootstrap = &mut self.bootstrap;
         for (permutation, data) in [
@@ -363,9 +347,8 @@ impl RolloutBatch {
             (&mirror.scan, &mut bootstrap.space_scan),
             (&mirror.command, &mut bootstrap.command),
         ] {
-            permutation.mirror_rows_where(data, &bootstrap_right_half, &mut scratch);
+            permutation.mirror_rows_where(data, bootstrap_rows, &mut scratch);
         }
-        Ok(())
     }
 
     /// Whether any transition or bootstrap observation is commanded to the right

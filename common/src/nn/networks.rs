@@ -619,11 +619,15 @@ impl CanonicalBuffers {
         }
     }
 
-    /// The inputs with every right-half row mirrored into the left half.
-    fn canonical_inputs(&mut self, history: &[f32], proprio: &[f32], command: &[f32]) {
+    /// Which rows of `command` are in the right half ([`is_right_half`]).
+    fn mark_right_half(&mut self, command: &[f32]) {
         self.right_half.clear();
         self.right_half
             .extend(command.chunks_exact(COMMAND_DIM).map(is_right_half));
+    }
+
+    /// The inputs with every row [`Self::mark_right_half`] found mirrored into the left half.
+    fn canonical_inputs(&mut self, history: &[f32], proprio: &[f32], command: &[f32]) {
         for (buffer, input, mirror) in [
             (&mut self.history, history, &self.mirror.history),
             (&mut self.proprio, proprio, &self.mirror.proprio),
@@ -732,12 +736,14 @@ impl PolicyNetworks {
             networks,
             canonical,
         } = workspace;
-        if !self.config.mirror_canonicalization
-            || !command.chunks_exact(COMMAND_DIM).any(is_right_half)
-        {
+        if !self.config.mirror_canonicalization {
             return self.forward_networks(history, proprio, command, batch, networks);
         }
         let canonical = canonical.get_or_insert_with(|| Box::new(CanonicalBuffers::new()));
+        canonical.mark_right_half(command);
+        if !canonical.right_half.contains(&true) {
+            return self.forward_networks(history, proprio, command, batch, networks);
+        }
         canonical.canonical_inputs(history, proprio, command);
         let output = self.forward_networks(
             &canonical.history,
