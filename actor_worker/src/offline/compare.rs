@@ -388,6 +388,8 @@ mod tests {
             success_per_seed: seeds.to_vec(),
             success_mean: mean,
             success_std: 0.0,
+            terminated_mean: 0.0,
+            failed_reach_m: None,
         }
     }
 

@@ -9,7 +9,9 @@
 //! noise from one that cannot cross. A robot succeeds when its base passes the tunnel
 //! exit by half a body length ([`crate::terrain::EXIT_MARGIN_M`]) before its episode ends
 //! (a termination or the `duration_s` time-out). This runs for `seeds` seeds; each cell of
-//! the table is the success rate's mean ± std over the seeds.
+//! the table is the success rate's mean ± std over the seeds. The failures are split into
+//! terminated and timed out, with how far past the entrance the failed robots got: a policy
+//! whose mean action stops at the entrance reads differently from one that falls inside.
 //!
 //! Directions are forward, backward, left (left side first) and right (right side first),
 //! reported apart: a policy may learn one side and not the other. The stairs tunnel is
@@ -264,6 +266,31 @@ pub struct EvalCell {
     pub success_mean: f64,
     /// Standard deviation over seeds (population).
     pub success_std: f64,
+    /// Share of the robots whose episode was terminated (tilt, base too low, trunk on the
+    /// ground where the run ends episodes on it, a diverged state) before the exit, mean over
+    /// seeds; the other failures ran out of time. Absent (0) in reports written before it
+    /// was kept.
+    #[serde(default)]
+    pub terminated_mean: f64,
+    /// How far past the tunnel entrance (m, along the course; negative: before it) the failed
+    /// robots' bases (the trunk's centre: at 0 half the body is inside) got at their furthest, mean over the failed robots of all seeds; `None`
+    /// when none failed (or in older reports). Tells a robot that stops at the entrance from
+    /// one that stalls inside.
+    #[serde(default)]
+    pub failed_reach_m: Option<f64>,
+}
+
+/// How the robots of one cell and seed ended.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub(crate) struct CellOutcome {
+    /// Robots whose base passed the exit margin / robots.
+    pub(crate) success_rate: f64,
+    /// Robots terminated before the exit / robots.
+    pub(crate) terminated_rate: f64,
+    /// Σ over the failed robots of their furthest base x past the tunnel entrance (m).
+    pub(crate) failed_reach_sum_m: f64,
+    /// Robots that failed.
+    pub(crate) failed: usize,
 }
 
 /// The whole evaluation.
@@ -361,14 +388,14 @@ pub(crate) fn act_deterministically<'w>(
 /// use streams from 1,000,000 on).
 const ACTION_NOISE_STREAM: u64 = 7;
 
-/// The success rate of one cell and seed.
+/// How the robots of one cell and seed ended.
 fn run_cell(
     networks: &PolicyNetworks,
     config: &RunConfig,
     robot: &RobotDescription,
     options: &EvalOptions,
     cell: CellRun,
-) -> Result<f64, EvalError> {
+) -> Result<CellOutcome, EvalError> {
     let mut workspace = PolicyWorkspace::new(networks, options.robots);
     // Its own stream per cell and seed, apart from the courses' streams.
     let mut rng = ChaCha8Rng::seed_from_u64(cell.seed);
@@ -391,46 +418,93 @@ fn run_cell(
     })
 }
 
-/// The success rate of one cell and seed when `act` chooses every step's actions (N × 12)
-/// and may touch the environments first (the tests' scripted robots).
+/// How one robot of a cell ended.
+#[derive(Debug, Clone, Copy, PartialEq)]
+enum RobotEnd {
+    /// Its base passed the exit margin.
+    Crossed,
+    /// Its episode was terminated first.
+    Terminated,
+    /// Its time ran out first.
+    TimedOut,
+}
+
+/// How the robots of one cell and seed ended when `act` chooses every step's actions
+/// (N × 12) and may touch the environments first (the tests' scripted robots).
 fn run_cell_with(
     config: &RunConfig,
     robot: &RobotDescription,
     options: &EvalOptions,
     cell: CellRun,
     mut act: impl FnMut(&mut BatchedEnv, &mut [f32]) -> Result<(), EvalError>,
-) -> Result<f64, EvalError> {
+) -> Result<CellOutcome, EvalError> {
     let n = options.robots;
     let (mut env, exits_m) = pinned_tunnel_env(config, robot, &cell, n, options)?;
+    let entrances_m: Vec<f32> = (0..n)
+        .map(|index| {
+            env.course(index)
+                .and_then(|course| course.tunnel)
+                .map_or(0.0, |tunnel| tunnel.start_m)
+        })
+        .collect();
     let steps = (options.duration_s / POLICY_DT_S).round() as usize;
-    let mut outcome: Vec<Option<bool>> = vec![None; n];
+    let mut ends: Vec<Option<RobotEnd>> = vec![None; n];
+    // Furthest base x of each robot so far (a reset moves the base back to the spawn point;
+    // the step that ends an episode is not seen, at most a step's motion).
+    let mut furthest_m: Vec<f32> = (0..n)
+        .map(|index| {
+            env.world(index)
+                .map_or(0.0, |world| world.state().base_position_m[0])
+        })
+        .collect();
     let mut actions = vec![0.0f32; n * NUM_JOINTS];
-    for _ in 0..steps {
+    for step in 0..steps {
         act(&mut env, &mut actions)?;
         let output = env.step(&actions)?;
         let dones = output.dones.to_vec();
-        for (index, result) in outcome.iter_mut().enumerate() {
-            if result.is_some() {
+        let timeouts = output.timeouts.to_vec();
+        for (index, end) in ends.iter_mut().enumerate() {
+            if end.is_some() {
                 continue;
             }
             if dones[index] {
-                // Ended (terminated, or the time limit) before passing the exit.
-                *result = Some(false);
+                // Ended before passing the exit: terminated, or its time limit (the loop's
+                // last step).
+                *end = Some(if timeouts[index] {
+                    RobotEnd::TimedOut
+                } else {
+                    RobotEnd::Terminated
+                });
                 continue;
             }
             let x_m = env
                 .world(index)
                 .map_or(f32::NEG_INFINITY, |world| world.state().base_position_m[0]);
+            furthest_m[index] = furthest_m[index].max(x_m);
             if x_m >= exits_m[index] {
-                *result = Some(true);
+                *end = Some(RobotEnd::Crossed);
+            } else if step + 1 == steps {
+                *end = Some(RobotEnd::TimedOut);
             }
         }
-        if outcome.iter().all(Option::is_some) {
+        if ends.iter().all(Option::is_some) {
             break;
         }
     }
-    let successes = outcome.iter().filter(|r| **r == Some(true)).count();
-    Ok(successes as f64 / n as f64)
+    let count = |kind: RobotEnd| ends.iter().filter(|end| **end == Some(kind)).count();
+    let crossed = count(RobotEnd::Crossed);
+    let failed: Vec<usize> = (0..n)
+        .filter(|&index| ends[index] != Some(RobotEnd::Crossed))
+        .collect();
+    Ok(CellOutcome {
+        success_rate: crossed as f64 / n as f64,
+        terminated_rate: count(RobotEnd::Terminated) as f64 / n as f64,
+        failed_reach_sum_m: failed
+            .iter()
+            .map(|&index| f64::from(furthest_m[index] - entrances_m[index]))
+            .sum(),
+        failed: failed.len(),
+    })
 }
 
 /// Runs the protocol; `progress(done, total)` is called after each cell and seed.
@@ -474,6 +548,7 @@ pub fn run_eval(
     let mut cells = Vec::with_capacity(plan.len());
     for (terrain, relative, difficulty, direction) in plan {
         let mut per_seed = Vec::with_capacity(seeds.len());
+        let (mut terminated, mut reach_sum_m, mut failed) = (0.0, 0.0, 0);
         for &seed in &seeds {
             let cell = CellRun {
                 terrain,
@@ -481,7 +556,11 @@ pub fn run_eval(
                 direction,
                 seed,
             };
-            per_seed.push(run_cell(networks, config, robot, options, cell)?);
+            let outcome = run_cell(networks, config, robot, options, cell)?;
+            per_seed.push(outcome.success_rate);
+            terminated += outcome.terminated_rate;
+            reach_sum_m += outcome.failed_reach_sum_m;
+            failed += outcome.failed;
             done += 1;
             progress(done, total);
         }
@@ -496,6 +575,8 @@ pub fn run_eval(
             success_per_seed: per_seed,
             success_mean: mean,
             success_std: variance.sqrt(),
+            terminated_mean: terminated / seeds.len() as f64,
+            failed_reach_m: (failed > 0).then(|| reach_sum_m / failed as f64),
         });
     }
     Ok(EvalReport {
@@ -510,7 +591,8 @@ pub fn run_eval(
 
 impl EvalReport {
     /// The table as Markdown, like the paper's: one row per terrain and height, one column
-    /// per direction, success rate mean ± std in percent.
+    /// per direction, success rate mean ± std in percent; then the failures: the share of
+    /// robots terminated and the failed robots' mean furthest reach past the entrance.
     pub fn to_markdown(&self) -> String {
         let directions = self.directions();
         let mut text = format!(
@@ -531,6 +613,37 @@ impl EvalReport {
         text.push_str("\n|---|---:|---:|");
         text.push_str(&"---:|".repeat(directions.len()));
         text.push('\n');
+        self.push_rows(&mut text, &directions, |c| {
+            format!(
+                "{:.1} ± {:.1}",
+                100.0 * c.success_mean,
+                100.0 * c.success_std
+            )
+        });
+        text.push_str(
+            "\nFailures: terminated (% of robots) · the failed robots' furthest base position past the tunnel entrance (m, mean; negative: before it)\n\n| terrain | relative height | height (m) |",
+        );
+        for direction in &directions {
+            text.push_str(&format!(" {} |", direction.name()));
+        }
+        text.push_str("\n|---|---:|---:|");
+        text.push_str(&"---:|".repeat(directions.len()));
+        text.push('\n');
+        self.push_rows(&mut text, &directions, |c| match c.failed_reach_m {
+            Some(reach_m) => format!("{:.1} · {reach_m:+.2}", 100.0 * c.terminated_mean),
+            None => "none failed".to_string(),
+        });
+        text
+    }
+
+    /// One Markdown row per terrain and height of the report, one column per direction, each
+    /// cell written by `write`.
+    fn push_rows(
+        &self,
+        text: &mut String,
+        directions: &[EvalDirection],
+        write: impl Fn(&EvalCell) -> String,
+    ) {
         let mut rows: Vec<(EvalTerrain, f32)> = Vec::new();
         for cell in &self.cells {
             if !rows.contains(&(cell.terrain, cell.relative_height)) {
@@ -543,24 +656,19 @@ impl EvalReport {
                 terrain.name(),
                 relative * CROUCH_HEIGHT_M
             ));
-            for direction in &directions {
+            for direction in directions {
                 let cell = self.cells.iter().find(|c| {
                     c.terrain == terrain
                         && c.relative_height == relative
                         && c.direction == *direction
                 });
                 match cell {
-                    Some(c) => text.push_str(&format!(
-                        " {:.1} ± {:.1} |",
-                        100.0 * c.success_mean,
-                        100.0 * c.success_std
-                    )),
+                    Some(c) => text.push_str(&format!(" {} |", write(c))),
                     None => text.push_str(" — |"),
                 }
             }
             text.push('\n');
         }
-        text
     }
 
     /// The directions of the report in first-seen order.
@@ -752,6 +860,16 @@ pub(crate) mod tests {
             "{table}"
         );
         assert!(table.contains("deterministic actions"), "{table}");
+        // Every robot failed, none by a termination, each somewhere short of the exit.
+        assert!(first
+            .cells
+            .iter()
+            .all(|c| c.terminated_mean == 0.0 && c.failed_reach_m.is_some()));
+        assert!(
+            table.contains("Failures: terminated (% of robots)"),
+            "{table}"
+        );
+        assert!(table.contains("| 0.0 · "), "{table}");
         // Sampled actions are seeded per cell: the same table twice, and it says so.
         let sampled = EvalOptions {
             sample_actions: true,
@@ -771,8 +889,10 @@ pub(crate) mod tests {
     #[test]
     fn robots_carried_past_the_exit_succeed_and_the_others_fail() {
         // A scripted course-clearer: even robots are carried 3 cm along the course (+x in
-        // every traversal) each step, odd ones stand. 3 s carry an even robot 4.5 m, past
-        // any exit; an odd one never leaves the entrance.
+        // every traversal) each step, robot 1 stands, robot 3 is held with its base on the
+        // ground. 3 s carry an even robot 4.5 m, past any exit; robot 1 never reaches the
+        // entrance and runs out of time; robot 3 is terminated (its trunk on the ground:
+        // the default config ends episodes on it).
         let config = RunConfig::default();
         let robot = RobotDescription::go2();
         for (terrain, direction) in [
@@ -798,27 +918,45 @@ pub(crate) mod tests {
             };
             let carried = run_cell_with(&config, &robot, &options, cell, |env, actions| {
                 actions.fill(0.0);
-                for index in (0..env.num_envs()).step_by(2) {
+                for index in (0..env.num_envs()).filter(|index| *index != 1) {
                     let Some(ground) = env.course(index).map(|c| c.ground.clone()) else {
                         continue;
                     };
                     if let Some(world) = env.world_mut(index) {
                         let state = *world.state();
                         let [x, y, z] = state.base_position_m;
-                        // Upright, 3 cm further, at the same height over the ground.
-                        let climb = ground.height_m(x + 0.03, y) - ground.height_m(x, y);
-                        world.reset(
-                            [x + 0.03, y, z + climb],
-                            state.yaw_rad(),
-                            &state.joint_pos_rad,
-                        );
+                        let target = if index == 3 {
+                            // Lying on the ground where it stands.
+                            [x, y, ground.height_m(x, y) + 0.02]
+                        } else {
+                            // Upright, 3 cm further, at the same height over the ground.
+                            let climb = ground.height_m(x + 0.03, y) - ground.height_m(x, y);
+                            [x + 0.03, y, z + climb]
+                        };
+                        world.reset(target, state.yaw_rad(), &state.joint_pos_rad);
                     }
                 }
                 Ok(())
             })
             .expect("evaluates");
-            assert_eq!(carried, 0.5, "{terrain:?} {direction:?}");
+            let context = format!("{terrain:?} {direction:?}: {carried:?}");
+            assert_eq!(carried.success_rate, 0.5, "{context}");
+            assert_eq!(carried.terminated_rate, 0.25, "{context}");
+            assert_eq!(carried.failed, 2, "{context}");
+            // Neither failed robot left the spawn point, which lies before the entrance.
+            assert!(carried.failed_reach_sum_m < 0.0, "{context}");
         }
+    }
+
+    #[test]
+    fn reports_written_before_the_failure_columns_still_read() {
+        let json = r#"{"terrain": "stairs_tunnel_up", "relative_height": 1.25, "height_m": 0.25,
+            "direction": "backward", "success_per_seed": [0.25], "success_mean": 0.25,
+            "success_std": 0.0}"#;
+        let cell: EvalCell = serde_json::from_str(json).expect("an older cell reads");
+        assert_eq!(cell.terminated_mean, 0.0);
+        assert_eq!(cell.failed_reach_m, None);
+        assert_eq!(cell.direction, EvalDirection::Backward);
     }
 
     #[test]
@@ -831,6 +969,8 @@ pub(crate) mod tests {
             success_per_seed: vec![success_mean],
             success_mean,
             success_std: 0.05,
+            terminated_mean: 0.0,
+            failed_reach_m: None,
         };
         let report = EvalReport {
             robots: 10,
