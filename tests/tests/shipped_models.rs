@@ -25,13 +25,13 @@ fn load_model(name: &str) -> (RunConfig, PolicyNetworks, RobotDescription) {
     (config, networks, robot)
 }
 
-/// Every cell asked passes with at least 75 % (the cards claim 100 %: a few robots on one
+/// Every cell asked passes with at least 75 % (the cards claim 95–100 %: a few robots on one
 /// seed leave room for one failure in eight).
 fn assert_every_cell_passes(report: &actor_worker::offline::eval::EvalReport) {
     for cell in &report.cells {
         assert!(
             cell.success_mean >= 0.75,
-            "{:?} {:?}: success {} (card: 100 %)",
+            "{:?} {:?}: success {} (card: 95–100 %)",
             cell.terrain,
             cell.direction,
             cell.success_mean
@@ -59,11 +59,12 @@ fn the_shipped_flat_walker_walks_forward_and_backward_through_the_high_tunnel() 
     assert_every_cell_passes(&report);
 }
 
-/// The two-core crawl policy's card claims 97–100 % in all four directions through the 0.30 m
-/// flat tunnel (relative height 1.5) at 0.5 m/s. A few robots on one seed must still nearly
-/// all pass, forward, backward and both sides first.
+/// The two-core crawl policy's card claims 100 % in all four directions through the 0.30 m
+/// flat tunnel (relative height 1.5) and 95–100 % through the 0.25 m one (1.25), at 0.5 m/s.
+/// A few robots on one seed must still nearly all pass, forward, backward and both sides
+/// first.
 #[test]
-fn the_shipped_crawl_policy_crawls_through_the_30_cm_tunnel_in_all_four_directions() {
+fn the_shipped_crawl_policy_crawls_through_the_low_tunnels_in_all_four_directions() {
     let (config, networks, robot) = load_model("crawl-two-core");
     let options = EvalOptions {
         robots: 8,
@@ -71,11 +72,11 @@ fn the_shipped_crawl_policy_crawls_through_the_30_cm_tunnel_in_all_four_directio
         first_seed: 11,
         duration_s: 20.0,
         speed_m_s: 0.5,
-        terrains: vec![(EvalTerrain::FlatTunnel, vec![1.5])],
+        terrains: vec![(EvalTerrain::FlatTunnel, vec![1.5, 1.25])],
         directions: EvalDirection::ALL.to_vec(),
         sample_actions: false,
     };
     let report = run_eval(&networks, &config, &robot, &options, |_, _| {}).expect("eval");
-    assert_eq!(report.cells.len(), 4);
+    assert_eq!(report.cells.len(), 8);
     assert_every_cell_passes(&report);
 }
