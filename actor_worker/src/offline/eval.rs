@@ -281,7 +281,7 @@ pub struct EvalCell {
 }
 
 /// How the robots of one cell and seed ended.
-#[derive(Debug, Clone, Copy, PartialEq)]
+#[derive(Debug, Clone, Copy)]
 pub(crate) struct CellOutcome {
     /// Robots whose base passed the exit margin / robots.
     pub(crate) success_rate: f64,
@@ -448,6 +448,7 @@ fn run_cell_with(
         })
         .collect();
     let steps = (options.duration_s / POLICY_DT_S).round() as usize;
+    // `None` at the end: still running when the loop ran out, a failure like a time-out.
     let mut ends: Vec<Option<RobotEnd>> = vec![None; n];
     // Furthest base x of each robot so far (a reset moves the base back to the spawn point;
     // the step that ends an episode is not seen, at most a step's motion).
@@ -458,7 +459,7 @@ fn run_cell_with(
         })
         .collect();
     let mut actions = vec![0.0f32; n * NUM_JOINTS];
-    for step in 0..steps {
+    for _ in 0..steps {
         act(&mut env, &mut actions)?;
         let output = env.step(&actions)?;
         let dones = output.dones.to_vec();
@@ -483,8 +484,6 @@ fn run_cell_with(
             furthest_m[index] = furthest_m[index].max(x_m);
             if x_m >= exits_m[index] {
                 *end = Some(RobotEnd::Crossed);
-            } else if step + 1 == steps {
-                *end = Some(RobotEnd::TimedOut);
             }
         }
         if ends.iter().all(Option::is_some) {
