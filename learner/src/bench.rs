@@ -17,16 +17,23 @@
 //! - with `ppo.precision = "bf16"` (issue 17): `ppo_update_samples_per_s_bf16`,
 //!   `update_s_bf16`, `crawl_learn_s_bf16` and `gemm_gflops_bf16`, the same measurements with
 //!   bf16 operands; `bf16_kernel` says what ran them (`"avx512_bf16"`, or `"f32_fallback"` on
-//!   a CPU without bf16 instructions, where the figures repeat f32's).
+//!   a CPU without bf16 instructions, where the figures repeat f32's);
+//! - `f32_kernel`: what ran the f32 figures (`"avx2"`, the project's kernel on a CPU with AVX2
+//!   and no AVX-512, or `"faer"`); where it is `"avx2"`, `ppo_update_samples_per_s_faer`,
+//!   `update_s_faer`, `crawl_learn_s_faer` and `gemm_gflops_faer` repeat the update, the crawl
+//!   update and the GEMM on faer's kernels, the anchor (null elsewhere).
 //!
 //! The batch is synthetic (seeded, in the value ranges of real observations): timing does
 //! not depend on the values.
 
 use crate::buffer::RolloutBatch;
 use crate::ppo::{ComputeOptions, PplTrainer};
-use common::config::{NetworkConfig, PpoConfig, Precision, PrivilegedView, TerrainEncoder};
+use common::config::{
+    F32Kernels, NetworkConfig, PpoConfig, Precision, PrivilegedView, TerrainEncoder,
+};
 use common::nn::matrix::{
-    bf16_native, gemm, row_major, row_major_mut, set_thread_gemm_mode, GemmMode,
+    bf16_native, f32_avx2_kernel_runs, gemm, row_major, row_major_mut, set_thread_gemm_mode,
+    GemmMode,
 };
 use common::nn::{Network, PolicyWorkspace, PplLayout, POLAR_SCAN_DIMS};
 use rand::{Rng, SeedableRng};
@@ -114,8 +121,8 @@ pub fn run_bench() -> anyhow::Result<serde_json::Value> {
     let batch = synthetic_batch(BENCH_ENVS, BENCH_STEPS, 2);
     // On stderr, so that the figures and the JSON line on stdout stay as they are.
     let progress = common::cli::Progress::new(
-        "bench: warm-up, update, inference, GEMM, crawl update, with symmetry, mirror loss, bf16",
-        8,
+        "bench: warm-up, update, inference, GEMM, crawl update, with symmetry, mirror loss, bf16, faer",
+        9,
     );
     // The first update sizes every workspace; the second is the measurement.
     let warm_up = trainer.update(&batch)?;
@@ -210,6 +217,24 @@ pub fn run_bench() -> anyhow::Result<serde_json::Value> {
         "f32_fallback"
     };
     progress.set(8);
+
+    // Where the AVX2 kernel runs the f32 figures above: the same update, crawl update and
+    // GEMM on faer's kernels, the anchor it is measured against.
+    let faer = if f32_avx2_kernel_runs() {
+        let faer_config = PpoConfig {
+            f32_kernels: F32Kernels::Faer,
+            ..config.clone()
+        };
+        let mut faer_trainer = PplTrainer::with_compute(&network, &faer_config, 1, compute)?;
+        faer_trainer.update(&batch)?;
+        let (update_s_faer, _) = timed_update(&mut faer_trainer, &batch)?;
+        let (crawl_learn_s_faer, _) = timed_update(&mut faer_trainer, &crawl_batch)?;
+        let gemm_gflops_faer = gemm_benchmark(compute.threads, GemmMode::F32Faer)?;
+        Some((update_s_faer, crawl_learn_s_faer, gemm_gflops_faer))
+    } else {
+        None
+    };
+    progress.set(9);
     progress.finish();
     Ok(serde_json::json!({
         "ppo_update_samples_per_s": samples_per_s,
@@ -234,6 +259,11 @@ pub fn run_bench() -> anyhow::Result<serde_json::Value> {
         "crawl_learn_s_bf16": crawl_learn_s_bf16,
         "gemm_gflops_bf16": gemm_gflops_bf16,
         "bf16_kernel": bf16_kernel,
+        "f32_kernel": if f32_avx2_kernel_runs() { "avx2" } else { "faer" },
+        "ppo_update_samples_per_s_faer": faer.map(|(update_s, _, _)| sample_passes / update_s),
+        "update_s_faer": faer.map(|(update_s, _, _)| update_s),
+        "crawl_learn_s_faer": faer.map(|(_, crawl_learn_s, _)| crawl_learn_s),
+        "gemm_gflops_faer": faer.map(|(_, _, gflops)| gflops),
         "crawl_batch_env_steps": crawl_batch.len(),
         "final_total_loss": stats.total_loss,
         "inference_checksum": checksum,

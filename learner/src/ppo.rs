@@ -31,9 +31,9 @@ use crate::losses::{
     LossWorkspace, MinibatchInputs, MirrorInputs,
 };
 use crate::optim::{clip_gradient_norm, Adam, AdamState};
-use common::config::{NetworkConfig, PpoConfig, Precision};
+use common::config::{F32Kernels, NetworkConfig, PpoConfig, Precision};
 use common::layout::{COMMAND_DIM, HISTORY_DIM, NUM_JOINTS, PRIVILEGED_DIM, PROPRIO_DIM};
-use common::nn::matrix::{set_thread_gemm_mode, GemmMode};
+use common::nn::matrix::{bf16_native, set_thread_gemm_mode, GemmMode};
 use common::nn::{
     gaussian_log_prob, Network, PolicyNetworks, PolicyWorkspace, PplLayout, PplNetworks,
     ProprioNormalizer, WeightsError,
@@ -538,9 +538,11 @@ impl PplTrainer {
         compute: ComputeOptions,
     ) -> Result<Self, TrainerError> {
         let threads = compute.threads.max(1);
-        let gemm_mode = match config.precision {
-            Precision::F32 => GemmMode::F32,
-            Precision::Bf16 => GemmMode::Bf16,
+        // bf16 where the CPU has bf16 instructions; f32 otherwise, on the kernels asked for.
+        let gemm_mode = match (config.precision, config.f32_kernels) {
+            (Precision::Bf16, _) if bf16_native() => GemmMode::Bf16,
+            (_, F32Kernels::Faer) => GemmMode::F32Faer,
+            (_, F32Kernels::Auto) => GemmMode::F32,
         };
         let pool = rayon::ThreadPoolBuilder::new()
             .num_threads(threads)

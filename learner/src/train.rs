@@ -249,15 +249,24 @@ pub fn run(options: TrainOptions) -> anyhow::Result<()> {
         batch_env_steps,
         run_dir.display()
     );
-    if config.ppo.precision == common::config::Precision::Bf16 {
-        println!(
-            "ppo.precision = \"bf16\": {}",
-            if common::nn::matrix::bf16_native() {
-                "bf16 GEMM operands on AVX512-BF16, f32 sums"
-            } else {
-                "this CPU has no bf16 instructions; the update runs in f32"
-            }
-        );
+    let f32_kernels = if config.ppo.f32_kernels == common::config::F32Kernels::Faer {
+        "faer's kernels (ppo.f32_kernels = \"faer\")"
+    } else if common::nn::matrix::f32_avx2_kernel_runs() {
+        "the project's AVX2 kernel for the large products (AVX2, no AVX-512 here)"
+    } else {
+        "faer's kernels"
+    };
+    match config.ppo.precision {
+        common::config::Precision::Bf16 if common::nn::matrix::bf16_native() => {
+            println!("ppo.precision = \"bf16\": bf16 GEMM operands on AVX512-BF16, f32 sums")
+        }
+        common::config::Precision::Bf16 => println!(
+            "ppo.precision = \"bf16\": this CPU has no bf16 instructions; the update runs in \
+             f32 on {f32_kernels}"
+        ),
+        common::config::Precision::F32 => {
+            println!("ppo.precision = \"f32\": GEMMs on {f32_kernels}")
+        }
     }
     // A bar towards the run's limit, on a terminal (the iteration lines are the log):
     // iterations when that limit is set, else seconds.

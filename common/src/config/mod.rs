@@ -14,7 +14,7 @@ mod sim;
 
 pub use bus::{BusConfig, BusMode, MAX_CHECKPOINT_GENERATIONS};
 pub use network::{NetworkConfig, TerrainEncoder};
-pub use ppo::{FeatureEncoderTraining, MirrorLossSamples, PpoConfig, Precision};
+pub use ppo::{F32Kernels, FeatureEncoderTraining, MirrorLossSamples, PpoConfig, Precision};
 pub use reward::RewardConfig;
 pub use sim::{ActuatorModel, PrivilegedView, SimConfig, TerrainPreset, MAX_CURRICULUM_LEVELS};
 

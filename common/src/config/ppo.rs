@@ -27,6 +27,17 @@ pub enum Precision {
     Bf16,
 }
 
+/// Which kernels run the update's f32 GEMMs (`ppo.f32_kernels`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum F32Kernels {
+    /// The project's AVX2 kernel for the large products on CPUs with AVX2 and no AVX-512,
+    /// faer's kernels otherwise (the learner logs which). The default.
+    Auto,
+    /// faer's kernels only: the anchor the AVX2 kernel is measured against.
+    Faer,
+}
+
 /// Which samples the mirror loss (`ppo.mirror_loss_coef`) mirrors.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
@@ -123,6 +134,11 @@ pub struct PpoConfig {
     /// against f32's 18.1 min, at 1.10× the env steps per second (BENCHMARKS.md, thirteenth
     /// session); a CPU without bf16 instructions runs f32 and says so.
     pub precision: Precision,
+    /// Which kernels run the f32 GEMMs of the update (and of a bf16 update on a CPU without
+    /// bf16 instructions). Default `"auto"`: the project's AVX2 kernel where the CPU has AVX2
+    /// and no AVX-512; `"faer"` keeps faer's kernels everywhere. Results agree to f32
+    /// rounding either way; only speed differs.
+    pub f32_kernels: F32Kernels,
     /// The collision estimator (eq. 7's L_c): the estimator predicts the collision states ĉ
     /// and the actor and decoder see sigmoid(ĉ). `false` is the paper's "w/o CE" and
     /// baseline variants (Fig. 5): no L_c, and ĉ is taken out of the policy (its last-layer
@@ -160,6 +176,7 @@ impl Default for PpoConfig {
             mirror_loss_coef: 0.0,
             mirror_loss_samples: MirrorLossSamples::All,
             precision: Precision::Bf16,
+            f32_kernels: F32Kernels::Auto,
             collision_estimator: true,
         }
     }

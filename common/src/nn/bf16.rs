@@ -17,6 +17,7 @@
 //! column (of B) as two bf16, the operand layout of `vdpbf16ps`. Odd k and partial panels are
 //! padded with zeros, which add nothing.
 
+use super::matrix::TileDestination;
 use faer::reborrow::ReborrowMut;
 use faer::{MatMut, MatRef};
 use std::cell::RefCell;
@@ -204,7 +205,7 @@ fn product(
                         let out = dst_ptr.offset(
                             row0 as isize * dst_row_stride + col0 as isize * dst_col_stride,
                         );
-                        let block = OutBlock {
+                        let block = TileDestination {
                             ptr: out,
                             row_stride: dst_row_stride,
                             col_stride: dst_col_stride,
@@ -417,16 +418,6 @@ fn interleave(low: &[f32], high: Option<&[f32]>, out: &mut [u32], vector: bool) 
     }
 }
 
-/// Where a tile's valid `[rows, cols]` corner goes: element (r, c) at
-/// `ptr + r·row_stride + c·col_stride`.
-struct OutBlock {
-    ptr: *mut f32,
-    row_stride: isize,
-    col_stride: isize,
-    rows: usize,
-    cols: usize,
-}
-
 /// Runs one tile: `out[r, c] (+)= Σ_p a[r, p] · b[p, c]` for r < rows, c < cols.
 ///
 /// # Safety
@@ -434,7 +425,7 @@ struct OutBlock {
 /// during the call; `rows ≤ TILE_ROWS`, `cols ≤ TILE_COLS`; `vector` only where the CPU has
 /// AVX-512F and AVX512-BF16.
 #[allow(unsafe_code)]
-unsafe fn tile_product(panels: &Panels<'_>, vector: bool, out: &OutBlock, add: bool) {
+unsafe fn tile_product(panels: &Panels<'_>, vector: bool, out: &TileDestination, add: bool) {
     let needed_a = (TILE_ROWS - 1) * panels.a_layout.row_stride
         + panels.pairs.saturating_sub(1) * panels.a_layout.pair_stride
         + 1;
@@ -466,15 +457,7 @@ unsafe fn tile_product(panels: &Panels<'_>, vector: bool, out: &OutBlock, add: b
         portable_tile(panels, &mut tile);
     }
     if !stored {
-        for r in 0..out.rows {
-            for c in 0..out.cols {
-                let slot = out
-                    .ptr
-                    .offset(r as isize * out.row_stride + c as isize * out.col_stride);
-                let value = tile[r * TILE_COLS + c];
-                *slot = if add { *slot + value } else { value };
-            }
-        }
+        out.store_elements(&tile, TILE_COLS, add);
     }
 }
 

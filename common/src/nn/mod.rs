@@ -11,6 +11,7 @@ mod cnn;
 mod contract;
 mod conv;
 mod encoder;
+pub mod f32_avx2;
 mod gaussian;
 pub mod matrix;
 mod mlp;

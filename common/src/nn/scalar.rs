@@ -90,11 +90,11 @@ pub trait Scalar:
             e / (Self::ONE + e)
         }
     }
-    /// `dst (+)= lhs · rhs` with bf16 operands when the calling thread's
-    /// [`crate::nn::matrix::GemmMode`] asks for them and a kernel runs them; returns false
-    /// (leaving `dst` untouched) when the f32 or f64 GEMM should run instead. Only `f32`
-    /// has a reduced-precision path.
-    fn reduced_precision_gemm(
+    /// `dst (+)= lhs · rhs` on one of the project's own kernels where the calling thread's
+    /// [`crate::nn::matrix::GemmMode`] and the CPU select one (bf16 operands, or the AVX2 f32
+    /// kernel); returns false (leaving `dst` untouched) when faer's GEMM should run instead.
+    /// Only `f32` has such kernels.
+    fn own_kernel_gemm(
         dst: faer::MatMut<'_, Self>,
         lhs: faer::MatRef<'_, Self>,
         rhs: faer::MatRef<'_, Self>,
@@ -116,7 +116,7 @@ pub trait Scalar:
 }
 
 macro_rules! impl_scalar {
-    ($t:ty $(, $elu:path, $add_bias_elu:path, $max_pool:path, $narrow_product:path, $reduced_gemm:path)?) => {
+    ($t:ty $(, $elu:path, $add_bias_elu:path, $max_pool:path, $narrow_product:path, $own_gemm:path)?) => {
         impl Scalar for $t {
             $(
             #[inline(always)]
@@ -133,13 +133,13 @@ macro_rules! impl_scalar {
                 $narrow_product(c, x, y, input_dim)
             }
             #[inline]
-            fn reduced_precision_gemm(
+            fn own_kernel_gemm(
                 dst: faer::MatMut<'_, Self>,
                 lhs: faer::MatRef<'_, Self>,
                 rhs: faer::MatRef<'_, Self>,
                 accumulate: bool,
             ) -> bool {
-                $reduced_gemm(dst, lhs, rhs, accumulate)
+                $own_gemm(dst, lhs, rhs, accumulate)
             }
             )?
             const ZERO: Self = 0.0;
@@ -186,7 +186,7 @@ impl_scalar!(
     add_bias_elu_f32,
     crate::nn::pointnet::max_pool_f32,
     crate::nn::mlp::narrow_product_f32,
-    crate::nn::matrix::f32_gemm_reduced
+    crate::nn::matrix::f32_gemm_own_kernel
 );
 impl_scalar!(f64);
 
