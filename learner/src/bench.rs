@@ -21,7 +21,8 @@
 //! - `f32_kernel`: what ran the f32 figures (`"avx2"`, the project's kernel on a CPU with AVX2
 //!   and no AVX-512, or `"faer"`); where it is `"avx2"`, `ppo_update_samples_per_s_faer`,
 //!   `update_s_faer`, `crawl_learn_s_faer` and `gemm_gflops_faer` repeat the update, the crawl
-//!   update and the GEMM on faer's kernels, the anchor (null elsewhere).
+//!   update and the GEMM on faer's kernels, the anchor, each in turn with the same figure on
+//!   the kernel (`*_paired`), best of two rounds (null elsewhere).
 //!
 //! The batch is synthetic (seeded, in the value ranges of real observations): timing does
 //! not depend on the values.
@@ -227,10 +228,28 @@ pub fn run_bench() -> anyhow::Result<serde_json::Value> {
         };
         let mut faer_trainer = PplTrainer::with_compute(&network, &faer_config, 1, compute)?;
         faer_trainer.update(&batch)?;
-        let (update_s_faer, _) = timed_update(&mut faer_trainer, &batch)?;
-        let (crawl_learn_s_faer, _) = timed_update(&mut faer_trainer, &crawl_batch)?;
-        let gemm_gflops_faer = gemm_benchmark(compute.threads, GemmMode::F32Faer)?;
-        Some((update_s_faer, crawl_learn_s_faer, gemm_gflops_faer))
+        // Interleaved with the kernel's own, the faster of two rounds each: this machine's
+        // speed drifts between minutes, and figures taken minutes apart compare the minutes.
+        let mut paired = Paired::default();
+        for _ in 0..2 {
+            paired.update_s = paired.update_s.min(timed_update(&mut trainer, &batch)?.0);
+            paired.update_s_faer = paired
+                .update_s_faer
+                .min(timed_update(&mut faer_trainer, &batch)?.0);
+            paired.crawl_learn_s = paired
+                .crawl_learn_s
+                .min(timed_update(&mut trainer, &crawl_batch)?.0);
+            paired.crawl_learn_s_faer = paired
+                .crawl_learn_s_faer
+                .min(timed_update(&mut faer_trainer, &crawl_batch)?.0);
+            paired.gemm_gflops = paired
+                .gemm_gflops
+                .max(gemm_benchmark(compute.threads, GemmMode::F32)?);
+            paired.gemm_gflops_faer = paired
+                .gemm_gflops_faer
+                .max(gemm_benchmark(compute.threads, GemmMode::F32Faer)?);
+        }
+        Some(paired)
     } else {
         None
     };
@@ -260,14 +279,42 @@ pub fn run_bench() -> anyhow::Result<serde_json::Value> {
         "gemm_gflops_bf16": gemm_gflops_bf16,
         "bf16_kernel": bf16_kernel,
         "f32_kernel": if f32_avx2_kernel_runs() { "avx2" } else { "faer" },
-        "ppo_update_samples_per_s_faer": faer.map(|(update_s, _, _)| sample_passes / update_s),
-        "update_s_faer": faer.map(|(update_s, _, _)| update_s),
-        "crawl_learn_s_faer": faer.map(|(_, crawl_learn_s, _)| crawl_learn_s),
-        "gemm_gflops_faer": faer.map(|(_, _, gflops)| gflops),
+        "ppo_update_samples_per_s_faer": faer.map(|paired| sample_passes / paired.update_s_faer),
+        "update_s_faer": faer.map(|paired| paired.update_s_faer),
+        "crawl_learn_s_faer": faer.map(|paired| paired.crawl_learn_s_faer),
+        "gemm_gflops_faer": faer.map(|paired| paired.gemm_gflops_faer),
+        "ppo_update_samples_per_s_paired": faer.map(|paired| sample_passes / paired.update_s),
+        "update_s_paired": faer.map(|paired| paired.update_s),
+        "crawl_learn_s_paired": faer.map(|paired| paired.crawl_learn_s),
+        "gemm_gflops_paired": faer.map(|paired| paired.gemm_gflops),
         "crawl_batch_env_steps": crawl_batch.len(),
         "final_total_loss": stats.total_loss,
         "inference_checksum": checksum,
     }))
+}
+
+/// The AVX2 kernel's figures and faer's, measured in turn (best of two rounds each).
+#[derive(Debug, Clone, Copy)]
+struct Paired {
+    update_s: f64,
+    update_s_faer: f64,
+    crawl_learn_s: f64,
+    crawl_learn_s_faer: f64,
+    gemm_gflops: f64,
+    gemm_gflops_faer: f64,
+}
+
+impl Default for Paired {
+    fn default() -> Self {
+        Self {
+            update_s: f64::INFINITY,
+            update_s_faer: f64::INFINITY,
+            crawl_learn_s: f64::INFINITY,
+            crawl_learn_s_faer: f64::INFINITY,
+            gemm_gflops: 0.0,
+            gemm_gflops_faer: 0.0,
+        }
+    }
 }
 
 /// The benchmarks' setting: the paper's network sizes, default PPO settings in f32, the
