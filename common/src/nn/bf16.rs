@@ -17,7 +17,7 @@
 //! column (of B) as two bf16, the operand layout of `vdpbf16ps`. Odd k and partial panels are
 //! padded with zeros, which add nothing.
 
-use super::matrix::TileDestination;
+use super::matrix::{finish_empty_product, TileDestination};
 use faer::reborrow::ReborrowMut;
 use faer::{MatMut, MatRef};
 use std::cell::RefCell;
@@ -104,25 +104,11 @@ pub fn gemm_bf16(
     accumulate: bool,
     kernel: Bf16Kernel,
 ) {
-    let (m, n) = (dst.nrows(), dst.ncols());
-    let k = lhs.ncols();
-    assert!(
-        lhs.nrows() == m && rhs.nrows() == k && rhs.ncols() == n,
-        "bf16 GEMM shapes do not chain: [{m}, {n}] = [{}, {k}] · [{}, {}]",
-        lhs.nrows(),
-        rhs.nrows(),
-        rhs.ncols()
-    );
     let mut dst = dst;
-    if m == 0 || n == 0 {
+    if finish_empty_product(&mut dst, lhs, rhs, accumulate, "bf16") {
         return;
     }
-    if k == 0 {
-        if !accumulate {
-            dst.fill(0.0);
-        }
-        return;
-    }
+    let (m, n) = (dst.nrows(), dst.ncols());
     let padded = |rows: usize, cols: usize| {
         rows.div_ceil(TILE_ROWS) * TILE_ROWS * cols.div_ceil(TILE_COLS) * TILE_COLS
     };

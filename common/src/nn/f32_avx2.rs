@@ -16,7 +16,7 @@
 //! padded with zeros (packed) or repeat the last row (in place, never stored); sums over k are
 //! f32 sums in k order within a block, block after block.
 
-use super::matrix::TileDestination;
+use super::matrix::{finish_empty_product, TileDestination};
 use faer::reborrow::ReborrowMut;
 use faer::{MatMut, MatRef};
 use std::cell::RefCell;
@@ -92,46 +92,24 @@ pub fn gemm_f32_avx2(
     rhs: MatRef<'_, f32>,
     accumulate: bool,
 ) {
-    let (m, n) = (dst.nrows(), dst.ncols());
-    let k = lhs.ncols();
-    assert!(
-        lhs.nrows() == m && rhs.nrows() == k && rhs.ncols() == n,
-        "f32 GEMM shapes do not chain: [{m}, {n}] = [{}, {k}] · [{}, {}]",
-        lhs.nrows(),
-        rhs.nrows(),
-        rhs.ncols()
-    );
     assert!(
         kernel_runs_here(),
         "the AVX2 f32 GEMM needs a CPU with AVX2 and FMA"
     );
     let mut dst = dst;
-    if m == 0 || n == 0 {
+    if finish_empty_product(&mut dst, lhs, rhs, accumulate, "f32") {
         return;
     }
-    if k == 0 {
-        if !accumulate {
-            dst.fill(0.0);
-        }
-        return;
-    }
+    let (m, n) = (dst.nrows(), dst.ncols());
     let padded = |rows: usize, cols: usize| {
         rows.div_ceil(TILE_ROWS) * TILE_ROWS * cols.div_ceil(TILE_COLS) * TILE_COLS
     };
-    // Prefer the orientation with unit column stride in the output (whole tiles store with
-    // vector loads and stores), unless the other pads the tiles far less.
-    let transposed_pads_less = padded(n, m) < padded(m, n);
-    let unit_columns = dst.col_stride() == 1;
-    let unit_rows = dst.row_stride() == 1;
-    let transpose = if unit_columns == unit_rows {
-        transposed_pads_less
-    } else if unit_rows {
-        // Transposing gives unit columns; keep the current one only if it pads far less.
-        4 * padded(m, n) >= 3 * padded(n, m)
-    } else {
-        // Unit columns now; transpose only where that pads far less.
-        4 * padded(n, m) < 3 * padded(m, n)
+    // The cost of an orientation: its padded tile area, a third more where the output's
+    // columns are not unit-stride (those tiles store element by element).
+    let cost = |rows: usize, cols: usize, unit_columns: bool| {
+        padded(rows, cols) * if unit_columns { 3 } else { 4 }
     };
+    let transpose = cost(n, m, dst.row_stride() == 1) < cost(m, n, dst.col_stride() == 1);
     if transpose {
         product(
             dst.transpose_mut(),
@@ -533,6 +511,34 @@ mod tests {
         Mat::from_fn(rows, cols, |_, _| rng.random_range(-2.0..2.0))
     }
 
+    /// True, after saying so, where this CPU cannot run the kernel (the test then passes
+    /// without checking anything).
+    fn skipped_without_the_kernel() -> bool {
+        if !kernel_runs_here() {
+            eprintln!("skipped: this CPU has no AVX2 and FMA, the kernel cannot run here");
+        }
+        !kernel_runs_here()
+    }
+
+    /// Storage for a random `[rows, cols]` operand: itself (column-major), or its transpose
+    /// when `transposed`, so that [`view`] gives it row-major strides.
+    fn stored(rng: &mut ChaCha8Rng, rows: usize, cols: usize, transposed: bool) -> Mat<f32> {
+        if transposed {
+            random(rng, cols, rows)
+        } else {
+            random(rng, rows, cols)
+        }
+    }
+
+    /// The `[rows, cols]` operand kept by [`stored`].
+    fn view(store: &Mat<f32>, transposed: bool) -> MatRef<'_, f32> {
+        if transposed {
+            store.as_ref().transpose()
+        } else {
+            store.as_ref()
+        }
+    }
+
     /// Checks `dst` (after `dst (+)= lhs · rhs` from `start`) against the f64 product: each
     /// output within 4·k·ε of Σ|a||b| (an f32 sum's rounding bound, with room).
     fn check(
@@ -569,8 +575,7 @@ mod tests {
     /// through the tile buffer, or transposed), and accumulation.
     #[test]
     fn the_kernel_equals_the_exact_product_on_every_path() {
-        if !kernel_runs_here() {
-            eprintln!("skipped: this CPU has no AVX2 and FMA, the kernel cannot run here");
+        if skipped_without_the_kernel() {
             return;
         }
         let mut rng = ChaCha8Rng::seed_from_u64(7);
@@ -588,38 +593,12 @@ mod tests {
                 for rhs_transposed in [false, true] {
                     for dst_transposed in [false, true] {
                         for accumulate in [false, true] {
-                            // Stored as the transpose where asked, so the view's strides
-                            // are the other way round.
-                            let lhs_store = if lhs_transposed {
-                                random(&mut rng, k, m)
-                            } else {
-                                random(&mut rng, m, k)
-                            };
-                            let rhs_store = if rhs_transposed {
-                                random(&mut rng, n, k)
-                            } else {
-                                random(&mut rng, k, n)
-                            };
-                            let lhs = if lhs_transposed {
-                                lhs_store.as_ref().transpose()
-                            } else {
-                                lhs_store.as_ref()
-                            };
-                            let rhs = if rhs_transposed {
-                                rhs_store.as_ref().transpose()
-                            } else {
-                                rhs_store.as_ref()
-                            };
-                            let mut dst_store = if dst_transposed {
-                                random(&mut rng, n, m)
-                            } else {
-                                random(&mut rng, m, n)
-                            };
-                            let start = if dst_transposed {
-                                dst_store.transpose().to_owned()
-                            } else {
-                                dst_store.clone()
-                            };
+                            let lhs_store = stored(&mut rng, m, k, lhs_transposed);
+                            let rhs_store = stored(&mut rng, k, n, rhs_transposed);
+                            let lhs = view(&lhs_store, lhs_transposed);
+                            let rhs = view(&rhs_store, rhs_transposed);
+                            let mut dst_store = stored(&mut rng, m, n, dst_transposed);
+                            let start = view(&dst_store, dst_transposed).to_owned();
                             let dst = if dst_transposed {
                                 dst_store.as_mut().transpose_mut()
                             } else {
@@ -627,11 +606,7 @@ mod tests {
                             };
                             gemm_f32_avx2(dst, lhs, rhs, accumulate);
                             let zero = Mat::<f32>::zeros(m, n);
-                            let result = if dst_transposed {
-                                dst_store.transpose().to_owned()
-                            } else {
-                                dst_store.clone()
-                            };
+                            let result = view(&dst_store, dst_transposed).to_owned();
                             check(
                                 result.as_ref(),
                                 if accumulate { start.as_ref() } else { zero.as_ref() },
@@ -650,8 +625,7 @@ mod tests {
     /// nothing added).
     #[test]
     fn strided_views_and_an_empty_inner_dimension() {
-        if !kernel_runs_here() {
-            eprintln!("skipped: this CPU has no AVX2 and FMA, the kernel cannot run here");
+        if skipped_without_the_kernel() {
             return;
         }
         let mut rng = ChaCha8Rng::seed_from_u64(8);
@@ -689,8 +663,7 @@ mod tests {
     /// (the learner's NaN guard downstream sees them), and no others.
     #[test]
     fn non_finite_operands_reach_only_their_outputs() {
-        if !kernel_runs_here() {
-            eprintln!("skipped: this CPU has no AVX2 and FMA, the kernel cannot run here");
+        if skipped_without_the_kernel() {
             return;
         }
         let mut rng = ChaCha8Rng::seed_from_u64(9);

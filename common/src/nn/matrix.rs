@@ -100,6 +100,39 @@ pub(crate) fn f32_gemm_own_kernel(
     false
 }
 
+/// The checks every one of the project's GEMM kernels starts with: the shapes chain, and an
+/// empty product is finished here (nothing to do, or a zero output for k = 0 without
+/// `accumulate`). Returns true when nothing is left for the kernel.
+///
+/// # Panics
+/// If the shapes do not chain (a programming error); `kernel` names the caller.
+pub(crate) fn finish_empty_product(
+    dst: &mut MatMut<'_, f32>,
+    lhs: MatRef<'_, f32>,
+    rhs: MatRef<'_, f32>,
+    accumulate: bool,
+    kernel: &str,
+) -> bool {
+    let (m, n, k) = (dst.nrows(), dst.ncols(), lhs.ncols());
+    assert!(
+        lhs.nrows() == m && rhs.nrows() == k && rhs.ncols() == n,
+        "{kernel} GEMM shapes do not chain: [{m}, {n}] = [{}, {k}] · [{}, {}]",
+        lhs.nrows(),
+        rhs.nrows(),
+        rhs.ncols()
+    );
+    if m == 0 || n == 0 {
+        return true;
+    }
+    if k == 0 {
+        if !accumulate {
+            dst.fill(0.0);
+        }
+        return true;
+    }
+    false
+}
+
 /// Where a register tile's valid `[rows, cols]` corner goes in a GEMM's output: element
 /// (r, c) at `ptr + r·row_stride + c·col_stride`. Shared by the project's kernels.
 pub(crate) struct TileDestination {
